@@ -1,0 +1,421 @@
+"""Configuration: one dataclass per concern, composed into `M2DAConfig`, with three presets.
+
+Numpy-free and torch-free, so every part of the stack (simulator, service, tools) can read a
+checkpoint's config. Units are SI (metres, seconds, radians) unless a field says otherwise.
+
+    cfg = preset("lite")
+    cfg = M2DAConfig.from_dict(json.loads(text))   # strict: unknown or mistyped fields raise
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+
+PRESETS = ("paper", "lite", "tiny")
+VIEWS = ("left", "front", "right", "front_da", "lidar")
+CAMERA_BACKBONES = ("resnet18", "resnet34", "resnet50")
+
+
+class ConfigError(ValueError):
+    """A configuration value is wrong; the message names the field and the value."""
+
+
+def _check(ok: bool, name: str, value, want: str) -> None:
+    if not ok:
+        raise ConfigError(f"{name}={value!r}: expected {want}")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Camera crops fed to the model: resize the short side, then centre-crop a square (pixels)."""
+
+    front_resize: int = 256
+    front_crop: int = 224
+    side_resize: int = 160
+    side_crop: int = 128
+    mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
+    std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+
+    def __post_init__(self):
+        for name in ("front", "side"):
+            resize, crop = getattr(self, f"{name}_resize"), getattr(self, f"{name}_crop")
+            _check(crop >= 32, f"camera.{name}_crop", crop, "an integer >= 32")
+            _check(resize >= crop, f"camera.{name}_resize", resize, f">= {name}_crop ({crop})")
+        _check(all(s > 0 for s in self.std), "camera.std", self.std, "three positive numbers")
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """LiDAR bird's-eye-view histogram in the ego frame (x forward, y left; metres).
+
+    Row 0 is the far edge (x = x_max), column 0 the left edge (y = y_max). Channel 0 counts
+    points with z below `split_height`, channel 1 those from there up to `max_height`.
+    Counts are clipped at `max_count` and divided by it, so cells lie in [0, 1].
+    """
+
+    x_min: float = -4.0
+    x_max: float = 28.0
+    y_min: float = -16.0
+    y_max: float = 16.0
+    resolution: float = 0.125
+    split_height: float = 0.2
+    min_height: float = -1.0
+    max_height: float = 4.0
+    max_count: float = 5.0
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        """(rows, cols) of the BEV image."""
+        return (round((self.x_max - self.x_min) / self.resolution),
+                round((self.y_max - self.y_min) / self.resolution))
+
+    def __post_init__(self):
+        _check(self.resolution > 0, "lidar.resolution", self.resolution, "> 0 metres")
+        _check(self.x_max > self.x_min, "lidar.x_max", self.x_max, f"> x_min ({self.x_min})")
+        _check(self.y_max > self.y_min, "lidar.y_max", self.y_max, f"> y_min ({self.y_min})")
+        for span, name in ((self.x_max - self.x_min, "x"), (self.y_max - self.y_min, "y")):
+            cells = span / self.resolution
+            _check(abs(cells - round(cells)) < 1e-6 and round(cells) >= 32, f"lidar.{name} span", span,
+                   f"a whole number (>= 32) of {self.resolution} m cells")
+        _check(self.min_height < self.split_height < self.max_height, "lidar.split_height",
+               self.split_height, f"between min_height ({self.min_height}) and max_height ({self.max_height})")
+        _check(self.max_count > 0, "lidar.max_count", self.max_count, "> 0")
+
+
+@dataclass(frozen=True)
+class AttentionConfig:
+    """Driver-attention (DA) predictor: MobileNetV2 encoder, priors, ConvGRU, decoder.
+
+    `domains` name the datasets that get their own batch norm, priors and smoothing.
+    `weight` is `a` in the front-image weighting img * (1 - a + a * S).
+    """
+
+    input_size: tuple[int, int] = (224, 224)
+    width_mult: float = 1.0
+    n_gaussians: int = 16
+    bottleneck: int = 256
+    gru_hidden: int = 128
+    gru_kernel: int = 3
+    decoder_channels: tuple[int, int, int] = (128, 64, 32)
+    smoothing_kernel: int = 15
+    domains: tuple[str, ...] = ("sim", "dreyeve", "bdda", "dada", "eyetrack")
+    weight: float = 0.5
+
+    def __post_init__(self):
+        h, w = self.input_size
+        _check(h % 32 == 0 and w % 32 == 0 and h >= 32 and w >= 32, "attention.input_size",
+               self.input_size, "a (height, width) pair of multiples of 32")
+        _check(self.width_mult > 0, "attention.width_mult", self.width_mult, "> 0")
+        _check(self.gru_kernel % 2 == 1, "attention.gru_kernel", self.gru_kernel, "an odd integer")
+        _check(self.smoothing_kernel % 2 == 1, "attention.smoothing_kernel", self.smoothing_kernel,
+               "an odd integer")
+        _check(len(self.domains) > 0 and len(set(self.domains)) == len(self.domains), "attention.domains",
+               self.domains, "one or more distinct names")
+        _check(0.0 <= self.weight <= 1.0, "attention.weight", self.weight, "a number in [0, 1]")
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """Encoders: one ResNet shared by all camera views, one on the LiDAR BEV.
+
+    `*_weights` are optional local state-dict files (torchvision layout, safetensors or
+    a weights-only torch file); nothing is ever downloaded.
+    """
+
+    camera: str = "resnet50"
+    lidar: str = "resnet18"
+    camera_weights: str | None = None
+    lidar_weights: str | None = None
+    attention_weights: str | None = None
+
+    def __post_init__(self):
+        _check(self.camera in CAMERA_BACKBONES, "backbone.camera", self.camera, f"one of {CAMERA_BACKBONES}")
+        _check(self.lidar in CAMERA_BACKBONES, "backbone.lidar", self.lidar, f"one of {CAMERA_BACKBONES}")
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Which views feed the model and whether LVAFusion combines them.
+
+    With `lvafusion=False` the tokens go straight into the encoder (InterFuser-style concat),
+    the ablation of the paper's module study.
+    """
+
+    views: tuple[str, ...] = VIEWS
+    lvafusion: bool = True
+
+    def __post_init__(self):
+        _check(len(self.views) > 0 and all(v in VIEWS for v in self.views)
+               and len(set(self.views)) == len(self.views), "fusion.views", self.views,
+               f"distinct names from {VIEWS}")
+        if self.lvafusion:
+            _check("lidar" in self.views and len(self.views) > 1, "fusion.views", self.views,
+                   "'lidar' and at least one camera view when lvafusion is on")
+
+
+@dataclass(frozen=True)
+class TransformerConfig:
+    """Width and depth of LVAFusion, the encoder and the decoder."""
+
+    d_model: int = 256
+    heads: int = 8
+    ffn: int = 2048
+    encoder_layers: int = 6
+    decoder_layers: int = 6
+    dropout: float = 0.1
+    token_mask_prob: float = 0.1
+
+    def __post_init__(self):
+        _check(self.d_model % self.heads == 0, "transformer.d_model", self.d_model,
+               f"a multiple of heads ({self.heads})")
+        _check(self.d_model % 4 == 0, "transformer.d_model", self.d_model, "a multiple of 4 (2D sine PE)")
+        _check(self.encoder_layers >= 1 and self.decoder_layers >= 1, "transformer.layers",
+               (self.encoder_layers, self.decoder_layers), "at least one encoder and one decoder layer")
+        _check(0.0 <= self.dropout < 1.0, "transformer.dropout", self.dropout, "in [0, 1)")
+        _check(0.0 <= self.token_mask_prob < 1.0, "transformer.token_mask_prob", self.token_mask_prob,
+               "in [0, 1)")
+
+
+@dataclass(frozen=True)
+class ObjectMapConfig:
+    """The 20x20x7 object map in the ego frame.
+
+    Cell (row, col) covers x in [x_max - (row+1)*cell, x_max - row*cell) and
+    y in [y_max - (col+1)*cell, y_max - col*cell): row 0 is the far edge, column 0 the left.
+    Channels: probability, dx, dy (box centre minus cell centre, m), yaw (rad, ego frame),
+    length, width (m), speed (m/s).
+    """
+
+    grid: int = 20
+    x_max: float = 20.0
+    y_max: float = 10.0
+    cell: float = 1.0
+    threshold: float = 0.9
+
+    channels = ("probability", "dx", "dy", "yaw", "length", "width", "speed")
+
+    @property
+    def x_min(self) -> float:
+        return self.x_max - self.grid * self.cell
+
+    @property
+    def y_min(self) -> float:
+        return self.y_max - self.grid * self.cell
+
+    def __post_init__(self):
+        _check(self.grid >= 2, "objects.grid", self.grid, "an integer >= 2")
+        _check(self.cell > 0, "objects.cell", self.cell, "> 0 metres")
+        _check(0.0 < self.threshold < 1.0, "objects.threshold", self.threshold, "in (0, 1)")
+
+
+@dataclass(frozen=True)
+class HeadsConfig:
+    """Output heads: waypoint GRU, object-map MLP, traffic linear."""
+
+    waypoints: int = 10
+    gru_hidden: int = 64
+    object_hidden: int = 256
+    traffic: tuple[str, str, str] = ("red_light", "stop_sign", "junction")
+
+    def __post_init__(self):
+        _check(self.waypoints >= 2, "heads.waypoints", self.waypoints, "an integer >= 2")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (paper's appendix): total = sum of weight x term."""
+
+    waypoints: float = 0.8
+    objects: float = 1.0
+    traffic: float = 0.8
+    red_light: float = 0.5
+    stop_sign: float = 0.1
+    junction: float = 0.1
+    attention: float = 1.0
+    kld: float = 0.9
+    cc: float = 0.1
+    sim: float = 0.1
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Constant-velocity Kalman tracking of decoded agents (world frame)."""
+
+    gate: float = 3.0
+    max_age: float = 1.0
+    min_hits: int = 2
+    position_noise: float = 0.3
+    acceleration_noise: float = 2.0
+    horizons: tuple[float, ...] = (0.5, 1.0)
+
+    def __post_init__(self):
+        _check(self.gate > 0, "tracker.gate", self.gate, "> 0 metres")
+        _check(self.max_age > 0, "tracker.max_age", self.max_age, "> 0 seconds")
+        _check(self.min_hits >= 1, "tracker.min_hits", self.min_hits, ">= 1")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """PID controllers and the paper's safety heuristic (InterFuser's).
+
+    Steer follows REP-103: +1 turns left (counter-clockwise), -1 right.
+    """
+
+    turn_pid: tuple[float, float, float] = (1.25, 0.75, 0.3)
+    speed_pid: tuple[float, float, float] = (5.0, 0.5, 1.0)
+    pid_window: int = 40
+    max_throttle: float = 0.75
+    brake_ratio: float = 1.1
+    brake_speed: float = 0.4
+    max_speed_delta: float = 0.25
+    waypoint_dt: float = 0.5
+    safety_dt: float = 0.5
+    max_accel: float = 1.0
+    max_speed: float = 5.0
+    collision_buffer: tuple[float, float] = (3.7, 2.0)
+    sweep_step: float = 0.25
+    sweep_distance: float = 25.0
+    red_light_threshold: float = 0.5
+    stop_sign_threshold: float = 0.5
+    stop_sign_hold: float = 1.0
+
+    def __post_init__(self):
+        _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
+        _check(0 < self.max_throttle <= 1, "controller.max_throttle", self.max_throttle, "in (0, 1]")
+        _check(self.safety_dt > 0 and self.max_accel > 0 and self.max_speed > 0, "controller.safety",
+               (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """AdamW with a cosine schedule: one rate for the transformer and heads, one for backbones."""
+
+    lr: float = 5e-4
+    backbone_lr: float = 2e-4
+    weight_decay: float = 0.05
+    epochs: int = 25
+    warmup_epochs: int = 1
+    grad_clip: float = 10.0
+
+
+@dataclass(frozen=True)
+class M2DAConfig:
+    """Everything a checkpoint needs to rebuild its model and run it."""
+
+    name: str = "paper"
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    attention: AttentionConfig = field(default_factory=AttentionConfig)
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    transformer: TransformerConfig = field(default_factory=TransformerConfig)
+    objects: ObjectMapConfig = field(default_factory=ObjectMapConfig)
+    heads: HeadsConfig = field(default_factory=HeadsConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+
+    def __post_init__(self):
+        _check(tuple(self.attention.input_size) == (self.camera.front_crop, self.camera.front_crop),
+               "attention.input_size", self.attention.input_size,
+               f"the front crop ({self.camera.front_crop}, {self.camera.front_crop}): DA weights that image")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> M2DAConfig:
+        """Strict inverse of `to_dict`: unknown fields and wrong types raise ConfigError."""
+        return _from_dict(cls, data, "config")
+
+    def replace(self, **sections) -> M2DAConfig:
+        """A copy with whole sections or section fields replaced: replace(transformer={'heads': 4})."""
+        changes = {}
+        for key, value in sections.items():
+            current = getattr(self, key)
+            if dataclasses.is_dataclass(current) and isinstance(value, dict):
+                value = dataclasses.replace(current, **value)
+            changes[key] = value
+        return dataclasses.replace(self, **changes)
+
+
+def _from_dict(cls, data, path: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}={data!r}: expected a mapping of fields")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{path}: unknown field(s) {unknown}; known: {sorted(names)}")
+    kwargs = {key: _coerce(hints[key], value, f"{path}.{key}") for key, value in data.items()}
+    return cls(**kwargs)
+
+
+def _coerce(hint, value, path: str):
+    """Convert a JSON value to the declared field type, or raise ConfigError naming it."""
+    if dataclasses.is_dataclass(hint):
+        return _from_dict(hint, value, path)
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(inner[0], value, path)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{path}={value!r}: expected a list")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, f"{path}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{path}={value!r}: expected {len(args)} items")
+        return tuple(_coerce(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}={value!r}: expected true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}={value!r}: expected an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{path}={value!r}: expected a finite number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}={value!r}: expected a string")
+        return value
+    raise ConfigError(f"{path}: unsupported field type {hint}")
+
+
+def preset(name: str) -> M2DAConfig:
+    """`paper` (the paper exactly), `lite` (CPU default) or `tiny` (tests)."""
+    if name == "paper":
+        return M2DAConfig(name="paper")
+    if name == "lite":
+        return M2DAConfig(
+            name="lite",
+            camera=CameraConfig(front_resize=192, front_crop=160, side_resize=112, side_crop=96),
+            lidar=LidarConfig(resolution=0.25),
+            attention=AttentionConfig(input_size=(160, 160), width_mult=0.5, n_gaussians=8, bottleneck=128,
+                                      gru_hidden=64, decoder_channels=(64, 32, 16)),
+            backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
+            transformer=TransformerConfig(d_model=256, heads=8, ffn=1024, encoder_layers=4, decoder_layers=4),
+        )
+    if name == "tiny":
+        return M2DAConfig(
+            name="tiny",
+            camera=CameraConfig(front_resize=72, front_crop=64, side_resize=40, side_crop=32),
+            lidar=LidarConfig(resolution=0.5),
+            attention=AttentionConfig(input_size=(64, 64), width_mult=0.25, n_gaussians=4, bottleneck=32,
+                                      gru_hidden=16, decoder_channels=(16, 16, 8), smoothing_kernel=5),
+            backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
+            transformer=TransformerConfig(d_model=32, heads=2, ffn=64, encoder_layers=1, decoder_layers=1),
+            heads=HeadsConfig(object_hidden=32),
+        )
+    raise ConfigError(f"preset={name!r}: expected one of {PRESETS}")

@@ -1,0 +1,134 @@
+"""The M2DA model: DA predictor, encoders, LVAFusion, transformer and heads; `build(config)`.
+
+    model = build(preset("lite"))
+    out = model(model.example_inputs(1))          # or real inputs, see M2DA.forward
+    out["waypoints"]  # (B, 10, 2) metres, ego frame
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .attention import DAPredictor, saliency_01, weight_front
+from .backbone import ResNetEncoder
+from .config import M2DAConfig
+from .fusion import LVAFusion
+from .heads import ObjectMapHead, TrafficHead, WaypointGRU
+from .tokens import ViewTokenizer
+from .transformer import QueryDecoder, TokenEncoder
+
+CAMERA_VIEWS = ("left", "front", "right", "front_da")
+
+
+class M2DA(nn.Module):
+    def __init__(self, cfg: M2DAConfig):
+        super().__init__()
+        self.cfg = cfg
+        t, views = cfg.transformer, cfg.fusion.views
+        self.views = views
+        self.camera_views = tuple(v for v in views if v in CAMERA_VIEWS)
+        self.register_buffer("mean", torch.tensor(cfg.camera.mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(cfg.camera.std).view(1, 3, 1, 1), persistent=False)
+        self.attention = DAPredictor(cfg.attention, cfg.backbone.attention_weights) \
+            if "front_da" in views else None
+        self.camera_encoder = ResNetEncoder(cfg.backbone.camera, 3, t.d_model, cfg.backbone.camera_weights) \
+            if self.camera_views else None
+        self.lidar_encoder = ResNetEncoder(cfg.backbone.lidar, 2, t.d_model, cfg.backbone.lidar_weights) \
+            if "lidar" in views else None
+        self.tokenizer = ViewTokenizer({v: self.feature_grid(v) for v in views}, t.d_model)
+        self.fusion = LVAFusion(views, t.d_model, t.heads, t.ffn, t.dropout) if cfg.fusion.lvafusion else None
+        self.encoder = TokenEncoder(t.d_model, t.heads, t.ffn, t.encoder_layers, t.dropout, t.token_mask_prob)
+        self.decoder = QueryDecoder(t.d_model, t.heads, t.ffn, t.decoder_layers, t.dropout,
+                                    cfg.heads.waypoints, cfg.objects.grid)
+        self.waypoint_head = WaypointGRU(t.d_model, cfg.heads.gru_hidden)
+        self.object_head = ObjectMapHead(t.d_model, cfg.heads.object_hidden, cfg.objects.grid)
+        self.traffic_head = TrafficHead(t.d_model, len(cfg.heads.traffic))
+
+    def input_shape(self, view: str) -> tuple[int, int, int]:
+        """(channels, height, width) the model expects for an input view."""
+        cam = self.cfg.camera
+        if view == "lidar":
+            return (2, *self.cfg.lidar.grid)
+        size = cam.side_crop if view in ("left", "right") else cam.front_crop
+        return (3, size, size)
+
+    def feature_grid(self, view: str) -> tuple[int, int]:
+        """(h, w) of a view's stage-4 feature map: ResNet stride 32, rounded up."""
+        _, h, w = self.input_shape(view)
+        return (-(-h // 32), -(-w // 32))
+
+    def token_count(self) -> int:
+        """Tokens entering the encoder: local tokens plus one global token per view."""
+        return sum(h * w + 1 for h, w in map(self.feature_grid, self.views))
+
+    def normalize(self, image: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) in [0, 1] -> ImageNet-normalised."""
+        return (image - self.mean.to(image.dtype)) / self.std.to(image.dtype)
+
+    def forward(self, inputs: dict[str, torch.Tensor], da_hidden: torch.Tensor | None = None,
+                domain: str = "sim") -> dict[str, torch.Tensor]:
+        """inputs: 'left', 'right' (B, 3, s, s), 'front' (B, 3, f, f) floats in [0, 1];
+        'lidar' (B, 2, rows, cols) BEV histogram; 'target_point' (B, 2) metres, ego frame.
+        Only the views in `cfg.fusion.views` are needed. da_hidden: the DA ConvGRU state
+        returned by the previous frame of the same vehicle, or None.
+
+        Returns 'waypoints' (B, W, 2) m; 'objects' (B, G, G, 7) with channel 0 a logit;
+        'traffic' (B, 3) logits; with DA, 'attention' (B, 1, f, f) log-probability and
+        'da_hidden' for the next frame.
+        """
+        out = {}
+        images = {v: inputs[v] for v in self.camera_views if v != "front_da"}
+        if self.attention is not None:
+            log_prob, out["da_hidden"] = self.attention(self.normalize(inputs["front"]), da_hidden, domain)
+            out["attention"] = log_prob
+            saliency = saliency_01(log_prob.detach()).to(inputs["front"].dtype)
+            images["front_da"] = weight_front(inputs["front"], saliency, self.cfg.attention.weight)
+        features = self.encode_cameras(images)
+        if self.lidar_encoder is not None:
+            features["lidar"] = self.lidar_encoder(inputs["lidar"])
+        tokens = self.tokenizer(features)
+        fused = self.fusion(tokens) if self.fusion is not None else torch.cat([tokens[v] for v in self.views], 1)
+        wp, perception, traffic = self.decoder(self.encoder(fused))
+        out["waypoints"] = self.waypoint_head(wp, inputs["target_point"])
+        out["objects"] = self.object_head(perception)
+        out["traffic"] = self.traffic_head(traffic)
+        return out
+
+    def encode_cameras(self, images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Run the shared camera ResNet once per image size (front with front_da, left with right)."""
+        by_size: dict[tuple, list[str]] = {}
+        for view, image in images.items():
+            by_size.setdefault(tuple(image.shape[2:]), []).append(view)
+        features = {}
+        for group in by_size.values():
+            batch = torch.cat([self.normalize(images[v]) for v in group], 0)
+            for view, f in zip(group, self.camera_encoder(batch).chunk(len(group), 0)):
+                features[view] = f
+        return features
+
+    def example_inputs(self, batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
+        """Random inputs of the right shapes and ranges, for tests and benchmarks."""
+        g = torch.Generator().manual_seed(seed)
+        inputs = {v: torch.rand(batch, *self.input_shape(v), generator=g)
+                  for v in ("left", "front", "right", "lidar") if v in self.views or
+                  (v == "front" and "front_da" in self.views)}
+        inputs["target_point"] = torch.randn(batch, 2, generator=g) * 5 + torch.tensor([10.0, 0.0])
+        return inputs
+
+    def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
+        """'backbone' (camera, LiDAR and DA encoders) and 'transformer' (everything else)."""
+        backbone_ids = set()
+        for encoder in (self.camera_encoder, self.lidar_encoder,
+                        self.attention.encoder if self.attention is not None else None):
+            if encoder is not None:
+                backbone_ids.update(id(p) for p in encoder.parameters())
+        groups = {"backbone": [], "transformer": []}
+        for p in self.parameters():
+            groups["backbone" if id(p) in backbone_ids else "transformer"].append(p)
+        return groups
+
+
+def build(cfg: M2DAConfig) -> M2DA:
+    """The model for a config (weights random, or pretrained trunks from local files it names)."""
+    return M2DA(cfg)

@@ -1,0 +1,74 @@
+"""Sensor preprocessing (numpy and OpenCV only): camera crops and the LiDAR BEV histogram.
+
+Images stay uint8 HxWx3 RGB here; the model converts to float and normalises
+(`m2da.model.M2DA.normalize`), so a batch travels and stacks as bytes.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .config import CameraConfig, LidarConfig
+
+
+class SensorError(ValueError):
+    """A sensor input has the wrong shape, type or values; the message says which."""
+
+
+def center_crop(image: np.ndarray, resize: int, crop: int) -> np.ndarray:
+    """Resize the short side to `resize`, then centre-crop `crop` x `crop`.
+
+    Done as one crop of the matching region at full resolution and one resize (cheaper
+    than resizing the whole frame first). image: HxWx3 uint8 -> crop x crop x 3 uint8.
+    """
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise SensorError(f"image of shape {image.shape} and dtype {image.dtype}: expected HxWx3 uint8")
+    h, w = image.shape[:2]
+    side = min(h, w) * crop / resize
+    if side < 1:
+        raise SensorError(f"image of shape {image.shape} is too small to crop")
+    top, left = (h - side) / 2, (w - side) / 2
+    region = image[int(round(top)):int(round(top + side)), int(round(left)):int(round(left + side))]
+    interp = cv2.INTER_AREA if region.shape[0] > crop else cv2.INTER_LINEAR
+    return cv2.resize(region, (crop, crop), interpolation=interp)
+
+
+def camera_views(left: np.ndarray, front: np.ndarray, right: np.ndarray, cfg: CameraConfig) -> dict:
+    """The model's camera inputs from three full frames (HxWx3 uint8 RGB each).
+
+    Returns {'left': s x s x 3, 'front': f x f x 3, 'right': s x s x 3} uint8,
+    with f = cfg.front_crop and s = cfg.side_crop.
+    """
+    return {
+        "left": center_crop(left, cfg.side_resize, cfg.side_crop),
+        "front": center_crop(front, cfg.front_resize, cfg.front_crop),
+        "right": center_crop(right, cfg.side_resize, cfg.side_crop),
+    }
+
+
+def lidar_bev(points: np.ndarray, cfg: LidarConfig) -> np.ndarray:
+    """Points (N, >=3) float [x, y, z, ...] in the ego frame -> BEV (2, rows, cols) float32 in [0, 1].
+
+    Channel 0 counts points below `cfg.split_height`, channel 1 points from there up to
+    `cfg.max_height`; points outside the area or below `cfg.min_height` are dropped.
+    Non-finite points are dropped too (a LiDAR returns NaN for no echo on some drivers).
+    """
+    if points.ndim != 2 or points.shape[1] < 3:
+        raise SensorError(f"lidar points of shape {points.shape}: expected (N, 3) or (N, 4)")
+    rows, cols = cfg.grid
+    x, y, z = (points[:, i].astype(np.float32, copy=False) for i in range(3))
+    r = np.floor((cfg.x_max - x) / cfg.resolution)
+    c = np.floor((cfg.y_max - y) / cfg.resolution)
+    keep = (r >= 0) & (r < rows) & (c >= 0) & (c < cols) & (z >= cfg.min_height) & (z < cfg.max_height)
+    above = (z[keep] >= cfg.split_height).astype(np.int64)
+    flat = above * (rows * cols) + r[keep].astype(np.int64) * cols + c[keep].astype(np.int64)
+    counts = np.bincount(flat, minlength=2 * rows * cols).astype(np.float32)
+    np.minimum(counts, cfg.max_count, out=counts)
+    counts /= cfg.max_count
+    return counts.reshape(2, rows, cols)
+
+
+def bev_cell_center(row: float, col: float, cfg: LidarConfig) -> tuple[float, float]:
+    """Ego-frame (x, y) in metres of the centre of BEV cell (row, col)."""
+    return cfg.x_max - (row + 0.5) * cfg.resolution, cfg.y_max - (col + 0.5) * cfg.resolution
