@@ -73,12 +73,11 @@ class DAPredictor(nn.Module):
         super().__init__()
         self.cfg = cfg
         norm = partial(DomainBatchNorm2d, domains=cfg.domains)
-        self.encoder = mobilenet_v2(weights=None, width_mult=cfg.width_mult, norm_layer=norm).features[:18]
+        features = mobilenet_v2(weights=None, width_mult=cfg.width_mult, norm_layer=norm).features
+        self.encoder = nn.ModuleList(features[s] for s in self.STAGES)  # strides 8, 16, 32
         if encoder_weights:
-            state = read_state_dict(encoder_weights)
-            load_matching(self.encoder, {k.removeprefix("features."): v for k, v in state.items()},
-                          encoder_weights)
-        c8, c16, c32 = (self.encoder[s][-1].out_channels for s in self.STAGES)
+            load_matching(self.encoder, _encoder_names(read_state_dict(encoder_weights)), encoder_weights)
+        c8, c16, c32 = (stage[-1].out_channels for stage in self.encoder)
         self.priors = DomainGaussianPriors(cfg.n_gaussians, cfg.domains)
         self.encoder_attention = SpatialSelfAttention(c32 + cfg.n_gaussians)
         self.project = InvertedResidual(c32 + cfg.n_gaussians, cfg.bottleneck, 1, 2, norm_layer=norm)
@@ -96,9 +95,9 @@ class DAPredictor(nn.Module):
                 domain: str = "sim") -> tuple[torch.Tensor, torch.Tensor]:
         set_domain(self, domain)
         b, _, h, w = image.shape
-        f8 = self.encoder[self.STAGES[0]](image)
-        f16 = self.encoder[self.STAGES[1]](f8)
-        f32 = self.encoder[self.STAGES[2]](f16)
+        f8 = self.encoder[0](image)
+        f16 = self.encoder[1](f8)
+        f32 = self.encoder[2](f16)
         x = torch.cat((f32, self.priors(b, f32.shape[2], f32.shape[3]).to(f32.dtype)), 1)
         x = self.project(self.encoder_attention(x))
         hidden = self.gru(x, hidden)
@@ -109,6 +108,19 @@ class DAPredictor(nn.Module):
         x = self.smoothing(F.interpolate(x, size=(h, w), mode="nearest"))
         log_prob = torch.log_softmax(x.flatten(1).float(), 1).view(b, 1, h, w)
         return log_prob, hidden
+
+
+def _encoder_names(state: dict) -> dict:
+    """torchvision MobileNetV2 names ('features.9.conv...') -> ours ('2.2.conv...')."""
+    renamed = {}
+    for name, tensor in state.items():
+        parts = name.removeprefix("features.").split(".", 1)
+        if len(parts) == 2 and parts[0].isdigit():
+            index = int(parts[0])
+            for stage, s in enumerate(DAPredictor.STAGES):
+                if s.start <= index < s.stop:
+                    renamed[f"{stage}.{index - s.start}.{parts[1]}"] = tensor
+    return renamed
 
 
 def saliency_01(log_prob: torch.Tensor) -> torch.Tensor:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.fx.experimental.optimization import fuse
 
 from .attention import DAPredictor, saliency_01, weight_front
 from .backbone import ResNetEncoder
@@ -77,12 +78,16 @@ class M2DA(nn.Module):
         'traffic' (B, 3) logits; with DA, 'attention' (B, 1, f, f) log-probability and
         'da_hidden' for the next frame.
         """
+        dtype = self.mean.dtype
+        inputs = {k: v.to(dtype) for k, v in inputs.items()}
         out = {}
         images = {v: inputs[v] for v in self.camera_views if v != "front_da"}
         if self.attention is not None:
+            if da_hidden is not None:
+                da_hidden = da_hidden.to(dtype)
             log_prob, out["da_hidden"] = self.attention(self.normalize(inputs["front"]), da_hidden, domain)
             out["attention"] = log_prob
-            saliency = saliency_01(log_prob.detach()).to(inputs["front"].dtype)
+            saliency = saliency_01(log_prob.detach()).to(dtype)
             images["front_da"] = weight_front(inputs["front"], saliency, self.cfg.attention.weight)
         features = self.encode_cameras(images)
         if self.lidar_encoder is not None:
@@ -93,7 +98,7 @@ class M2DA(nn.Module):
         out["waypoints"] = self.waypoint_head(wp, inputs["target_point"])
         out["objects"] = self.object_head(perception)
         out["traffic"] = self.traffic_head(traffic)
-        return out
+        return {k: v if k == "da_hidden" else v.float() for k, v in out.items()}
 
     def encode_cameras(self, images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Run the shared camera ResNet once per image size (front with front_da, left with right)."""
@@ -127,6 +132,26 @@ class M2DA(nn.Module):
         for p in self.parameters():
             groups["backbone" if id(p) in backbone_ids else "transformer"].append(p)
         return groups
+
+
+PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
+
+
+def for_inference(model: M2DA, precision: str = "fp32") -> M2DA:
+    """Eval mode, channels-last, weights in `precision` ('fp32' or 'bf16'); outputs stay float32.
+
+    bf16 weights (not autocast, which re-casts every weight each call) use AMX/AVX512-BF16
+    where the CPU has them; `python -m m2da.bench` reports speed and the accuracy cost.
+    Batch norms of the ResNet trunks are folded into their convolutions (the DA encoder's
+    domain-adaptive ones stay switchable). The model can no longer be trained afterwards.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision={precision!r}: expected one of {sorted(PRECISIONS)}")
+    model.eval()
+    for encoder in (model.camera_encoder, model.lidar_encoder):
+        if encoder is not None:
+            encoder.trunk = fuse(encoder.trunk)
+    return model.to(PRECISIONS[precision], memory_format=torch.channels_last)
 
 
 def build(cfg: M2DAConfig) -> M2DA:

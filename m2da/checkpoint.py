@@ -1,0 +1,116 @@
+"""Checkpoints: one safetensors file, the model config as JSON in its metadata. Never pickle.
+
+    save("ckpt.safetensors", model, extra={"epoch": "3"})
+    model, cfg = load("ckpt.safetensors")                 # rebuilds the model from its config
+    model, cfg = load("ckpt.safetensors", expect=my_cfg)  # refuses a checkpoint of another config
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from .config import ConfigError, M2DAConfig
+from .model import M2DA, build
+
+CONFIG_KEY = "m2da_config"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is unreadable or does not fit; the message says why."""
+
+
+def save(path: str | Path, model: M2DA, extra: dict[str, str] | None = None) -> Path:
+    """Write the model's weights and config; `extra` metadata must be str -> str."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {CONFIG_KEY: json.dumps(model.cfg.to_dict(), sort_keys=True)}
+    for key, value in (extra or {}).items():
+        if not isinstance(key, str) or not isinstance(value, str) or key == CONFIG_KEY:
+            raise CheckpointError(f"checkpoint metadata {key!r}={value!r}: expected str -> str, not {CONFIG_KEY!r}")
+        meta[key] = value
+    tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    save_file(tensors, str(tmp), metadata=meta)
+    tmp.replace(path)
+    return path
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The checkpoint's metadata (config JSON included) without loading the weights."""
+    from safetensors import safe_open
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r}: no such file")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r}: not a safetensors file ({exc})") from exc
+    if CONFIG_KEY not in meta:
+        raise CheckpointError(f"checkpoint {str(path)!r}: no {CONFIG_KEY!r} in its metadata")
+    return meta
+
+
+def read_config(path: str | Path) -> M2DAConfig:
+    meta = read_metadata(path)
+    try:
+        return M2DAConfig.from_dict(json.loads(meta[CONFIG_KEY]))
+    except (json.JSONDecodeError, ConfigError) as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r}: bad config ({exc})") from exc
+
+
+def digest(path: str | Path) -> str:
+    """sha256 of the file, hex: names the exact weights a service runs."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def config_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Dotted names of fields that differ between two config dicts, with both values."""
+    diffs = []
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            diffs += config_differences(va, vb, f"{prefix}{key}.")
+        elif va != vb:
+            diffs.append(f"{prefix}{key}: checkpoint {va!r} != expected {vb!r}")
+    return diffs
+
+
+def load(path: str | Path, expect: M2DAConfig | None = None) -> tuple[M2DA, M2DAConfig]:
+    """Rebuild the model from the checkpoint's config and load its weights.
+
+    With `expect`, any differing field (local pretrained-weight paths aside) raises,
+    naming each difference.
+    """
+    cfg = read_config(path)
+    if expect is not None:
+        ignore = ("camera_weights", "lidar_weights", "attention_weights")
+        got = cfg.to_dict()
+        want = expect.to_dict()
+        for d in (got, want):
+            d["backbone"] = {k: v for k, v in d["backbone"].items() if k not in ignore}
+        diffs = config_differences(got, want)
+        if diffs:
+            raise CheckpointError(f"checkpoint {str(path)!r} does not match the expected config: "
+                                  + "; ".join(diffs))
+    model = build(cfg.replace(backbone={"camera_weights": None, "lidar_weights": None,
+                                        "attention_weights": None}))
+    state = load_file(str(path))
+    own = model.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    wrong = sorted(k for k in set(own) & set(state) if own[k].shape != state[k].shape)
+    if missing or unexpected or wrong:
+        raise CheckpointError(f"checkpoint {str(path)!r} does not fit its config: missing {missing[:5]}, "
+                              f"unexpected {unexpected[:5]}, wrong shape {wrong[:5]}")
+    model.load_state_dict(state)
+    return model, cfg

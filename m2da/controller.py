@@ -1,0 +1,201 @@
+"""Control from a plan: PID steering and speed, and the paper's safety heuristic (numpy only).
+
+Safety (InterFuser's, used by M2DA): with t = safety_dt, find the largest next speed v1
+such that some v2 keeps
+
+    (v0 + v1) t <= 2 s1,   (v0 + v1) t + (v1 + v2) t <= 2 s2,
+    |v1 - v0| / t <= a_max,   |v2 - v1| / t <= a_max,   0 <= v1, v2 <= v_max,
+
+where s1 and s2 are the free distances along the planned path before the ego box would
+touch a tracked agent's box (now or predicted at t, resp. up to 2t). It is a linear
+program in (v1, v2) and `safe_speed` solves it in closed form.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import ControllerConfig
+from .tracking import Tracks
+
+
+class PID:
+    """u = kp e + ki mean(window of e) + kd (e - previous e)."""
+
+    def __init__(self, kp: float, ki: float, kd: float, window: int):
+        self.kp, self.ki, self.kd = kp, ki, kd
+        self.errors: deque[float] = deque(maxlen=window)
+
+    def reset(self) -> None:
+        self.errors.clear()
+
+    def step(self, error: float) -> float:
+        self.errors.append(error)
+        integral = float(np.mean(self.errors))
+        derivative = self.errors[-1] - self.errors[-2] if len(self.errors) > 1 else 0.0
+        return self.kp * error + self.ki * integral + self.kd * derivative
+
+
+def safe_speed(v0: float, s1: float, s2: float, cfg: ControllerConfig) -> float | None:
+    """The exact optimum v1 of the safety program, or None when no (v1, v2) satisfies it.
+
+    Eliminating v2 leaves v1 <= (2 s2/t - v0) / 2 and v1 <= (2 s2/t - v0 + a t) / 3;
+    the other bounds act on v1 directly.
+    """
+    t, a = cfg.safety_dt, cfg.max_accel
+    upper = min(cfg.max_speed, v0 + a * t, 2 * s1 / t - v0, (2 * s2 / t - v0) / 2, (2 * s2 / t - v0 + a * t) / 3)
+    lower = max(0.0, v0 - a * t)
+    return upper if upper >= lower else None
+
+
+def path_samples(waypoints: np.ndarray, step: float, distance: float) -> np.ndarray:
+    """Poses (S, 4) [x, y, heading, arc length] every `step` m along origin -> waypoints,
+    continued straight past the last waypoint up to `distance` m in all."""
+    points = np.vstack([[0.0, 0.0], np.asarray(waypoints, dtype=float).reshape(-1, 2)])
+    seg = np.diff(points, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    keep = seg_len > 1e-3
+    seg, seg_len = seg[keep], seg_len[keep]
+    if len(seg) == 0:
+        seg, seg_len = np.array([[1.0, 0.0]]), np.array([1.0])
+        points = np.zeros((1, 2))
+    else:
+        points = np.vstack([[0.0, 0.0], np.cumsum(seg, axis=0)])
+    heading = np.arctan2(seg[:, 1], seg[:, 0])
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    s = np.arange(0.0, distance + 1e-9, step)
+    idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    along = (s - cum[idx])[:, None]
+    xy = points[idx] + along * np.stack([np.cos(heading[idx]), np.sin(heading[idx])], 1)
+    return np.column_stack([xy, heading[idx], s])
+
+
+def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Separating-axis test of oriented boxes a (S, 5) against b (N, 5) [x, y, yaw, length, width] -> (S, N) bool.
+
+    Touching counts as overlap. Each box contributes its two axes; the boxes are apart
+    when on some axis the centre distance exceeds the sum of projected half-extents.
+    """
+    def axes(boxes):  # (K, 2, 2): unit length axis, unit width axis
+        c, s = np.cos(boxes[:, 2]), np.sin(boxes[:, 2])
+        return np.stack([np.stack([c, s], 1), np.stack([-s, c], 1)], 1)
+
+    ax_a, ax_b = axes(a), axes(b)
+    test = np.concatenate(np.broadcast_arrays(ax_a[:, None], ax_b[None]), axis=2)  # (S, N, 4, 2)
+    dist = np.abs(np.einsum("snk,snak->sna", b[None, :, :2] - a[:, None, :2], test))
+    rad_a = (np.abs(np.einsum("snak,sjk->snaj", test, ax_a)) * (a[:, None, None, 3:5] / 2)).sum(3)
+    rad_b = (np.abs(np.einsum("snak,njk->snaj", test, ax_b)) * (b[None, :, None, 3:5] / 2)).sum(3)
+    return np.all(dist <= rad_a + rad_b, axis=2)
+
+
+def free_distance(samples: np.ndarray, obstacles: np.ndarray, ego_size: tuple[float, float]) -> float:
+    """Arc length (m) the ego box can sweep along `samples` (from `path_samples`) before it
+    touches any of `obstacles` (N, 5): the last free sample's, 0 if it touches at once."""
+    if len(obstacles) == 0:
+        return float(samples[-1, 3])
+    ego = np.column_stack([samples[:, :3], np.full(len(samples), ego_size[0]), np.full(len(samples), ego_size[1])])
+    hit = boxes_overlap(ego, obstacles).any(1)
+    if not hit.any():
+        return float(samples[-1, 3])
+    first = int(np.argmax(hit))
+    return float(samples[first - 1, 3]) if first > 0 else 0.0
+
+
+@dataclass
+class Control:
+    """steer in [-1, 1] (+ left), throttle and brake in [0, 1]; speeds m/s, distances m.
+
+    reason: why the controller chose it: 'cruise', 'plan_stop' (the plan itself stops),
+    'red_light', 'stop_sign', 'obstacle' (the safety speed caps the plan), 'emergency'
+    (no safe speed within a_max: full brake).
+    """
+
+    steer: float
+    throttle: float
+    brake: float
+    reason: str
+    target_speed: float
+    desired_speed: float
+    safe_speed: float | None
+    s1: float
+    s2: float
+
+
+class Controller:
+    """step(waypoints, speed, traffic, tracks, stamp) -> Control. One per vehicle (PID state)."""
+
+    def __init__(self, cfg: ControllerConfig):
+        self.cfg = cfg
+        self.turn = PID(*cfg.turn_pid, cfg.pid_window)
+        self.speed = PID(*cfg.speed_pid, cfg.pid_window)
+        self.reset()
+
+    def reset(self) -> None:
+        self.turn.reset()
+        self.speed.reset()
+        self.stopped_since: int | None = None
+        self.stop_sign_cleared = False
+
+    def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
+             stamp: int) -> Control:
+        """waypoints (W, 2) m ego frame, 0.5 s apart (cfg.waypoint_dt); speed m/s;
+        traffic (3,) probabilities (red light, stop sign, junction); tracks from the tracker."""
+        cfg = self.cfg
+        waypoints = np.asarray(waypoints, dtype=float)
+        if waypoints.ndim != 2 or waypoints.shape[0] < 2 or waypoints.shape[1] != 2:
+            raise ValueError(f"waypoints of shape {waypoints.shape}: expected (W >= 2, 2)")
+        if not np.all(np.isfinite(waypoints)) or not math.isfinite(speed):
+            raise ValueError("waypoints or speed hold NaN or infinite values")
+        speed = max(speed, 0.0)
+        desired = float(np.linalg.norm(waypoints[1] - waypoints[0])) / cfg.waypoint_dt
+
+        samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
+        s1 = s2 = float(samples[-1, 3])
+        if tracks is not None and len(tracks):
+            now = tracks.boxes
+            s1 = free_distance(samples, np.vstack([now, tracks.predicted_boxes(0)]), cfg.collision_buffer)
+            later = [tracks.predicted_boxes(k) for k in range(tracks.predicted.shape[1])]
+            s2 = free_distance(samples, np.vstack([now, *later]), cfg.collision_buffer)
+        v_safe = safe_speed(speed, s1, s2, cfg)
+
+        target, reason = min(desired, cfg.max_speed), "cruise"
+        if target < cfg.brake_speed:
+            reason = "plan_stop"
+        if v_safe is None:
+            target, reason = 0.0, "emergency"
+        elif v_safe < target:
+            target, reason = v_safe, "obstacle"
+        if self._stop_sign(traffic[1], speed, stamp):
+            target, reason = 0.0, "stop_sign"
+        if traffic[0] >= cfg.red_light_threshold:
+            target, reason = 0.0, "red_light"
+
+        aim = (waypoints[0] + waypoints[1]) / 2
+        angle = math.atan2(aim[1], aim[0]) / (math.pi / 2) if speed > 0.01 or target > cfg.brake_speed else 0.0
+        steer = float(np.clip(self.turn.step(angle), -1.0, 1.0))
+        brake = target < cfg.brake_speed or speed > cfg.brake_ratio * target
+        delta = float(np.clip(target - speed, 0.0, cfg.max_speed_delta))
+        throttle = 0.0 if brake else float(np.clip(self.speed.step(delta), 0.0, cfg.max_throttle))
+        return Control(steer, throttle, 1.0 if brake else 0.0, reason, target, desired, v_safe, s1, s2)
+
+    def _stop_sign(self, prob: float, speed: float, stamp: int) -> bool:
+        """True while the ego must still stop for a stop sign: until it has stood
+        (< 0.1 m/s) for `stop_sign_hold` s; then that sign is cleared until it is out of view."""
+        cfg = self.cfg
+        if prob < cfg.stop_sign_threshold:
+            self.stop_sign_cleared, self.stopped_since = False, None
+            return False
+        if self.stop_sign_cleared:
+            return False
+        if speed < 0.1:
+            self.stopped_since = stamp if self.stopped_since is None else self.stopped_since
+            if (stamp - self.stopped_since) * 1e-9 >= cfg.stop_sign_hold:
+                self.stop_sign_cleared = True
+                return False
+        else:
+            self.stopped_since = None
+        return True

@@ -1,0 +1,86 @@
+"""Training losses (paper's appendix, weights in `LossConfig`).
+
+Every term is returned on its own so a test, a log or a curve can see each move:
+waypoints, object_probability, object_<attribute> for the six attributes, red_light,
+stop_sign, junction, attention_kld / _cc / _sim, and the weighted `total`.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .config import LossConfig, ObjectMapConfig
+
+ATTRIBUTES = ObjectMapConfig.channels[1:]  # dx, dy, yaw, length, width, speed
+EPS = 2.2204e-16
+
+
+def object_map_loss(pred: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
+    """pred, target: (B, G, G, 7); pred channel 0 a logit, target channel 0 in {0, 1}.
+
+    Probability: binary cross-entropy averaged over positive and over negative cells
+    separately, then the two averaged, so a map of mostly empty cells still learns agents.
+    Attributes: L1 on channel c over the positive cells, one term per channel (the channel
+    axis is the last one; a cell index never selects an attribute).
+    """
+    occupied = target[..., 0] > 0.5
+    bce = F.binary_cross_entropy_with_logits(pred[..., 0], target[..., 0], reduction="none")
+    zero = pred.sum() * 0
+    pos = bce[occupied].mean() if occupied.any() else zero
+    neg = bce[~occupied].mean() if (~occupied).any() else zero
+    terms = {"object_probability": 0.5 * (pos + neg)}
+    for c, name in enumerate(ATTRIBUTES, start=1):
+        terms[f"object_{name}"] = (pred[..., c][occupied] - target[..., c][occupied]).abs().mean() \
+            if occupied.any() else zero
+    return terms
+
+
+def attention_terms(log_prob: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
+    """log_prob: (B, 1, H, W) predicted log-probability; target: (B, 1, H, W) non-negative map.
+
+    Differentiable KLD(target || pred), CC and SIM, batch means, as the metrics define them.
+    """
+    b = log_prob.shape[0]
+    p = log_prob.exp().reshape(b, -1)
+    g = target.reshape(b, -1).to(p.dtype)
+    g = g / (g.sum(1, keepdim=True) + EPS)
+    kld = (g * torch.log(EPS + g / (p + EPS))).sum(1)
+    pc, gc = p - p.mean(1, keepdim=True), g - g.mean(1, keepdim=True)
+    cc = (pc * gc).sum(1) / ((pc.square().sum(1) * gc.square().sum(1)).sqrt() + EPS)
+
+    def unit_sum(m):
+        lo, hi = m.amin(1, keepdim=True), m.amax(1, keepdim=True)
+        m = (m - lo) / (hi - lo + EPS)
+        return m / (m.sum(1, keepdim=True) + EPS)
+
+    sim = torch.minimum(unit_sum(p), unit_sum(g)).sum(1)
+    return {"attention_kld": kld.mean(), "attention_cc": cc.mean(), "attention_sim": sim.mean()}
+
+
+def attention_loss(terms: dict[str, torch.Tensor], cfg: LossConfig) -> torch.Tensor:
+    """0.9 KLD - 0.1 CC - 0.1 SIM (weights from cfg)."""
+    return cfg.kld * terms["attention_kld"] - cfg.cc * terms["attention_cc"] - cfg.sim * terms["attention_sim"]
+
+
+def m2da_loss(outputs: dict[str, torch.Tensor], targets: dict[str, torch.Tensor],
+              cfg: LossConfig) -> dict[str, torch.Tensor]:
+    """All loss terms and their weighted 'total'.
+
+    targets: 'waypoints' (B, W, 2) m; 'objects' (B, G, G, 7); 'traffic' (B, 3) in {0, 1}
+    (red light, stop sign, junction); optional 'attention' (B, 1, H, W) saliency target,
+    used only when the model predicted attention.
+    """
+    terms = {"waypoints": (outputs["waypoints"] - targets["waypoints"]).abs().mean()}
+    terms.update(object_map_loss(outputs["objects"], targets["objects"]))
+    bce = F.binary_cross_entropy_with_logits(outputs["traffic"], targets["traffic"].float(), reduction="none")
+    terms.update(red_light=bce[:, 0].mean(), stop_sign=bce[:, 1].mean(), junction=bce[:, 2].mean())
+    objects = sum(v for k, v in terms.items() if k.startswith("object_"))
+    traffic = cfg.red_light * terms["red_light"] + cfg.stop_sign * terms["stop_sign"] \
+        + cfg.junction * terms["junction"]
+    total = cfg.waypoints * terms["waypoints"] + cfg.objects * objects + cfg.traffic * traffic
+    if "attention" in outputs and "attention" in targets:
+        terms.update(attention_terms(outputs["attention"], targets["attention"]))
+        total = total + cfg.attention * attention_loss(terms, cfg)
+    terms["total"] = total
+    return terms

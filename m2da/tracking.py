@@ -1,0 +1,137 @@
+"""Agent tracking with filterpy: constant-velocity Kalman filters in the world frame.
+
+Detections arrive in the ego frame (`m2da.objects.decode`); the tracker moves them into
+the world with the ego pose, so a parked car stays still while the ego drives by. Tracks
+are matched by gated assignment (scipy's Hungarian solver), born from unmatched
+detections, confirmed after `min_hits`, and dropped after `max_age` seconds unseen.
+Output is in the current ego frame, with positions predicted `horizons` seconds ahead.
+This replaces the paper's sliding-window speed estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+from scipy.optimize import linear_sum_assignment
+
+from .config import TrackerConfig
+
+
+@dataclass
+class Tracks:
+    """Confirmed tracks in the ego frame at the last update (N tracks, H horizons).
+
+    ids (N,) int; boxes (N, 5) [x, y, yaw, length, width]; velocity (N, 2) m/s over ground,
+    in ego axes; predicted (N, H, 2) centre positions at each horizon; missed (N,) seconds
+    since last detected (0 when detected in this frame).
+    """
+
+    ids: np.ndarray
+    boxes: np.ndarray
+    velocity: np.ndarray
+    predicted: np.ndarray
+    missed: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def predicted_boxes(self, k: int) -> np.ndarray:
+        """Boxes (N, 5) moved to their position at horizon index k, same yaw and size."""
+        boxes = self.boxes.copy()
+        boxes[:, :2] = self.predicted[:, k]
+        return boxes
+
+
+class _Track:
+    def __init__(self, tid: int, xy: np.ndarray, velocity: np.ndarray, shape: np.ndarray, stamp: int,
+                 cfg: TrackerConfig):
+        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.x = np.array([xy[0], xy[1], velocity[0], velocity[1]], dtype=float)
+        kf.H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+        kf.R = np.eye(2) * cfg.position_noise ** 2
+        kf.P = np.diag([cfg.position_noise ** 2] * 2 + [4.0, 4.0])
+        self.kf, self.id, self.shape, self.hits, self.last_seen = kf, tid, shape, 1, stamp
+
+    def predict(self, dt: float, cfg: TrackerConfig) -> None:
+        self.kf.F = np.array([[1.0, 0, dt, 0], [0, 1.0, 0, dt], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
+        self.kf.Q = Q_discrete_white_noise(dim=2, dt=dt, var=cfg.acceleration_noise ** 2, block_size=2,
+                                           order_by_dim=False)
+        self.kf.predict()
+
+
+class AgentTracker:
+    """update(detections, ego_pose, stamp_ns) -> Tracks. One tracker per vehicle."""
+
+    def __init__(self, cfg: TrackerConfig):
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self.tracks: list[_Track] = []
+        self.stamp: int | None = None
+        self.next_id = 1
+
+    def update(self, detections: np.ndarray, ego_pose: tuple[float, float, float], stamp: int) -> Tracks:
+        """detections (N, >=6) [x, y, yaw, length, width, speed, ...] in the ego frame;
+        ego_pose (x, y, yaw) in the world; stamp in integer nanoseconds.
+
+        A stamp that does not advance (a replay restarting, a vehicle reappearing) resets
+        the tracker, since no velocity can be carried across it.
+        """
+        cfg = self.cfg
+        if self.stamp is not None and stamp <= self.stamp:
+            self.reset()
+        dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
+        self.stamp = stamp
+        detections = np.asarray(detections, dtype=float)
+        if detections.size == 0:
+            detections = np.zeros((0, 6))
+        if detections.ndim != 2 or detections.shape[1] < 6:
+            raise ValueError(f"detections of shape {detections.shape}: expected (N, 6) or (N, 7)")
+        c, s = np.cos(ego_pose[2]), np.sin(ego_pose[2])
+        rot = np.array([[c, -s], [s, c]])
+        world_xy = detections[:, :2] @ rot.T + np.array(ego_pose[:2])
+        world_vel = np.stack([np.cos(detections[:, 2]), np.sin(detections[:, 2])], 1) * detections[:, 5:6] @ rot.T
+        shapes = np.column_stack([detections[:, 2] + ego_pose[2], detections[:, 3], detections[:, 4]])
+
+        if dt > 0:
+            for track in self.tracks:
+                track.predict(dt, cfg)
+        matched = set()
+        if self.tracks and len(detections):
+            predicted = np.array([t.kf.x[:2] for t in self.tracks])
+            cost = np.linalg.norm(predicted[:, None] - world_xy[None], axis=2)
+            for ti, di in zip(*linear_sum_assignment(cost)):
+                if cost[ti, di] <= cfg.gate:
+                    track = self.tracks[ti]
+                    track.kf.update(world_xy[di])
+                    track.shape, track.last_seen = shapes[di], stamp
+                    track.hits += 1
+                    matched.add(di)
+        for di in range(len(detections)):
+            if di not in matched:
+                self.tracks.append(_Track(self.next_id, world_xy[di], world_vel[di], shapes[di], stamp, cfg))
+                self.next_id += 1
+        self.tracks = [t for t in self.tracks if (stamp - t.last_seen) * 1e-9 <= cfg.max_age]
+        return self._output(rot, np.array(ego_pose[:2]), ego_pose[2], stamp)
+
+    def _output(self, rot: np.ndarray, origin: np.ndarray, ego_yaw: float, stamp: int) -> Tracks:
+        live = [t for t in self.tracks if t.hits >= self.cfg.min_hits]
+        n, h = len(live), len(self.cfg.horizons)
+        if n == 0:
+            return Tracks(np.zeros(0, int), np.zeros((0, 5)), np.zeros((0, 2)), np.zeros((0, h, 2)), np.zeros(0))
+        state = np.array([t.kf.x for t in live])
+        shape = np.array([t.shape for t in live])
+        to_ego = lambda xy: (xy - origin) @ rot  # noqa: E731  world -> ego, row vectors
+        xy = to_ego(state[:, :2])
+        vel = state[:, 2:] @ rot
+        horizons = np.array(self.cfg.horizons)
+        future = to_ego((state[:, None, :2] + horizons[None, :, None] * state[:, None, 2:]).reshape(-1, 2))
+        yaw = (shape[:, 0] - ego_yaw + np.pi) % (2 * np.pi) - np.pi
+        return Tracks(ids=np.array([t.id for t in live]),
+                      boxes=np.column_stack([xy, yaw, shape[:, 1], shape[:, 2]]),
+                      velocity=vel, predicted=future.reshape(n, h, 2),
+                      missed=np.array([(stamp - t.last_seen) * 1e-9 for t in live]))
