@@ -24,7 +24,7 @@ from .weights import load_matching, read_state_dict
 
 
 class SpatialSelfAttention(nn.Module):
-    """Non-local attention over positions; gamma starts at 0 so the block starts as identity.
+    """Non-local attention over positions, added back with a learned gain (starting at 0.1).
 
     x: (B, C, H, W) -> (B, C, H, W).
     """
@@ -35,7 +35,7 @@ class SpatialSelfAttention(nn.Module):
         self.query = nn.Conv2d(channels, inner, 1)
         self.key = nn.Conv2d(channels, inner, 1)
         self.value = nn.Conv2d(channels, channels, 1)
-        self.gamma = nn.Parameter(torch.zeros(1))
+        self.gamma = nn.Parameter(torch.full((1,), 0.1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, c, h, w = x.shape
@@ -111,7 +111,8 @@ class DAPredictor(nn.Module):
 
 
 def _encoder_names(state: dict) -> dict:
-    """torchvision MobileNetV2 names ('features.9.conv...') -> ours ('2.2.conv...')."""
+    """torchvision MobileNetV2 names ('features.9.conv...') -> ours ('1.9.conv...': stage, then the
+    block's original index, which a sliced Sequential keeps)."""
     renamed = {}
     for name, tensor in state.items():
         parts = name.removeprefix("features.").split(".", 1)
@@ -119,7 +120,7 @@ def _encoder_names(state: dict) -> dict:
             index = int(parts[0])
             for stage, s in enumerate(DAPredictor.STAGES):
                 if s.start <= index < s.stop:
-                    renamed[f"{stage}.{index - s.start}.{parts[1]}"] = tensor
+                    renamed[f"{stage}.{index}.{parts[1]}"] = tensor
     return renamed
 
 

@@ -110,8 +110,9 @@ class Control:
     """steer in [-1, 1] (+ left), throttle and brake in [0, 1]; speeds m/s, distances m.
 
     reason: why the controller chose it: 'cruise', 'plan_stop' (the plan itself stops),
-    'red_light', 'stop_sign', 'obstacle' (the safety speed caps the plan), 'emergency'
-    (no safe speed within a_max: full brake).
+    'red_light', 'stop_sign', 'obstacle' (an agent's free distance caps the speed),
+    'emergency' (no safe speed within a_max: full brake). The target speed is also kept
+    within a_max * t of the current speed, as the safety program demands.
     """
 
     steer: float
@@ -167,8 +168,11 @@ class Controller:
             reason = "plan_stop"
         if v_safe is None:
             target, reason = 0.0, "emergency"
-        elif v_safe < target:
-            target, reason = v_safe, "obstacle"
+        else:
+            v_free = safe_speed(speed, math.inf, math.inf, cfg)  # a_max and v_max alone
+            if v_safe < min(target, v_free) - 1e-6:
+                reason = "obstacle"
+            target = min(target, v_safe)
         if self._stop_sign(traffic[1], speed, stamp):
             target, reason = 0.0, "stop_sign"
         if traffic[0] >= cfg.red_light_threshold:

@@ -48,14 +48,13 @@ def sim(pred: np.ndarray, gt: np.ndarray) -> float:
 def nss(pred: np.ndarray, fixations: np.ndarray) -> float:
     """Normalised scanpath saliency: mean of the standardised map (std with N-1, as MATLAB) at fixations."""
     p, f = _check(pred, fixations)
-    std = p.std(ddof=1)
-    if std == 0:
-        return 0.0
-    z = (p - p.mean()) / std
     mask = f > 0
     if not mask.any():
         raise ValueError("fixation map has no fixations")
-    return float(z[mask].mean())
+    std = p.std(ddof=1)
+    if std == 0:
+        return 0.0
+    return float(((p[mask] - p.mean()) / std).mean())
 
 
 def auc_judd(pred: np.ndarray, fixations: np.ndarray) -> float:

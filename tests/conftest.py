@@ -1,0 +1,21 @@
+import pytest
+import torch
+
+from m2da.config import preset
+from m2da.model import build
+
+
+@pytest.fixture(autouse=True)
+def _threads():
+    torch.set_num_threads(2)
+
+
+@pytest.fixture(scope="session")
+def tiny_cfg():
+    return preset("tiny")
+
+
+@pytest.fixture
+def tiny_model(tiny_cfg):
+    torch.manual_seed(0)
+    return build(tiny_cfg)

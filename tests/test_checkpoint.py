@@ -1,0 +1,52 @@
+import pytest
+import torch
+
+from m2da.checkpoint import CheckpointError, digest, load, read_metadata, save
+
+
+def test_round_trip_gives_identical_outputs(tiny_model, tmp_path):
+    path = save(tmp_path / "ckpt.safetensors", tiny_model, extra={"epoch": "3"})
+    model, cfg = load(path)
+    assert cfg == tiny_model.cfg and read_metadata(path)["epoch"] == "3"
+    x = tiny_model.example_inputs(1)
+    tiny_model.eval(), model.eval()
+    with torch.no_grad():
+        a, b = tiny_model(x), model(x)
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    assert len(digest(path)) == 64
+
+
+def test_mismatched_config_is_refused_with_the_field_named(tiny_model, tmp_path):
+    path = save(tmp_path / "ckpt.safetensors", tiny_model)
+    other = tiny_model.cfg.replace(transformer={"encoder_layers": 2}, heads={"gru_hidden": 32})
+    with pytest.raises(CheckpointError) as err:
+        load(path, expect=other)
+    assert "transformer.encoder_layers: checkpoint 1 != expected 2" in str(err.value)
+    assert "heads.gru_hidden: checkpoint 64 != expected 32" in str(err.value)
+
+
+def test_weights_that_do_not_fit_are_refused(tiny_model, tmp_path):
+    from safetensors.torch import load_file, save_file
+    path = save(tmp_path / "ckpt.safetensors", tiny_model)
+    state = load_file(str(path))
+    state["traffic_head.linear.weight"] = torch.zeros(5, 32)
+    del state["object_head.mlp.0.bias"]
+    save_file(state, str(path), metadata=read_metadata(path))
+    with pytest.raises(CheckpointError, match=r"missing \['object_head.mlp.0.bias'\].*wrong shape "
+                                              r"\['traffic_head.linear.weight'\]"):
+        load(path)
+
+
+def test_unreadable_files_are_refused(tmp_path):
+    with pytest.raises(CheckpointError, match="no such file"):
+        load(tmp_path / "absent.safetensors")
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"\x00" * 64)
+    with pytest.raises(CheckpointError, match="not a safetensors file"):
+        load(junk)
+    from safetensors.torch import save_file
+    plain = tmp_path / "plain.safetensors"
+    save_file({"w": torch.zeros(1)}, str(plain))
+    with pytest.raises(CheckpointError, match="no 'm2da_config'"):
+        load(plain)

@@ -1,0 +1,96 @@
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from m2da.config import ControllerConfig
+from m2da.controller import Controller, boxes_overlap, free_distance, path_samples, safe_speed
+from m2da.tracking import Tracks
+
+CFG = ControllerConfig()
+STRAIGHT = np.stack([np.arange(1, 11) * 2.0, np.zeros(10)], 1)  # 4 m/s plan
+
+
+def _lp(v0, s1, s2, cfg):
+    """The safety program solved numerically: maximise v1 over (v1, v2)."""
+    t, a, vmax = cfg.safety_dt, cfg.max_accel, cfg.max_speed
+    A = [[t, 0], [2 * t, t], [1, 0], [-1, 0], [-1, 1], [1, -1]]
+    b = [2 * s1 - v0 * t, 2 * s2 - v0 * t, v0 + a * t, a * t - v0, a * t, a * t]
+    res = linprog([-1, 0], A_ub=A, b_ub=b, bounds=[(0, vmax), (0, vmax)])
+    return res.x[0] if res.status == 0 else None
+
+
+def test_safe_speed_matches_a_numerical_solver():
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        v0, s1, s2 = rng.uniform(0, 6), rng.uniform(0, 6), rng.uniform(0, 12)
+        exact, numeric = safe_speed(v0, s1, s2, CFG), _lp(v0, s1, s2, CFG)
+        if numeric is None:
+            assert exact is None, (v0, s1, s2)
+        else:
+            assert exact == pytest.approx(numeric, abs=1e-6), (v0, s1, s2)
+
+
+def test_safe_speed_known_cases():
+    assert safe_speed(4.0, 100, 100, CFG) == pytest.approx(4.5)   # free road: a_max limits
+    assert safe_speed(5.0, 100, 100, CFG) == pytest.approx(5.0)   # v_max limits
+    assert safe_speed(0.0, 0.5, 1.0, CFG) == pytest.approx(0.5)    # s1 and a_max tie
+    assert safe_speed(4.0, 1.0, 2.0, CFG) is None                  # too close to stop comfortably
+
+
+def test_box_overlap_and_free_distance():
+    a = np.array([[0, 0, 0, 4, 2.0]])
+    b = np.array([[3.9, 0, 0, 4, 2], [4.1, 0, 0, 4, 2], [2.9, 2.9, np.pi / 4, 2, 2]])
+    assert boxes_overlap(a, b).tolist() == [[True, False, False]]
+    samples = path_samples(STRAIGHT, 0.25, 25.0)
+    assert samples[-1, 3] == pytest.approx(25.0) and samples[-1, 0] == pytest.approx(25.0)
+    # obstacle rear at 8 m, ego front 1.85 m ahead of its centre: free until 6.15 m
+    assert free_distance(samples, np.array([[10.0, 0, 0, 4, 2]]), (3.7, 2.0)) == pytest.approx(6.0)
+    assert free_distance(samples, np.array([[10.0, 5.0, 0, 4, 2]]), (3.7, 2.0)) == pytest.approx(25.0)
+
+
+def _tracks(boxes, velocity=None):
+    boxes = np.asarray(boxes, float)
+    velocity = np.zeros((len(boxes), 2)) if velocity is None else np.asarray(velocity, float)
+    predicted = boxes[:, None, :2] + np.array([0.5, 1.0])[None, :, None] * velocity[:, None]
+    return Tracks(np.arange(len(boxes)), boxes, velocity, predicted, np.zeros(len(boxes)))
+
+
+def test_cruise_and_steer_sign():
+    ctrl = Controller(CFG)
+    c = ctrl.step(STRAIGHT, 3.0, np.zeros(3), None, 0)
+    assert c.reason == "cruise" and c.throttle > 0 and c.brake == 0
+    assert c.desired_speed == pytest.approx(4.0) and c.target_speed == pytest.approx(3.5)  # a_max * t
+    left = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) * 0.8], 1)
+    assert Controller(CFG).step(left, 3.0, np.zeros(3), None, 0).steer > 0
+    assert Controller(CFG).step(left * [1, -1], 3.0, np.zeros(3), None, 0).steer < 0
+
+
+def test_red_light_brakes():
+    c = Controller(CFG).step(STRAIGHT, 3.0, np.array([0.9, 0, 0]), None, 0)
+    assert (c.reason, c.brake, c.throttle) == ("red_light", 1.0, 0.0)
+
+
+def test_obstacle_caps_speed_and_close_one_brakes_hard():
+    far = Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), _tracks([[8.0, 0, 0, 4.5, 2]]), 0)
+    assert far.reason == "obstacle" and far.target_speed < 4.0
+    near = Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), _tracks([[4.5, 0, 0, 4.5, 2]]), 0)
+    assert (near.reason, near.brake) == ("emergency", 1.0)
+    # a pedestrian about to cross into the path blocks it in the prediction
+    crossing = _tracks([[7.0, 4.0, -np.pi / 2, 0.6, 0.6]], velocity=[[0.0, -6.0]])
+    assert Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), crossing, 0).s2 < 6.0
+
+
+def test_stop_sign_stops_then_proceeds():
+    ctrl = Controller(CFG)
+    sign = np.array([0.0, 0.9, 0.0])
+    assert ctrl.step(STRAIGHT, 3.0, sign, None, 0).reason == "stop_sign"
+    assert ctrl.step(STRAIGHT, 0.0, sign, None, 100_000_000).reason == "stop_sign"
+    assert ctrl.step(STRAIGHT, 0.0, sign, None, 1_200_000_000).reason == "cruise"
+    assert ctrl.step(STRAIGHT, 2.0, sign, None, 1_300_000_000).reason == "cruise"  # cleared
+
+
+def test_bad_plan_is_rejected():
+    with pytest.raises(ValueError, match=r"shape \(10,\)"):
+        Controller(CFG).step(np.zeros(10), 0.0, np.zeros(3), None, 0)
+    with pytest.raises(ValueError, match="NaN"):
+        Controller(CFG).step(np.full((10, 2), np.nan), 0.0, np.zeros(3), None, 0)

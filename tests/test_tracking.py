@@ -1,0 +1,81 @@
+import numpy as np
+import pytest
+
+from m2da.config import TrackerConfig
+from m2da.tracking import AgentTracker
+
+DT_NS = 50_000_000  # 20 Hz
+
+
+def _to_ego(xy, pose):
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    d = np.asarray(xy) - pose[:2]
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+
+
+def _crossing(steps=60, seed=0):
+    """Ego drives at 4 m/s, heading 0.3 rad; agent A crosses its path at 3 m/s heading pi/2,
+    agent B drives at 2 m/s heading 0.3 + pi, and they pass close to each other."""
+    rng = np.random.default_rng(seed)
+    ego_yaw = 0.3
+    ego_v = 4.0 * np.array([np.cos(ego_yaw), np.sin(ego_yaw)])
+    agents = {"A": (np.array([12.0, -4.0]), np.pi / 2, 3.0), "B": (np.array([14.0, 9.0]), ego_yaw + np.pi, 2.0)}
+    frames = []
+    for k in range(steps):
+        t = k * DT_NS * 1e-9
+        pose = np.array([*(ego_v * t), ego_yaw])
+        rows, names = [], []
+        for name, (p0, heading, speed) in agents.items():
+            world = p0 + speed * t * np.array([np.cos(heading), np.sin(heading)])
+            ego_xy = _to_ego(world, pose) + rng.normal(0, 0.1, 2)
+            rows.append([*ego_xy, heading - ego_yaw, 4.5, 1.9, speed + rng.normal(0, 0.3)])
+            names.append(name)
+        frames.append((k * DT_NS, pose, np.array(rows), names, agents))
+    return frames
+
+
+def test_tracker_recovers_known_velocity_through_a_crossing():
+    tracker = AgentTracker(TrackerConfig())
+    first_ids = {}
+    for stamp, pose, det, names, agents in _crossing():
+        tracks = tracker.update(det, tuple(pose), stamp)
+        for i, name in enumerate(names):
+            if len(tracks):
+                j = np.argmin(np.linalg.norm(tracks.boxes[:, :2] - det[i, :2], axis=1))
+                first_ids.setdefault(name, tracks.ids[j])
+                assert tracks.ids[j] == first_ids[name], f"identity switch on {name} at {stamp}"
+    assert len(tracks) == 2
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    for name, (_, heading, speed) in agents.items():
+        j = list(tracks.ids).index(first_ids[name])
+        world_v = speed * np.array([np.cos(heading), np.sin(heading)])
+        ego_axes_v = np.array([c * world_v[0] + s * world_v[1], -s * world_v[0] + c * world_v[1]])
+        assert tracks.velocity[j] == pytest.approx(ego_axes_v, abs=0.3)
+        future = _to_ego(agents[name][0] + speed * (stamp * 1e-9 + 1.0) * np.array([np.cos(heading),
+                                                                                   np.sin(heading)]), pose)
+        assert tracks.predicted[j, 1] == pytest.approx(future, abs=0.5)
+
+
+def test_tracks_are_born_confirmed_and_die():
+    cfg = TrackerConfig(min_hits=2, max_age=0.2)
+    tracker = AgentTracker(cfg)
+    det = np.array([[10.0, 0.0, 0.0, 4.5, 1.9, 0.0]])
+    assert len(tracker.update(det, (0, 0, 0), 0)) == 0          # tentative
+    assert len(tracker.update(det, (0, 0, 0), DT_NS)) == 1      # confirmed
+    empty = np.zeros((0, 6))
+    assert len(tracker.update(empty, (0, 0, 0), 2 * DT_NS)) == 1  # coasting
+    assert tracker.update(empty, (0, 0, 0), 3 * DT_NS).missed[0] == pytest.approx(0.1)
+    assert len(tracker.update(empty, (0, 0, 0), 8 * DT_NS)) == 0  # dead after max_age
+
+
+def test_stamp_going_back_resets():
+    tracker = AgentTracker(TrackerConfig(min_hits=1))
+    det = np.array([[10.0, 0.0, 0.0, 4.5, 1.9, 0.0]])
+    first = tracker.update(det, (0, 0, 0), 10 * DT_NS).ids[0]
+    again = tracker.update(det, (0, 0, 0), 5 * DT_NS).ids[0]
+    assert first == again == 1 and len(tracker.tracks) == 1
+
+
+def test_bad_detections_are_rejected():
+    with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
+        AgentTracker(TrackerConfig()).update(np.zeros((2, 3)), (0, 0, 0), 0)
