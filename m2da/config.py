@@ -405,7 +405,7 @@ def preset(name: str) -> M2DAConfig:
             attention=AttentionConfig(input_size=(160, 160), width_mult=0.5, n_gaussians=8, bottleneck=128,
                                       gru_hidden=64, decoder_channels=(64, 32, 16)),
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
-            transformer=TransformerConfig(d_model=256, heads=8, ffn=1024, encoder_layers=4, decoder_layers=4),
+            transformer=TransformerConfig(d_model=256, heads=8, ffn=512, encoder_layers=3, decoder_layers=2),
         )
     if name == "tiny":
         return M2DAConfig(
