@@ -52,7 +52,7 @@ def bench_model(name: str, iters: int) -> dict:
         fast = for_inference(copy.deepcopy(model), precision)
         with torch.no_grad():
             outputs[precision] = fast(inputs)
-            row[f"{precision}_ms"] = median_ms(lambda: fast(inputs), iters)
+            row[f"{precision}_ms"] = median_ms(lambda fast=fast: fast(inputs), iters)
     ref, low = outputs["fp32"], outputs["bf16"]
     row["bf16_max_wp_err_m"] = float((low["waypoints"] - ref["waypoints"]).abs().max())
     row["bf16_max_obj_prob_err"] = float((low["objects"][..., 0].sigmoid() - ref["objects"][..., 0].sigmoid())

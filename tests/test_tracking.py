@@ -37,7 +37,7 @@ def _crossing(steps=60, seed=0):
 def test_tracker_recovers_known_velocity_through_a_crossing():
     tracker = AgentTracker(TrackerConfig())
     first_ids = {}
-    for stamp, pose, det, names, agents in _crossing():
+    for stamp, pose, det, names, _ in _crossing():
         tracks = tracker.update(det, tuple(pose), stamp)
         for i, name in enumerate(names):
             if len(tracks):
@@ -45,6 +45,7 @@ def test_tracker_recovers_known_velocity_through_a_crossing():
                 first_ids.setdefault(name, tracks.ids[j])
                 assert tracks.ids[j] == first_ids[name], f"identity switch on {name} at {stamp}"
     assert len(tracks) == 2
+    agents = _crossing()[-1][4]
     c, s = np.cos(pose[2]), np.sin(pose[2])
     for name, (_, heading, speed) in agents.items():
         j = list(tracks.ids).index(first_ids[name])

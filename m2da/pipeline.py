@@ -1,0 +1,165 @@
+"""The per-vehicle drive pipeline: frame in, plan, control and perception out.
+
+preprocess -> DA (ConvGRU state kept per vehicle) -> LVAFusion + transformer -> object
+decoding -> tracking -> controller. Frames of several vehicles given together run as one
+batched forward. The service adds only transport and frame assembly around this; tests
+and bridges run it in-process.
+
+    pipe = DrivePipeline.from_checkpoint("ckpt.safetensors", precision="bf16")
+    results = pipe.step({"ego": frame})   # {"ego": Result}
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from . import objects
+from .checkpoint import load
+from .controller import Control, Controller
+from .model import M2DA, for_inference
+from .preprocess import SensorError, camera_views, lidar_bev
+from .tracking import AgentTracker, Tracks
+
+
+@dataclass
+class Frame:
+    """One vehicle's sensors at one stamp (integer ns). Images HxWx3 uint8 RGB (left, front,
+    right cameras); lidar (N, 4) float32 [x, y, z, intensity] in the ego frame; speed m/s;
+    target_point (2,) m in the ego frame; pose (x, y, yaw) in the world (m, rad)."""
+
+    stamp: int
+    left: np.ndarray
+    front: np.ndarray
+    right: np.ndarray
+    lidar: np.ndarray
+    speed: float
+    target_point: np.ndarray
+    pose: tuple[float, float, float]
+
+
+@dataclass
+class Result:
+    """What the pipeline answers for a frame. waypoints (W, 2) m ego frame; traffic
+    probabilities by name; attention (f, f) float32 in [0, 1] (None without DA);
+    detections (N, 7) from the object map; tracks after this frame; timings in ms."""
+
+    stamp: int
+    waypoints: np.ndarray
+    control: Control
+    traffic: dict[str, float]
+    attention: np.ndarray | None
+    detections: np.ndarray
+    tracks: Tracks
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class _Vehicle:
+    def __init__(self, model: M2DA):
+        self.da_hidden: torch.Tensor | None = None
+        self.tracker = AgentTracker(model.cfg.tracker)
+        self.controller = Controller(model.cfg.controller)
+        self.stamp: int | None = None
+
+
+class DrivePipeline:
+    def __init__(self, model: M2DA, precision: str = "fp32", device: str = "cpu", domain: str = "sim"):
+        self.cfg = model.cfg
+        self.device = torch.device(device)
+        self.model = for_inference(model, precision).to(self.device)
+        self.domain = domain
+        self.vehicles: dict[str, _Vehicle] = {}
+
+    @classmethod
+    def from_checkpoint(cls, path: str, precision: str = "fp32", device: str = "cpu",
+                        domain: str = "sim") -> DrivePipeline:
+        model, _ = load(path)
+        return cls(model, precision, device, domain)
+
+    def reset(self, vehicle: str) -> None:
+        """Forget a vehicle's recurrent, tracking and controller state."""
+        self.vehicles.pop(vehicle, None)
+
+    def prepare(self, vehicle: str, frame: Frame) -> dict[str, np.ndarray]:
+        """Validate a frame and turn it into model inputs (numpy, one sample)."""
+        for name in ("left", "front", "right"):
+            image = getattr(frame, name)
+            if not isinstance(image, np.ndarray):
+                raise SensorError(f"vehicle {vehicle!r}: camera {name!r} is missing")
+        lidar = frame.lidar
+        if not isinstance(lidar, np.ndarray) or lidar.ndim != 2 or lidar.shape[1] < 3:
+            raise SensorError(f"vehicle {vehicle!r}: lidar of shape {getattr(lidar, 'shape', None)}: "
+                              "expected (N, 4) points")
+        target = np.asarray(frame.target_point, dtype=np.float32)
+        if target.shape != (2,) or not np.all(np.isfinite(target)):
+            raise SensorError(f"vehicle {vehicle!r}: target_point={frame.target_point!r}: expected 2 finite numbers")
+        if not math.isfinite(frame.speed) or len(frame.pose) != 3 or not all(map(math.isfinite, frame.pose)):
+            raise SensorError(f"vehicle {vehicle!r}: speed={frame.speed!r} pose={frame.pose!r}: expected finite values")
+        try:
+            views = camera_views(frame.left, frame.front, frame.right, self.cfg.camera)
+        except SensorError as exc:
+            raise SensorError(f"vehicle {vehicle!r}: {exc}") from exc
+        sample = {k: np.ascontiguousarray(v.transpose(2, 0, 1)) for k, v in views.items()}
+        sample["lidar"] = lidar_bev(lidar, self.cfg.lidar)
+        sample["target_point"] = target
+        return sample
+
+    def step(self, frames: dict[str, Frame]) -> dict[str, Result]:
+        """Run one batched forward for the given vehicles' frames and update their state."""
+        t0 = time.perf_counter()
+        ids = list(frames)
+        samples = [self.prepare(v, frames[v]) for v in ids]
+        states = []
+        for v in ids:
+            state = self.vehicles.get(v)
+            if state is None or (state.stamp is not None and frames[v].stamp <= state.stamp):
+                state = self.vehicles[v] = _Vehicle(self.model)  # new, or time went back
+            states.append(state)
+        inputs = {}
+        for key in samples[0]:
+            batch = torch.from_numpy(np.stack([s[key] for s in samples])).to(self.device)
+            inputs[key] = batch.float().div_(255) if batch.dtype == torch.uint8 else batch
+        hidden = self._hidden(states) if self.model.attention is not None else None
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            out = self.model(inputs, da_hidden=hidden, domain=self.domain)
+        out = {k: v.cpu() for k, v in out.items()}
+        t2 = time.perf_counter()
+        results = {}
+        probs = out["objects"].numpy().copy()
+        probs[..., 0] = 1 / (1 + np.exp(-probs[..., 0]))
+        traffic = torch.sigmoid(out["traffic"]).numpy()
+        for i, (v, state) in enumerate(zip(ids, states)):
+            frame = frames[v]
+            if "da_hidden" in out:
+                state.da_hidden = out["da_hidden"][i:i + 1]
+            state.stamp = frame.stamp
+            detections = objects.decode(probs[i], self.cfg.objects)
+            tracks = state.tracker.update(detections, frame.pose, frame.stamp)
+            waypoints = out["waypoints"][i].numpy().astype(np.float64)
+            control = state.controller.step(waypoints, frame.speed, traffic[i], tracks, frame.stamp)
+            attention = None
+            if "attention" in out:
+                p = out["attention"][i, 0].exp().numpy()
+                attention = (p / max(p.max(), 1e-12)).astype(np.float32)
+            results[v] = Result(frame.stamp, waypoints, control,
+                                dict(zip(self.cfg.heads.traffic, map(float, traffic[i]))), attention,
+                                detections, tracks)
+        t3 = time.perf_counter()
+        timings = {"preprocess_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3,
+                   "postprocess_ms": (t3 - t2) * 1e3, "batch": float(len(ids))}
+        for r in results.values():
+            r.timings = timings
+        return results
+
+    def _hidden(self, states: list[_Vehicle]) -> torch.Tensor | None:
+        """Stack the vehicles' DA states; a vehicle on its first frame gets zeros (the GRU's start)."""
+        known = [s.da_hidden for s in states if s.da_hidden is not None]
+        if not known:
+            return None
+        zeros = torch.zeros_like(known[0])
+        return torch.cat([s.da_hidden if s.da_hidden is not None else zeros for s in states]).to(self.device)

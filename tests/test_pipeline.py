@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+import torch
+
+from m2da.pipeline import DrivePipeline, Frame
+from m2da.preprocess import SensorError
+
+NS = 50_000_000
+
+
+def _frame(stamp, seed=0):
+    rng = np.random.default_rng(seed)
+    image = lambda: rng.integers(0, 255, (600, 800, 3), dtype=np.uint8)  # noqa: E731
+    points = np.column_stack([rng.uniform(-5, 30, (3000, 2)), rng.uniform(0, 2, (3000, 2))]).astype(np.float32)
+    return Frame(stamp, image(), image(), image(), points, 3.0, np.array([12.0, 1.0], np.float32),
+                 (stamp * 1e-9 * 3.0, 0.0, 0.0))
+
+
+@pytest.fixture
+def pipeline(tiny_model):
+    return DrivePipeline(tiny_model)
+
+
+def test_results_for_each_vehicle(pipeline):
+    results = pipeline.step({"a": _frame(0, 1), "b": _frame(0, 2)})
+    assert set(results) == {"a", "b"}
+    r = results["a"]
+    assert r.waypoints.shape == (10, 2) and r.stamp == 0
+    assert set(r.traffic) == {"red_light", "stop_sign", "junction"}
+    assert r.attention.shape == (64, 64) and r.attention.max() == pytest.approx(1.0)
+    assert -1 <= r.control.steer <= 1 and 0 <= r.control.throttle <= 1 and r.control.brake in (0.0, 1.0)
+    assert r.timings["batch"] == 2 and r.timings["forward_ms"] > 0
+
+
+def test_batching_does_not_change_a_vehicles_answer(tiny_model):
+    alone, together = DrivePipeline(tiny_model), None
+    a1 = alone.step({"a": _frame(0, 1)})["a"]
+    a2 = alone.step({"a": _frame(NS, 3)})["a"]
+    together = DrivePipeline(tiny_model)
+    together.step({"a": _frame(0, 1)})
+    b = together.step({"b": _frame(0, 2), "a": _frame(NS, 3)})  # b is new, a on its second frame
+    assert np.allclose(b["a"].waypoints, a2.waypoints, atol=1e-4)
+    assert not np.allclose(a1.waypoints, a2.waypoints)
+
+
+def test_da_state_carries_and_resets_when_time_goes_back(pipeline):
+    pipeline.step({"a": _frame(0)})
+    first = pipeline.vehicles["a"].da_hidden.clone()
+    pipeline.step({"a": _frame(NS)})
+    assert not torch.equal(pipeline.vehicles["a"].da_hidden, first)
+    pipeline.step({"a": _frame(0)})  # replay restarted: state starts over
+    assert torch.equal(pipeline.vehicles["a"].da_hidden, first)
+
+
+def test_bad_frames_are_named(pipeline):
+    frame = _frame(0)
+    frame.lidar = None
+    with pytest.raises(SensorError, match="vehicle 'a': lidar of shape None"):
+        pipeline.step({"a": frame})
+    frame = _frame(0)
+    frame.front = None
+    with pytest.raises(SensorError, match="camera 'front' is missing"):
+        pipeline.step({"a": frame})
+    frame = _frame(0)
+    frame.left = frame.left[..., 0]
+    with pytest.raises(SensorError, match=r"vehicle 'a': image of shape \(600, 800\)"):
+        pipeline.step({"a": frame})
+    frame = _frame(0)
+    frame.target_point = np.array([np.nan, 0.0])
+    with pytest.raises(SensorError, match="target_point"):
+        pipeline.step({"a": frame})
+    assert "a" not in pipeline.vehicles  # nothing half-updated
+
+
+def test_from_checkpoint_in_bf16(tiny_model, tmp_path):
+    from m2da.checkpoint import save
+    path = save(tmp_path / "tiny.safetensors", tiny_model)
+    pipe = DrivePipeline.from_checkpoint(str(path), precision="bf16")
+    assert pipe.step({"a": _frame(0)})["a"].waypoints.dtype == np.float64
