@@ -90,7 +90,8 @@ class LidarConfig:
 class AttentionConfig:
     """Driver-attention (DA) predictor: MobileNetV2 encoder, priors, ConvGRU, decoder.
 
-    `domains` name the datasets that get their own batch norm, priors and smoothing.
+    The predictor sees the front crop resized to `input_size` (the crop itself in `paper`)
+    and its map is resized back to the crop to weight it. `domains` name the datasets that get their own batch norm, priors and smoothing.
     `weight` is `a` in the front-image weighting img * (1 - a + a * S).
     """
 
@@ -320,11 +321,6 @@ class M2DAConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
 
-    def __post_init__(self):
-        _check(tuple(self.attention.input_size) == (self.camera.front_crop, self.camera.front_crop),
-               "attention.input_size", self.attention.input_size,
-               f"the front crop ({self.camera.front_crop}, {self.camera.front_crop}): DA weights that image")
-
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
@@ -402,8 +398,8 @@ def preset(name: str) -> M2DAConfig:
             name="lite",
             camera=CameraConfig(front_resize=192, front_crop=160, side_resize=112, side_crop=96),
             lidar=LidarConfig(resolution=0.25),
-            attention=AttentionConfig(input_size=(160, 160), width_mult=0.5, n_gaussians=8, bottleneck=128,
-                                      gru_hidden=64, decoder_channels=(64, 32, 16)),
+            attention=AttentionConfig(input_size=(96, 96), width_mult=0.35, n_gaussians=8, bottleneck=96,
+                                      gru_hidden=64, decoder_channels=(48, 32, 16), smoothing_kernel=7),
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
             transformer=TransformerConfig(d_model=256, heads=8, ffn=512, encoder_layers=3, decoder_layers=2),
         )

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torch.fx.experimental.optimization import fuse
 
@@ -75,20 +76,26 @@ class M2DA(nn.Module):
         returned by the previous frame of the same vehicle, or None.
 
         Returns 'waypoints' (B, W, 2) m; 'objects' (B, G, G, 7) with channel 0 a logit;
-        'traffic' (B, 3) logits; with DA, 'attention' (B, 1, f, f) log-probability and
-        'da_hidden' for the next frame.
+        'traffic' (B, 3) logits; with DA, 'attention' (B, 1, h, w) log-probability at the DA
+        input size (cfg.attention.input_size) and 'da_hidden' for the next frame.
         """
         dtype = self.mean.dtype
         inputs = {k: v.to(dtype) for k, v in inputs.items()}
         out = {}
         images = {v: inputs[v] for v in self.camera_views if v != "front_da"}
         if self.attention is not None:
+            front = inputs["front"]
             if da_hidden is not None:
                 da_hidden = da_hidden.to(dtype)
-            log_prob, out["da_hidden"] = self.attention(self.normalize(inputs["front"]), da_hidden, domain)
+            da_size = tuple(self.cfg.attention.input_size)
+            da_input = front if front.shape[2:] == da_size else \
+                F.interpolate(front.float(), size=da_size, mode="bilinear", antialias=True).to(dtype)
+            log_prob, out["da_hidden"] = self.attention(self.normalize(da_input), da_hidden, domain)
             out["attention"] = log_prob
             saliency = saliency_01(log_prob.detach()).to(dtype)
-            images["front_da"] = weight_front(inputs["front"], saliency, self.cfg.attention.weight)
+            if saliency.shape[2:] != front.shape[2:]:
+                saliency = F.interpolate(saliency, size=front.shape[2:], mode="bilinear", align_corners=False)
+            images["front_da"] = weight_front(front, saliency, self.cfg.attention.weight)
         features = self.encode_cameras(images)
         if self.lidar_encoder is not None:
             features["lidar"] = self.lidar_encoder(inputs["lidar"])

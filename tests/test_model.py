@@ -21,12 +21,12 @@ def test_output_shapes_and_token_counts(name):
     inputs = model.example_inputs(2)
     with torch.no_grad():
         out = model(inputs)
-    crop = model.cfg.camera.front_crop
+    da = model.cfg.attention.input_size
     assert out["waypoints"].shape == (2, 10, 2)
     assert out["objects"].shape == (2, 20, 20, 7)
     assert out["traffic"].shape == (2, 3)
-    assert out["attention"].shape == (2, 1, crop, crop)
-    assert out["da_hidden"].shape == (2, model.cfg.attention.gru_hidden, crop // 32, crop // 32)
+    assert out["attention"].shape == (2, 1, *da)
+    assert out["da_hidden"].shape == (2, model.cfg.attention.gru_hidden, da[0] // 32, da[1] // 32)
     assert torch.allclose(out["attention"].exp().sum((2, 3)), torch.ones(2, 1), atol=1e-4)
     assert model.decoder.queries.shape[0] == 10 + 400 + 1
 
