@@ -6,8 +6,9 @@ Latency is the median over `--iters` timed forwards after warm-up. bf16 accuracy
 reported against fp32 on the same weights and inputs: the largest waypoint difference (m),
 the largest object-probability difference, and the CC of the two attention maps. Weights
 are random; batch-norm statistics are calibrated on random inputs first, so the maps are
-not flat. A torchvision ResNet50 (224, bf16, channels-last) is timed beside, since shared
-CPUs vary: the project's targets were set where it took 20.5 ms.
+not flat. A torchvision ResNet50 (224, bf16, channels-last) is timed beside each preset,
+since shared CPUs vary: the project's targets were set where it took 20.5 ms, and
+`bf16_ms_at_ref_20.5` scales the preset's time to that speed.
 """
 
 from __future__ import annotations
@@ -37,7 +38,9 @@ def median_ms(fn, iters: int, warmup: int = 3) -> float:
     return float(np.median(times) * 1e3)
 
 
-def bench_model(name: str, iters: int) -> dict:
+def bench_model(name: str, iters: int, reference) -> dict:
+    """One preset's row. `reference()` times the ResNet50 reference; it runs right before and
+    after the bf16 timing, since a shared CPU's speed drifts, and scales bf16 to 20.5 ms."""
     torch.manual_seed(0)
     model = build(preset(name))
     inputs = model.example_inputs(1)
@@ -52,7 +55,10 @@ def bench_model(name: str, iters: int) -> dict:
         fast = for_inference(copy.deepcopy(model), precision)
         with torch.no_grad():
             outputs[precision] = fast(inputs)
+            before = reference() if precision == "bf16" else None
             row[f"{precision}_ms"] = median_ms(lambda fast=fast: fast(inputs), iters)
+    row["ref_resnet50_ms"] = (before + reference()) / 2
+    row["bf16_ms_at_ref_20.5"] = row["bf16_ms"] * 20.5 / row["ref_resnet50_ms"]
     ref, low = outputs["fp32"], outputs["bf16"]
     row["bf16_max_wp_err_m"] = float((low["waypoints"] - ref["waypoints"]).abs().max())
     row["bf16_max_obj_prob_err"] = float((low["objects"][..., 0].sigmoid() - ref["objects"][..., 0].sigmoid())
@@ -91,14 +97,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"torch {torch.__version__}, {args.threads} threads, batch 1, median of {args.iters}")
     pre = bench_preprocess(args.iters)
     print("preprocess: " + ", ".join(f"{k} {v:.2f}" for k, v in pre.items()))
-    reference = reference_resnet50_ms(args.iters)
-    print(f"reference: torchvision resnet50 224 bf16 channels-last {reference:.1f} ms (targets set at 20.5 ms)")
-    rows = [bench_model(name, args.iters) for name in tqdm(args.presets, desc="presets")]
-    reference_after = reference_resnet50_ms(args.iters)
-    print(f"reference again after the presets: {reference_after:.1f} ms")
-    header = ("preset", "params_M", "tokens", "fp32_ms", "bf16_ms", "bf16_max_wp_err_m",
-              "bf16_max_obj_prob_err", "bf16_attention_cc")
-    print(" | ".join(f"{h:>12}" for h in header))
+    rows = [bench_model(name, args.iters, lambda: reference_resnet50_ms(args.iters))
+            for name in tqdm(args.presets, desc="presets")]
+    header = ("preset", "params_M", "tokens", "fp32_ms", "bf16_ms", "ref_resnet50_ms", "bf16_ms_at_ref_20.5",
+              "bf16_max_wp_err_m", "bf16_max_obj_prob_err", "bf16_attention_cc")
+    print("\n" + " | ".join(f"{h:>12}" for h in header))
     for row in rows:
         print(" | ".join(f"{row[h]:>12.3f}" if isinstance(row.get(h), float) else f"{row.get(h, '-')!s:>12}"
                          for h in header))

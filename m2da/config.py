@@ -91,8 +91,9 @@ class AttentionConfig:
     """Driver-attention (DA) predictor: MobileNetV2 encoder, priors, ConvGRU, decoder.
 
     The predictor sees the front crop resized to `input_size` (the crop itself in `paper`)
-    and its map is resized back to the crop to weight it. `domains` name the datasets that get their own batch norm, priors and smoothing.
-    `weight` is `a` in the front-image weighting img * (1 - a + a * S).
+    and its map is resized back to the crop to weight it. `domains` name the datasets that
+    get their own batch norm, priors and smoothing. `weight` is `a` in the front-image
+    weighting img * (1 - a + a * S).
     """
 
     input_size: tuple[int, int] = (224, 224)
