@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ControllerConfig
+from .geometry import boxes_overlap
 from .tracking import Tracks
 
 
@@ -72,24 +73,6 @@ def path_samples(waypoints: np.ndarray, step: float, distance: float) -> np.ndar
     along = (s - cum[idx])[:, None]
     xy = points[idx] + along * np.stack([np.cos(heading[idx]), np.sin(heading[idx])], 1)
     return np.column_stack([xy, heading[idx], s])
-
-
-def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Separating-axis test of oriented boxes a (S, 5) against b (N, 5) [x, y, yaw, length, width] -> (S, N) bool.
-
-    Touching counts as overlap. Each box contributes its two axes; the boxes are apart
-    when on some axis the centre distance exceeds the sum of projected half-extents.
-    """
-    def axes(boxes):  # (K, 2, 2): unit length axis, unit width axis
-        c, s = np.cos(boxes[:, 2]), np.sin(boxes[:, 2])
-        return np.stack([np.stack([c, s], 1), np.stack([-s, c], 1)], 1)
-
-    ax_a, ax_b = axes(a), axes(b)
-    test = np.concatenate(np.broadcast_arrays(ax_a[:, None], ax_b[None]), axis=2)  # (S, N, 4, 2)
-    dist = np.abs(np.einsum("snk,snak->sna", b[None, :, :2] - a[:, None, :2], test))
-    rad_a = (np.abs(np.einsum("snak,sjk->snaj", test, ax_a)) * (a[:, None, None, 3:5] / 2)).sum(3)
-    rad_b = (np.abs(np.einsum("snak,njk->snaj", test, ax_b)) * (b[None, :, None, 3:5] / 2)).sum(3)
-    return np.all(dist <= rad_a + rad_b, axis=2)
 
 
 def free_distance(samples: np.ndarray, obstacles: np.ndarray, ego_size: tuple[float, float]) -> float:

@@ -3,7 +3,8 @@ import pytest
 from scipy.optimize import linprog
 
 from m2da.config import ControllerConfig
-from m2da.controller import Controller, boxes_overlap, free_distance, path_samples, safe_speed
+from m2da.controller import Controller, free_distance, path_samples, safe_speed
+from m2da.geometry import box_corners, boxes_overlap
 from m2da.tracking import Tracks
 
 CFG = ControllerConfig()
@@ -94,3 +95,8 @@ def test_bad_plan_is_rejected():
         Controller(CFG).step(np.zeros(10), 0.0, np.zeros(3), None, 0)
     with pytest.raises(ValueError, match="NaN"):
         Controller(CFG).step(np.full((10, 2), np.nan), 0.0, np.zeros(3), None, 0)
+
+
+def test_box_corners():
+    corners = box_corners(np.array([[1.0, 2.0, np.pi / 2, 4.0, 2.0]]))[0]
+    assert corners == pytest.approx(np.array([[0.0, 4.0], [0.0, 0.0], [2.0, 0.0], [2.0, 4.0]]))

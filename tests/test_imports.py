@@ -3,7 +3,7 @@ import sys
 
 import pytest
 
-NUMPY_ONLY = ["m2da", "m2da.config", "m2da.preprocess", "m2da.objects", "m2da.tracking",
+NUMPY_ONLY = ["m2da", "m2da.config", "m2da.preprocess", "m2da.objects", "m2da.tracking", "m2da.geometry",
               "m2da.controller", "m2da.saliency"]
 
 

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from sim_client.scoring import (
-    STATUS_BLOCKED, STATUS_COMPLETED, STATUS_DEVIATED, STATUS_TIMEOUT, RouteScorer, StepReport, global_record,
+    STATUS_BLOCKED,
+    STATUS_COMPLETED,
+    STATUS_DEVIATED,
+    STATUS_TIMEOUT,
+    RouteScorer,
+    StepReport,
+    global_record,
     results,
 )
 

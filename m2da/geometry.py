@@ -1,0 +1,34 @@
+"""Oriented boxes in the plane (numpy only): [x, y, yaw, length, width] rows, metres and radians."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Separating-axis test of oriented boxes a (S, 5) against b (N, 5) [x, y, yaw, length, width] -> (S, N) bool.
+
+    Touching counts as overlap. Each box contributes its two axes; the boxes are apart
+    when on some axis the centre distance exceeds the sum of projected half-extents.
+    """
+    def axes(boxes):  # (K, 2, 2): unit length axis, unit width axis
+        c, s = np.cos(boxes[:, 2]), np.sin(boxes[:, 2])
+        return np.stack([np.stack([c, s], 1), np.stack([-s, c], 1)], 1)
+
+    ax_a, ax_b = axes(a), axes(b)
+    test = np.concatenate(np.broadcast_arrays(ax_a[:, None], ax_b[None]), axis=2)  # (S, N, 4, 2)
+    dist = np.abs(np.einsum("snk,snak->sna", b[None, :, :2] - a[:, None, :2], test))
+    rad_a = (np.abs(np.einsum("snak,sjk->snaj", test, ax_a)) * (a[:, None, None, 3:5] / 2)).sum(3)
+    rad_b = (np.abs(np.einsum("snak,njk->snaj", test, ax_b)) * (b[None, :, None, 3:5] / 2)).sum(3)
+    return np.all(dist <= rad_a + rad_b, axis=2)
+
+
+def box_corners(boxes: np.ndarray) -> np.ndarray:
+    """Boxes (N, 5) -> corners (N, 4, 2), counter-clockwise from front-left."""
+    boxes = np.asarray(boxes, dtype=float).reshape(-1, 5)
+    c, s = np.cos(boxes[:, 2]), np.sin(boxes[:, 2])
+    hl, hw = boxes[:, 3] / 2, boxes[:, 4] / 2
+    local = np.stack([np.stack([hl, hw], 1), np.stack([-hl, hw], 1), np.stack([-hl, -hw], 1),
+                      np.stack([hl, -hw], 1)], 1)  # (N, 4, 2)
+    rot = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)  # (N, 2, 2)
+    return np.einsum("nij,nkj->nki", rot, local) + boxes[:, None, :2]
