@@ -273,7 +273,7 @@ def _resample(points, step=1.0):
     return np.column_stack([np.interp(t, s, points[:, 0]), np.interp(t, s, points[:, 1])])
 
 
-def _offset(points, distance):
+def offset_polyline(points: np.ndarray, distance: float) -> np.ndarray:
     """Polyline shifted `distance` m to its right."""
     d = np.gradient(points, axis=0)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -303,7 +303,7 @@ def _build_lanes(roads: list[Road], junctions: list[Junction]) -> list[Lane]:
             start, end = (ja, jb) if forward else (jb, ja)
             group = []
             for k in range(road.lanes_each_way):
-                lane = Lane(len(lanes), _offset(line, (k + 0.5) * LANE_WIDTH), road.id, k, start, end)
+                lane = Lane(len(lanes), offset_polyline(line, (k + 0.5) * LANE_WIDTH), road.id, k, start, end)
                 lanes.append(lane)
                 group.append(lane)
                 incoming[end].append(lane)

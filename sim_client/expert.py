@@ -1,0 +1,135 @@
+"""The privileged rule-based expert, in the manner of CARLA's autopilots.
+
+It follows its route at 4 m/s (3 m/s in junctions) with pure-pursuit steering, stops for
+red and yellow lights and at stop signs, and forecasts every other actor with a
+constant-velocity model over the next 3 s: where the ego's swept box along the route
+would meet an actor's forecast box, it slows so as to stop short of that point.
+Deterministic: it reads only the world's state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from m2da.geometry import boxes_overlap
+
+from .world import World
+
+CRUISE, JUNCTION_SPEED = 4.0, 3.0
+COMFORT_DECEL = 2.0  # m/s^2 the expert plans its stops with
+HORIZON = np.arange(0.0, 3.01, 0.25)  # s
+
+
+@dataclass
+class ExpertControl:
+    steer: float
+    throttle: float
+    brake: float
+    target_speed: float
+    reason: str
+
+
+class Expert:
+    def __init__(self, world: World):
+        self.world = world
+        self.index = 0  # progress along the route's points
+        self.stopped_signs: set[int] = set()
+        self.stop_wait_until: float | None = None
+        s = np.linalg.norm(np.diff(world.route.points, axis=0), axis=1)
+        self.s = np.concatenate([[0.0], np.cumsum(s)])
+
+    def act(self) -> ExpertControl:
+        w, route = self.world, self.world.route
+        ego = w.ego
+        window = route.points[self.index:self.index + 20]
+        self.index += int(np.argmin(np.linalg.norm(window - ego.position, axis=1)))
+        here = self.s[self.index]
+
+        ahead = np.searchsorted(self.s, here + 8.0)
+        target, reason = (JUNCTION_SPEED if route.in_junction[self.index:ahead + 1].any() else CRUISE), "cruise"
+        for limit, why in (self._junction_limit(here), self._hazard_limit(here)):
+            if limit < target:
+                target, reason = limit, why
+
+        look = max(3.0, 1.2 * ego.speed)
+        aim = route.points[min(np.searchsorted(self.s, here + look), len(route.points) - 1)]
+        d = aim - ego.position
+        alpha = (math.atan2(d[1], d[0]) - ego.yaw + math.pi) % (2 * math.pi) - math.pi
+        wheel = math.atan2(2 * w.ego_params.wheelbase * math.sin(alpha), max(np.hypot(*d), 1e-3))
+        steer = float(np.clip(wheel / w.ego_params.max_steer, -1.0, 1.0))
+        accel = 1.5 * (target - ego.speed)
+        if target < 0.05:
+            return ExpertControl(steer, 0.0, 1.0, 0.0, reason)
+        throttle = float(np.clip(accel / w.ego_params.max_accel + 0.05, 0.0, 0.75)) if accel > -0.3 else 0.0
+        brake = float(np.clip(-accel / w.ego_params.max_brake, 0.0, 1.0)) if accel < -0.5 else 0.0
+        return ExpertControl(steer, throttle, brake, target, reason)
+
+    def _stop_speed(self, distance: float) -> float:
+        """Highest speed from which the expert still stops within `distance` m."""
+        return math.sqrt(2 * COMFORT_DECEL * max(distance, 0.0))
+
+    def _junction_limit(self, here: float) -> tuple[float, str]:
+        """Speed cap from the next junction's light or stop sign on the route."""
+        w, route = self.world, self.world.route
+        entries = np.nonzero(route.in_junction[self.index:])[0]
+        if len(entries) == 0 or entries[0] == 0:
+            return math.inf, ""
+        entry = self.index + int(entries[0])
+        distance = self.s[entry] - here - w.ego_params.length / 2 - 0.5
+        if distance > 40:
+            return math.inf, ""
+        lane = w.town.lanes[int(route.lanes[entry - 1])]
+        if lane.is_connector:
+            return math.inf, ""
+        jn = w.town.junctions[lane.end_junction]
+        if jn.control == "lights":
+            state = jn.light_state(lane.road, w.time)
+            can_stop = w.ego.speed ** 2 / (2 * 4.0) < distance
+            if state == "red" or (state == "yellow" and can_stop):
+                return self._stop_speed(distance - 1.0), f"{state}_light"
+        elif jn.control == "stop" and lane.id not in self.stopped_signs:
+            if w.ego.speed < 0.1 and distance < 4.0:
+                if self.stop_wait_until is None:
+                    self.stop_wait_until = w.time + 1.5
+                if w.time >= self.stop_wait_until:
+                    self.stopped_signs.add(lane.id)
+                    self.stop_wait_until = None
+                    return math.inf, ""
+            return self._stop_speed(distance - 0.5), "stop_sign"
+        return math.inf, ""
+
+    def _hazard_limit(self, here: float) -> tuple[float, str]:
+        """Speed cap from actors whose forecast boxes meet the ego's along the route."""
+        w = self.world
+        boxes, kinds, vel, _ = w.actor_arrays()
+        if len(boxes) == 0:
+            return math.inf, ""
+        rel = w.to_ego(boxes[:, :2])
+        near = (np.hypot(rel[:, 0], rel[:, 1]) < 40) & (rel[:, 0] > -1.0)  # ahead or beside, not behind
+        if not near.any():
+            return math.inf, ""
+        boxes, vel, kinds = boxes[near], vel[near], kinds[near]
+        speed = max(w.ego.speed, 1.0)
+        best = math.inf
+        moving = (kinds != "static")[:, None]
+        margin = np.where(moving, [0.0, 0.0, 0.0, 1.0, 0.4], [0.0, 0.0, 0.0, 0.2, 0.2])
+        for t in HORIZON:
+            dist = here + speed * t
+            k = min(int(np.searchsorted(self.s, dist)), len(self.s) - 1)
+            k2 = min(k + 1, len(self.s) - 1)
+            seg = w.route.points[k2] - w.route.points[max(k2 - 1, 0)]
+            ego_box = np.array([*w.route.points[k], math.atan2(seg[1], seg[0]),
+                                w.ego_params.length + 1.0, w.ego_params.width + 0.4])
+            if t == 0.0:
+                ego_box = np.array([w.ego.x, w.ego.y, w.ego.yaw, w.ego_params.length + 1.0, w.ego_params.width + 0.4])
+            future = boxes.copy() + margin
+            future[:, :2] += vel * t
+            hit = boxes_overlap(ego_box[None], future)[0]
+            if hit.any():
+                gap = self.s[k] - here - w.ego_params.length
+                best = min(best, self._stop_speed(gap - 1.0) if t > 0 else 0.0)
+                break
+        return best, "hazard"

@@ -1,0 +1,432 @@
+"""The simulated world: a town, the ego vehicle, NPC vehicles, pedestrians, props, traffic
+lights and stop signs, stepped at 20 Hz and deterministic for a seed.
+
+NPC vehicles follow random lane paths with IDM speed control and pure-pursuit steering,
+stop for red and yellow lights and at stop signs, and brake for whatever is in their lane
+ahead (the ego included). Pedestrians walk the sidewalks and now and then cross a road at
+a junction's crosswalk. Parked cars and props stand beside the roads. Scenario actors
+(`SCENARIOS`) are placed along the ego's route.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from m2da.geometry import boxes_overlap
+
+from . import vehicle
+from .route import Route
+from .scoring import StepReport
+from .town import LANE_WIDTH, SIDEWALK_WIDTH, Town, offset_polyline
+
+SCENARIOS = ("pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in", "unprotected_left", "obstacle")
+DENSITIES = {"empty": (0, 0), "light": (8, 10), "normal": (20, 25), "dense": (40, 50)}
+NPC_CRUISE = (5.0, 8.0)  # m/s range of NPC desired speeds
+
+
+@dataclass
+class Actor:
+    """Anything with a box: kind 'vehicle', 'pedestrian' or 'static' (parked cars, props).
+    Dimensions in metres; state as a VehicleState (pedestrians and props use x, y, yaw, speed)."""
+
+    id: int
+    kind: str
+    length: float
+    width: float
+    height: float
+    state: vehicle.VehicleState
+    color: tuple[int, int, int]
+    behaviour: str = "npc"  # 'npc', 'walker', 'parked', 'prop', or a scenario name
+    path: np.ndarray | None = None  # (N, 2) polyline the actor follows
+    path_lanes: np.ndarray | None = None  # lane id per path point (vehicles)
+    progress: int = 0  # index into path
+    cruise: float = 0.0
+    wait_until: float = 0.0
+    stopped_at: set = field(default_factory=set)
+    trigger: float = 0.0  # scenario: ego distance (m) that starts it
+    active: bool = True
+    blocker: int | None = None  # id of what stopped this NPC last step (0: the ego)
+
+    @property
+    def box(self) -> np.ndarray:
+        return np.array([self.state.x, self.state.y, self.state.yaw, self.length, self.width])
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.state.speed * np.array([math.cos(self.state.yaw), math.sin(self.state.yaw)])
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    seed: int = 0
+    density: str = "normal"
+    weather: str = "clear"
+    daylight: str = "noon"
+    scenarios: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if self.density not in DENSITIES:
+            raise ValueError(f"density={self.density!r}: expected one of {sorted(DENSITIES)}")
+        for s in self.scenarios:
+            if s not in SCENARIOS:
+                raise ValueError(f"scenario {s!r}: expected one of {SCENARIOS}")
+
+
+class World:
+    """step(steer, throttle, brake) advances 0.05 s and returns the scorer's StepReport."""
+
+    def __init__(self, town: Town, route: Route, cfg: WorldConfig, ego_params=vehicle.VehicleParams()):
+        self.town, self.route, self.cfg, self.ego_params = town, route, cfg, ego_params
+        self.rng = np.random.default_rng(cfg.seed)
+        self.time = 0.0
+        self.step_count = 0
+        p0, p1 = route.points[0], route.points[min(3, len(route.points) - 1)]
+        self.ego = vehicle.VehicleState(float(p0[0]), float(p0[1]), math.atan2(p1[1] - p0[1], p1[0] - p0[0]))
+        self.actors: list[Actor] = []
+        self._ego_lane = int(route.lanes[0])
+        self._ego_junction: int | None = None
+        n_vehicles, n_walkers = DENSITIES[cfg.density]
+        self._spawn_parked()
+        for _ in range(n_vehicles):
+            self._spawn_npc()
+        for _ in range(n_walkers):
+            self._spawn_walker()
+        for name in cfg.scenarios:
+            self._spawn_scenario(name)
+
+    # --- spawning --------------------------------------------------------------------
+    def _next_id(self) -> int:
+        return len(self.actors) + 1
+
+    def _clear(self, xy, radius: float) -> bool:
+        if np.hypot(*(np.asarray(xy) - self.ego.position)) < radius + 8.0:
+            return False
+        return all(np.hypot(*(np.asarray(xy) - a.state.position)) >= radius for a in self.actors)
+
+    def _lane_path(self, lane_id: int, start: int, length: float = 400.0):
+        """A random path of lanes from (lane, point index): points and lane ids."""
+        pts, ids, lane = [], [], self.town.lanes[lane_id]
+        pts.append(lane.points[start:])
+        ids.append(np.full(len(pts[-1]), lane.id))
+        total = lane.length - lane.s[start]
+        while total < length and lane.successors:
+            lane = self.town.lanes[int(self.rng.choice(lane.successors))]
+            pts.append(lane.points[1:])
+            ids.append(np.full(len(pts[-1]), lane.id))
+            total += lane.length
+        return np.vstack(pts), np.concatenate(ids)
+
+    def _spawn_npc(self, lane_id: int | None = None, index: int | None = None, behaviour: str = "npc",
+                   cruise: float | None = None) -> Actor | None:
+        road_lanes = [lane for lane in self.town.lanes if not lane.is_connector and lane.length > 10]
+        for _ in range(20):
+            lane = self.town.lanes[lane_id] if lane_id is not None else road_lanes[self.rng.integers(len(road_lanes))]
+            i = index if index is not None else int(self.rng.integers(0, max(len(lane.points) - 5, 1)))
+            if lane_id is None and not self._clear(lane.points[i], 8.0):
+                continue
+            path, ids = self._lane_path(lane.id, i)
+            length, width = float(self.rng.uniform(3.9, 5.2)), float(self.rng.uniform(1.7, 2.1))
+            color = tuple(int(c) for c in self.rng.integers(30, 230, 3))
+            speed = cruise if cruise is not None else float(self.rng.uniform(*NPC_CRUISE))
+            state = vehicle.VehicleState(float(path[0, 0]), float(path[0, 1]), float(lane.heading[i]), speed * 0.5)
+            actor = Actor(self._next_id(), "vehicle", length, width, float(self.rng.uniform(1.4, 1.9)), state, color,
+                          behaviour, path, ids, 0, speed)
+            self.actors.append(actor)
+            return actor
+        return None
+
+    def _sidewalk(self, road_id: int, side: float) -> np.ndarray:
+        road = self.town.roads[road_id]
+        return offset_polyline(road.centerline, side * (road.half_width + SIDEWALK_WIDTH / 2))
+
+    def _spawn_walker(self) -> None:
+        for _ in range(20):
+            road = int(self.rng.integers(len(self.town.roads)))
+            side = float(self.rng.choice([-1.0, 1.0]))
+            walk = self._sidewalk(road, side)
+            if len(walk) < 4:
+                continue
+            i = int(self.rng.integers(0, len(walk) - 1))
+            if not self._clear(walk[i], 1.5):
+                continue
+            if self.rng.random() < 0.5:
+                walk = walk[::-1]
+                i = len(walk) - 1 - i
+            d = walk[min(i + 1, len(walk) - 1)] - walk[i]
+            state = vehicle.VehicleState(float(walk[i, 0]), float(walk[i, 1]), math.atan2(d[1], d[0]), 0.0)
+            color = tuple(int(c) for c in self.rng.integers(20, 240, 3))
+            self.actors.append(Actor(self._next_id(), "pedestrian", 0.5, 0.5, float(self.rng.uniform(1.5, 1.9)),
+                                     state, color, "walker", walk, None, i, float(self.rng.uniform(1.0, 1.6))))
+            return
+
+    def _spawn_parked(self) -> None:
+        """Parked cars on the road shoulder and props on the sidewalks, about one per 25 m."""
+        for road in self.town.roads:
+            for side in (-1.0, 1.0):
+                line = road.centerline
+                for i in range(12, len(line) - 12, 25):  # clear of junction mouths
+                    r = self.rng.random()
+                    if r > 0.45:
+                        continue
+                    d = line[i + 1] - line[i]
+                    yaw = math.atan2(d[1], d[0])
+                    normal = np.array([d[1], -d[0]]) / np.linalg.norm(d) * side
+                    parked = r < 0.3
+                    offset = road.half_width + (1.1 if parked else SIDEWALK_WIDTH + 0.6)
+                    xy = line[i] + normal * offset
+                    if not self._clear(xy, 5.0 if parked else 1.0):
+                        continue
+                    state = vehicle.VehicleState(float(xy[0]), float(xy[1]), yaw)
+                    if parked:
+                        color = tuple(int(c) for c in self.rng.integers(30, 230, 3))
+                        self.actors.append(Actor(self._next_id(), "static", 4.5, 1.9, 1.5, state, color, "parked"))
+                    else:
+                        self.actors.append(Actor(self._next_id(), "static", 0.8, 0.8, 1.0, state, (90, 90, 100),
+                                                 "prop"))
+
+    def _route_index_at(self, distance: float) -> int:
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.route.points, axis=0), axis=1))])
+        return int(min(np.searchsorted(s, distance), len(s) - 1))
+
+    def _spawn_scenario(self, name: str) -> None:
+        """Place a scenario's actors along the route, a third of the way in."""
+        i = self._route_index_at(min(self.route.length / 3, 120.0))
+        lane_id = int(self.route.lanes[i])
+        lane = self.town.lanes[lane_id]
+        j = int(np.argmin(np.linalg.norm(lane.points - self.route.points[i], axis=1)))
+        if name == "slow_lead":
+            self._spawn_npc(lane_id, j, "slow_lead", cruise=2.0)
+        elif name == "obstacle":
+            a = self._spawn_npc(lane_id, j, "obstacle", cruise=0.0)
+            if a is not None:
+                a.kind, a.state.speed = "static", 0.0
+        elif name == "pedestrian_step_out":
+            p, h = lane.points[j], lane.heading[j]
+            right = np.array([math.sin(h), -math.cos(h)])
+            car_xy = p + right * (LANE_WIDTH / 2 + 1.1)
+            self.actors.append(Actor(self._next_id(), "static", 4.5, 1.9, 1.5,
+                                     vehicle.VehicleState(*car_xy, h), (120, 30, 30), "parked"))
+            start = p + right * (LANE_WIDTH / 2 + 1.1) + np.array([math.cos(h), math.sin(h)]) * 3.0
+            walk = np.array([start + right * 2.0, start, start - right * (LANE_WIDTH * 2 + 2)])
+            self.actors.append(Actor(self._next_id(), "pedestrian", 0.5, 0.5, 1.7,
+                                     vehicle.VehicleState(*walk[0], math.atan2(-right[1], -right[0])), (200, 160, 40),
+                                     "pedestrian_step_out", walk, None, 0, 1.8, trigger=18.0, active=False))
+        else:  # the others need a junction on the route: the first one
+            junction_points = np.nonzero(self.route.in_junction)[0]
+            if len(junction_points) == 0:
+                return
+            conn = self.town.lanes[int(self.route.lanes[junction_points[0]])]
+            jn = self.town.junctions[conn.start_junction]
+            incoming = [ln for ln in self.town.lanes if not ln.is_connector and ln.end_junction == jn.id
+                        and ln.road != self.town.lanes[int(self.route.lanes[junction_points[0] - 1])].road]
+            if not incoming:
+                return
+            src = incoming[int(self.rng.integers(len(incoming)))]
+            a = self._spawn_npc(src.id, max(len(src.points) - 25, 0), name, cruise=7.0)
+            if a is not None:
+                a.trigger, a.active = 35.0, False
+
+    # --- stepping --------------------------------------------------------------------
+    def step(self, steer: float, throttle: float, brake: float) -> StepReport:
+        old = self.ego.position
+        self.ego = vehicle.step(self.ego, steer, throttle, brake, self.ego_params)
+        self.time += vehicle.DT
+        self.step_count += 1
+        for actor in self.actors:
+            if not actor.active:
+                if np.hypot(*(actor.state.position - self.ego.position)) < actor.trigger:
+                    actor.active = True
+                continue
+            if actor.kind == "vehicle":
+                self._drive_npc(actor)
+            elif actor.kind == "pedestrian":
+                self._walk(actor)
+        ego_box = self.ego.box(self.ego_params)
+        collisions = []
+        if self.actors:
+            hit = boxes_overlap(ego_box[None], np.array([a.box for a in self.actors]))[0]
+            collisions = [(a.id, a.kind) for a, h in zip(self.actors, hit) if h]
+        red, stop_zone, in_lanes = self._ego_traffic_rules()
+        return StepReport(self.time, (self.ego.x, self.ego.y), self.ego.speed,
+                          float(np.hypot(*(self.ego.position - old))), collisions, red, stop_zone, in_lanes)
+
+    def _ego_traffic_rules(self):
+        """Red lights run this step, the stop zone the ego is in, and whether it is in its lanes."""
+        red = []
+        hit = self.town.locate(self.ego.position, self.ego.yaw)
+        junction = self.town.in_junction(self.ego.position)
+        if junction is not None and self._ego_junction is None and hit is not None:
+            prev = self.town.lanes[self._ego_lane]
+            jn = self.town.junctions[junction]
+            if not prev.is_connector and prev.end_junction == junction and jn.light_state(prev.road, self.time) == "red":
+                red.append(jn.id * 100 + prev.road)
+        self._ego_junction = junction
+        stop_zone = None
+        if hit is not None:
+            lane = self.town.lanes[hit[0]]
+            if not lane.is_connector and abs(hit[2]) < LANE_WIDTH:
+                self._ego_lane = lane.id
+                jn = self.town.junctions[lane.end_junction]
+                if jn.control == "stop" and lane.length - lane.s[hit[1]] < 6.0:
+                    stop_zone = lane.id
+        wrong_way = junction is None and self._opposite_lane(self.ego.position)
+        return red, stop_zone, self.town.on_road(self.ego.position) and not wrong_way
+
+    def _opposite_lane(self, xy) -> bool:
+        """Whether the nearest lane to `xy` runs against the ego's heading."""
+        near = self.town.locate(xy)
+        if near is None or abs(near[2]) > LANE_WIDTH / 2:
+            return False
+        h = self.town.lanes[near[0]].heading[near[1]]
+        return abs((h - self.ego.yaw + math.pi) % (2 * math.pi) - math.pi) > math.pi / 2
+
+    # --- NPC behaviour -----------------------------------------------------------------
+    def _drive_npc(self, a: Actor) -> None:
+        path = a.path
+        pos = a.state.position
+        window = path[a.progress:a.progress + 30]
+        a.progress += int(np.argmin(np.linalg.norm(window - pos, axis=1)))
+        if a.progress >= len(path) - 12:  # extend the path before it runs out
+            lane = int(a.path_lanes[-1])
+            more, ids = self._lane_path(lane, len(self.town.lanes[lane].points) - 1)
+            a.path = path = np.vstack([path[a.progress:], more[1:]])
+            a.path_lanes = np.concatenate([a.path_lanes[a.progress:], ids[1:]])
+            a.progress = 0
+        look = max(4.0, 0.9 * a.state.speed)
+        target = path[min(a.progress + int(look), len(path) - 1)]
+        d = target - pos
+        alpha = math.atan2(d[1], d[0]) - a.state.yaw
+        alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
+        wheel = math.atan2(2 * 2.8 * math.sin(alpha), max(np.hypot(*d), 1e-3))
+        steer = float(np.clip(wheel / math.radians(35), -1, 1))
+        accel = self._idm(a)
+        throttle = float(np.clip(accel / 3.5, 0, 1))
+        brake = float(np.clip(-accel / 8.0, 0, 1))
+        a.state = vehicle.step(a.state, steer, throttle, brake, vehicle.VehicleParams(length=a.length, width=a.width))
+
+    def _idm(self, a: Actor, headway: float = 1.2, s0: float = 2.5, a_max: float = 2.0, b: float = 3.0) -> float:
+        v, v0 = a.state.speed, max(a.cruise, 0.1)
+        gap, lead_v = self._gap_ahead(a)
+        free = a_max * (1 - (v / v0) ** 4)
+        if gap is None:
+            return free if a.cruise > 0 else -b
+        s_star = s0 + v * headway + v * (v - lead_v) / (2 * math.sqrt(a_max * b))
+        return free - a_max * (max(s_star, s0) / max(gap, 0.1)) ** 2
+
+    def _gap_ahead(self, a: Actor):
+        """Distance (m, bumper to obstacle) and speed of the nearest thing in the NPC's path
+        within 40 m: an actor, the ego, or a stop line it must stop at."""
+        ahead = a.path[a.progress:a.progress + 40]
+        if len(ahead) < 2:
+            return None, 0.0
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ahead, axis=0), axis=1))])
+        best, best_v = None, 0.0
+        others = [(o.state.position, o.width, o.length, o.state.speed) for o in self.actors if o is not a]
+        others.append((self.ego.position, self.ego_params.width, self.ego_params.length, self.ego.speed))
+        pos = np.array([o[0] for o in others])
+        idx = np.nonzero(np.linalg.norm(pos - a.state.position, axis=1) < 45)[0]
+        if len(idx):
+            d = np.linalg.norm(ahead[:, None] - pos[None, idx], axis=2)  # (K, M)
+            inside = d < (a.width + np.array([others[k][1] for k in idx])) / 2 + 0.3
+            inside[0] = False
+            rows = np.nonzero(inside.any(1))[0]
+            a.blocker = None
+            if len(rows):
+                k = int(rows[0])
+                m = int(idx[np.argmax(inside[k])])
+                other = self.actors_except(a)[m] if m < len(others) - 1 else None
+                if other is not None and other.blocker == a.id and a.id < other.id and a.state.speed < 0.5:
+                    return self._stop_only(a, ahead, s)  # mutual block: the lower id goes first
+                a.blocker = other.id if other is not None else 0
+                best = max(s[k] - a.length / 2 - others[m][2] / 2, 0.0)
+                best_v = others[m][3]
+        stop = self._stop_line_ahead(a, ahead, s)
+        if stop is not None and (best is None or stop < best):
+            best, best_v = stop, 0.0
+        return best, best_v
+
+    def actors_except(self, a: Actor) -> list[Actor]:
+        return [o for o in self.actors if o is not a]
+
+    def _stop_only(self, a: Actor, ahead: np.ndarray, s: np.ndarray):
+        stop = self._stop_line_ahead(a, ahead, s)
+        return (stop, 0.0) if stop is not None else (None, 0.0)
+
+    def _stop_line_ahead(self, a: Actor, ahead: np.ndarray, s: np.ndarray):
+        """Distance to the end of the current lane when its junction says stop."""
+        lanes = a.path_lanes[a.progress:a.progress + len(ahead)]
+        for k in range(1, len(lanes)):
+            if lanes[k] != lanes[k - 1]:
+                lane = self.town.lanes[int(lanes[k - 1])]
+                if lane.is_connector:
+                    return None
+                jn = self.town.junctions[lane.end_junction]
+                dist = s[k] - a.length / 2
+                if a.behaviour == "red_light_runner":
+                    return None
+                if self._cross_traffic_inside(jn, a, float(self.town.lanes[int(lanes[k])].heading[0])):
+                    return max(dist, 0.0)
+                if jn.control == "lights":
+                    state = jn.light_state(lane.road, self.time)
+                    brake_dist = a.state.speed ** 2 / (2 * 3.0)
+                    if state == "red" or state == "yellow" and dist > brake_dist:
+                        return max(dist, 0.0)
+                elif jn.control == "stop" and lane.id not in a.stopped_at:
+                    if a.state.speed < 0.1 and dist < 3.0:
+                        if a.wait_until == 0.0:
+                            a.wait_until = self.time + 1.0
+                        if self.time >= a.wait_until:
+                            a.stopped_at.add(lane.id)
+                            a.wait_until = 0.0
+                            return None
+                    return max(dist, 0.0)
+                return None
+        return None
+
+    def _cross_traffic_inside(self, jn, a: Actor, heading: float) -> bool:
+        """Whether a vehicle (or the ego) inside junction `jn` moves across `heading`: then
+        `a` waits at the junction's mouth instead of entering, which keeps junctions clear."""
+        movers = [(o.state.position, o.state.yaw) for o in self.actors if o.kind == "vehicle" and o is not a]
+        movers.append((self.ego.position, self.ego.yaw))
+        for pos, yaw in movers:
+            if np.hypot(*(pos - jn.center)) < jn.radius:
+                diff = abs((yaw - heading + math.pi) % (2 * math.pi) - math.pi)
+                if diff > math.radians(30):
+                    return True
+        return False
+
+    def _walk(self, a: Actor) -> None:
+        path = a.path
+        if a.progress >= len(path) - 1:
+            if a.behaviour != "walker":
+                a.state.speed = 0.0
+                return
+            a.path = path = path[::-1]  # turn back at the sidewalk's end
+            a.progress = 0
+        target = path[a.progress + 1]
+        d = target - a.state.position
+        dist = float(np.hypot(*d))
+        step = a.cruise * vehicle.DT
+        if dist <= step:
+            a.progress += 1
+        heading = math.atan2(d[1], d[0])
+        move = min(step, dist)
+        a.state = vehicle.VehicleState(a.state.x + move * math.cos(heading), a.state.y + move * math.sin(heading),
+                                       heading, a.cruise)
+
+    # --- truth -------------------------------------------------------------------------
+    def actor_arrays(self):
+        """Boxes (N, 5), kinds (N,), velocities (N, 2), ids (N,) of all actors in the world frame."""
+        if not self.actors:
+            return np.zeros((0, 5)), np.array([], dtype=object), np.zeros((0, 2)), np.zeros(0, int)
+        return (np.array([a.box for a in self.actors]), np.array([a.kind for a in self.actors], dtype=object),
+                np.array([a.velocity for a in self.actors]), np.array([a.id for a in self.actors]))
+
+    def to_ego(self, xy: np.ndarray) -> np.ndarray:
+        """World points (N, 2) -> ego frame (x forward, y left)."""
+        c, s = math.cos(self.ego.yaw), math.sin(self.ego.yaw)
+        d = np.asarray(xy, dtype=float).reshape(-1, 2) - self.ego.position
+        return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
