@@ -19,12 +19,14 @@ from m2da.geometry import boxes_overlap
 
 from . import vehicle
 from .route import Route
+from .scene import Ground
 from .scoring import StepReport
 from .town import LANE_WIDTH, SIDEWALK_WIDTH, Town, offset_polyline
 
 SCENARIOS = ("pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in", "unprotected_left", "obstacle")
 DENSITIES = {"empty": (0, 0), "light": (8, 10), "normal": (20, 25), "dense": (40, 50)}
 NPC_CRUISE = (5.0, 8.0)  # m/s range of NPC desired speeds
+EGO = vehicle.VehicleParams()
 
 
 @dataclass
@@ -49,6 +51,7 @@ class Actor:
     trigger: float = 0.0  # scenario: ego distance (m) that starts it
     active: bool = True
     blocker: int | None = None  # id of what stopped this NPC last step (0: the ego)
+    params: vehicle.VehicleParams = EGO
 
     @property
     def box(self) -> np.ndarray:
@@ -78,8 +81,9 @@ class WorldConfig:
 class World:
     """step(steer, throttle, brake) advances 0.05 s and returns the scorer's StepReport."""
 
-    def __init__(self, town: Town, route: Route, cfg: WorldConfig, ego_params=vehicle.VehicleParams()):
+    def __init__(self, town: Town, route: Route, cfg: WorldConfig, ego_params: vehicle.VehicleParams = EGO):
         self.town, self.route, self.cfg, self.ego_params = town, route, cfg, ego_params
+        self.ground = Ground(town)
         self.rng = np.random.default_rng(cfg.seed)
         self.time = 0.0
         self.step_count = 0
@@ -133,7 +137,8 @@ class World:
             speed = cruise if cruise is not None else float(self.rng.uniform(*NPC_CRUISE))
             state = vehicle.VehicleState(float(path[0, 0]), float(path[0, 1]), float(lane.heading[i]), speed * 0.5)
             actor = Actor(self._next_id(), "vehicle", length, width, float(self.rng.uniform(1.4, 1.9)), state, color,
-                          behaviour, path, ids, 0, speed)
+                          behaviour, path, ids, 0, speed,
+                          params=vehicle.VehicleParams(length=length, width=width, wheelbase=0.6 * length))
             self.actors.append(actor)
             return actor
         return None
@@ -235,13 +240,14 @@ class World:
         self.ego = vehicle.step(self.ego, steer, throttle, brake, self.ego_params)
         self.time += vehicle.DT
         self.step_count += 1
-        for actor in self.actors:
+        self._snapshot()
+        for i, actor in enumerate(self.actors):
             if not actor.active:
                 if np.hypot(*(actor.state.position - self.ego.position)) < actor.trigger:
                     actor.active = True
                 continue
             if actor.kind == "vehicle":
-                self._drive_npc(actor)
+                self._drive_npc(actor, i)
             elif actor.kind == "pedestrian":
                 self._walk(actor)
         ego_box = self.ego.box(self.ego_params)
@@ -253,6 +259,18 @@ class World:
         return StepReport(self.time, (self.ego.x, self.ego.y), self.ego.speed,
                           float(np.hypot(*(self.ego.position - old))), collisions, red, stop_zone, in_lanes)
 
+    def _snapshot(self) -> None:
+        """Positions, sizes, speeds and headings of all actors, the ego last, as arrays, so each
+        NPC's look-ahead is one vectorised query instead of a loop over the others."""
+        pos = [a.state.position for a in self.actors] + [self.ego.position]
+        self._pos = np.array(pos).reshape(-1, 2)
+        self._yaw = np.array([a.state.yaw for a in self.actors] + [self.ego.yaw])
+        self._speed = np.array([a.state.speed for a in self.actors] + [self.ego.speed])
+        self._width = np.array([a.width for a in self.actors] + [self.ego_params.width])
+        self._length = np.array([a.length for a in self.actors] + [self.ego_params.length])
+        self._vehicle = np.array([a.kind == "vehicle" for a in self.actors] + [True])
+        self._ids = np.array([a.id for a in self.actors] + [0])
+
     def _ego_traffic_rules(self):
         """Red lights run this step, the stop zone the ego is in, and whether it is in its lanes."""
         red = []
@@ -261,7 +279,8 @@ class World:
         if junction is not None and self._ego_junction is None and hit is not None:
             prev = self.town.lanes[self._ego_lane]
             jn = self.town.junctions[junction]
-            if not prev.is_connector and prev.end_junction == junction and jn.light_state(prev.road, self.time) == "red":
+            entering_on_red = jn.light_state(prev.road, self.time) == "red"
+            if not prev.is_connector and prev.end_junction == junction and entering_on_red:
                 red.append(jn.id * 100 + prev.road)
         self._ego_junction = junction
         stop_zone = None
@@ -284,7 +303,7 @@ class World:
         return abs((h - self.ego.yaw + math.pi) % (2 * math.pi) - math.pi) > math.pi / 2
 
     # --- NPC behaviour -----------------------------------------------------------------
-    def _drive_npc(self, a: Actor) -> None:
+    def _drive_npc(self, a: Actor, i: int) -> None:
         path = a.path
         pos = a.state.position
         window = path[a.progress:a.progress + 30]
@@ -300,60 +319,55 @@ class World:
         d = target - pos
         alpha = math.atan2(d[1], d[0]) - a.state.yaw
         alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
-        wheel = math.atan2(2 * 2.8 * math.sin(alpha), max(np.hypot(*d), 1e-3))
-        steer = float(np.clip(wheel / math.radians(35), -1, 1))
-        accel = self._idm(a)
-        throttle = float(np.clip(accel / 3.5, 0, 1))
-        brake = float(np.clip(-accel / 8.0, 0, 1))
-        a.state = vehicle.step(a.state, steer, throttle, brake, vehicle.VehicleParams(length=a.length, width=a.width))
+        params = a.params
+        wheel = math.atan2(2 * params.wheelbase * math.sin(alpha), max(np.hypot(*d), 1e-3))
+        steer = float(np.clip(wheel / params.max_steer, -1, 1))
+        accel = self._idm(a, i)
+        throttle = float(np.clip(accel / params.max_accel, 0, 1))
+        brake = float(np.clip(-accel / params.max_brake, 0, 1))
+        a.state = vehicle.step(a.state, steer, throttle, brake, params)
 
-    def _idm(self, a: Actor, headway: float = 1.2, s0: float = 2.5, a_max: float = 2.0, b: float = 3.0) -> float:
+    def _idm(self, a: Actor, i: int, headway: float = 1.2, s0: float = 2.5, a_max: float = 2.0,
+             b: float = 3.0) -> float:
         v, v0 = a.state.speed, max(a.cruise, 0.1)
-        gap, lead_v = self._gap_ahead(a)
+        gap, lead_v = self._gap_ahead(a, i)
         free = a_max * (1 - (v / v0) ** 4)
         if gap is None:
             return free if a.cruise > 0 else -b
         s_star = s0 + v * headway + v * (v - lead_v) / (2 * math.sqrt(a_max * b))
         return free - a_max * (max(s_star, s0) / max(gap, 0.1)) ** 2
 
-    def _gap_ahead(self, a: Actor):
+    def _gap_ahead(self, a: Actor, i: int):
         """Distance (m, bumper to obstacle) and speed of the nearest thing in the NPC's path
-        within 40 m: an actor, the ego, or a stop line it must stop at."""
+        within 40 m: an actor, the ego, or a stop line it must stop at. Two NPCs blocking each
+        other (a junction standoff) resolve by id: the lower one goes."""
         ahead = a.path[a.progress:a.progress + 40]
         if len(ahead) < 2:
             return None, 0.0
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ahead, axis=0), axis=1))])
         best, best_v = None, 0.0
-        others = [(o.state.position, o.width, o.length, o.state.speed) for o in self.actors if o is not a]
-        others.append((self.ego.position, self.ego_params.width, self.ego_params.length, self.ego.speed))
-        pos = np.array([o[0] for o in others])
-        idx = np.nonzero(np.linalg.norm(pos - a.state.position, axis=1) < 45)[0]
+        near = np.linalg.norm(self._pos - a.state.position, axis=1) < 45
+        near[i] = False
+        idx = np.nonzero(near)[0]
+        a.blocker = None
         if len(idx):
-            d = np.linalg.norm(ahead[:, None] - pos[None, idx], axis=2)  # (K, M)
-            inside = d < (a.width + np.array([others[k][1] for k in idx])) / 2 + 0.3
+            d = np.linalg.norm(ahead[:, None] - self._pos[None, idx], axis=2)  # (K, M)
+            inside = d < (a.width + self._width[idx]) / 2 + 0.3
             inside[0] = False
             rows = np.nonzero(inside.any(1))[0]
-            a.blocker = None
             if len(rows):
                 k = int(rows[0])
                 m = int(idx[np.argmax(inside[k])])
-                other = self.actors_except(a)[m] if m < len(others) - 1 else None
+                other = self.actors[m] if m < len(self.actors) else None
                 if other is not None and other.blocker == a.id and a.id < other.id and a.state.speed < 0.5:
-                    return self._stop_only(a, ahead, s)  # mutual block: the lower id goes first
-                a.blocker = other.id if other is not None else 0
-                best = max(s[k] - a.length / 2 - others[m][2] / 2, 0.0)
-                best_v = others[m][3]
+                    return self._stop_line_ahead(a, ahead, s), 0.0
+                a.blocker = int(self._ids[m])
+                best = max(s[k] - a.length / 2 - self._length[m] / 2, 0.0)
+                best_v = float(self._speed[m])
         stop = self._stop_line_ahead(a, ahead, s)
         if stop is not None and (best is None or stop < best):
             best, best_v = stop, 0.0
         return best, best_v
-
-    def actors_except(self, a: Actor) -> list[Actor]:
-        return [o for o in self.actors if o is not a]
-
-    def _stop_only(self, a: Actor, ahead: np.ndarray, s: np.ndarray):
-        stop = self._stop_line_ahead(a, ahead, s)
-        return (stop, 0.0) if stop is not None else (None, 0.0)
 
     def _stop_line_ahead(self, a: Actor, ahead: np.ndarray, s: np.ndarray):
         """Distance to the end of the current lane when its junction says stop."""
@@ -389,14 +403,10 @@ class World:
     def _cross_traffic_inside(self, jn, a: Actor, heading: float) -> bool:
         """Whether a vehicle (or the ego) inside junction `jn` moves across `heading`: then
         `a` waits at the junction's mouth instead of entering, which keeps junctions clear."""
-        movers = [(o.state.position, o.state.yaw) for o in self.actors if o.kind == "vehicle" and o is not a]
-        movers.append((self.ego.position, self.ego.yaw))
-        for pos, yaw in movers:
-            if np.hypot(*(pos - jn.center)) < jn.radius:
-                diff = abs((yaw - heading + math.pi) % (2 * math.pi) - math.pi)
-                if diff > math.radians(30):
-                    return True
-        return False
+        inside = self._vehicle & (np.linalg.norm(self._pos - jn.center, axis=1) < jn.radius)
+        inside &= self._ids != a.id
+        diff = np.abs((self._yaw[inside] - heading + math.pi) % (2 * math.pi) - math.pi)
+        return bool((diff > math.radians(30)).any())
 
     def _walk(self, a: Actor) -> None:
         path = a.path

@@ -1,0 +1,179 @@
+"""What the sensors see: the town's ground polygons and the 3D bodies of a world at one step.
+
+Ground: sidewalks, roads, junctions, lane markings, crosswalks and stop lines as flat
+polygons (world x, y at z = 0), built once per town. Bodies: prisms (a footprint polygon
+raised from z0 to z1) for vehicles, pedestrians, props, poles and light housings, plus
+flat vertical panels for lit lamps and stop signs. Colours are RGB.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from m2da.geometry import box_corners
+
+from .town import LANE_WIDTH, SIDEWALK_WIDTH, Town, offset_polyline
+
+ASPHALT, SIDEWALK, GRASS = (72, 72, 76), (150, 148, 140), (70, 105, 55)
+WHITE, YELLOW = (225, 225, 220), (220, 180, 40)
+LAMP = {"red": (255, 30, 20), "yellow": (255, 200, 0), "green": (40, 255, 90)}
+LAMP_OFF = (35, 35, 35)
+STOP_RED = (200, 20, 25)
+POLE = (110, 110, 115)
+STOP_LINE_SETBACK = 4.0  # m from a road's end to its stop line; crosswalks lie in between
+
+
+@dataclass
+class Prism:
+    footprint: np.ndarray  # (K, 2) counter-clockwise
+    z0: float
+    z1: float
+    color: tuple[int, int, int]
+    kind: str  # what the LiDAR reports it as: 'vehicle', 'pedestrian', 'static', 'pole'
+
+
+@dataclass
+class Panel:
+    """A flat vertical polygon (K, 3) world points; emissive panels ignore the light."""
+
+    points: np.ndarray
+    color: tuple[int, int, int]
+    emissive: bool = False
+
+
+@dataclass
+class TrafficLight:
+    junction: int
+    road: int
+    position: np.ndarray  # pole foot (x, y)
+    facing: float  # yaw the lamps face (towards arriving traffic)
+
+
+@dataclass
+class StopSign:
+    junction: int
+    road: int
+    position: np.ndarray
+    facing: float
+
+
+class Ground:
+    """Static ground polygons of a town, grouped by colour in drawing order."""
+
+    def __init__(self, town: Town):
+        layers: list[tuple[tuple[int, int, int], list[np.ndarray]]] = [(SIDEWALK, []), (ASPHALT, []), (ASPHALT, []),
+                                                                       (WHITE, []), (YELLOW, [])]
+        sidewalks, roads, junctions, white, yellow = (layer[1] for layer in layers)
+        self.lights: list[TrafficLight] = []
+        self.signs: list[StopSign] = []
+        for road in town.roads:
+            line, hw = road.centerline, road.half_width
+            for a, b in ((hw, hw + SIDEWALK_WIDTH), (-hw - SIDEWALK_WIDTH, -hw)):
+                sidewalks += _bands(line, a, b, chunk=6)
+            roads += _bands(line, -hw, hw, chunk=6)
+            white += _bands(line, hw - 0.3, hw - 0.15, chunk=6) + _bands(line, -hw + 0.15, -hw + 0.3, chunk=6)
+            yellow += _bands(line, -0.2, -0.05, chunk=6) + _bands(line, 0.05, 0.2, chunk=6)
+            if road.lanes_each_way == 2:
+                for side in (-1, 1):
+                    white += _bands(line, side * LANE_WIDTH - 0.07, side * LANE_WIDTH + 0.07, chunk=3, dashed=True)
+            for end in (0, 1):
+                jn = town.junctions[road.junctions[end]]
+                pts = line if end == 1 else line[::-1]  # pts runs towards this junction
+                white += _crosswalk(pts, hw)
+                if jn.control != "none":
+                    white.append(_stop_line(pts, hw))
+                    h = math.atan2(*(pts[-1] - pts[-2])[::-1])
+                    right = np.array([math.sin(h), -math.cos(h)])
+                    if jn.control == "lights":  # far side of the junction, right of the arriving lanes
+                        far = jn.center + np.array([math.cos(h), math.sin(h)]) * jn.radius * 0.8 + right * (hw + 1.0)
+                        self.lights.append(TrafficLight(jn.id, road.id, far, h + math.pi))
+                    else:
+                        near = pts[-1] - np.array([math.cos(h), math.sin(h)]) * STOP_LINE_SETBACK + right * (hw + 0.8)
+                        self.signs.append(StopSign(jn.id, road.id, near, h + math.pi))
+        for jn in town.junctions:
+            t = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+            junctions.append(jn.center + jn.radius * np.column_stack([np.cos(t), np.sin(t)]))
+        self.layers = [(color, polys) for color, polys in layers if polys]
+
+
+def _bands(line: np.ndarray, a: float, b: float, chunk: int, dashed: bool = False) -> list[np.ndarray]:
+    """Quads covering lateral offsets a..b (metres to the right of the line), `chunk` points
+    long; dashed: every other one."""
+    left, right = offset_polyline(line, a), offset_polyline(line, b)
+    quads = []
+    for i in range(0, len(line) - 1, chunk * (2 if dashed else 1)):
+        j = min(i + chunk, len(line) - 1)
+        quads.append(np.vstack([left[i:j + 1], right[i:j + 1][::-1]]))
+    return quads
+
+
+def _stop_line(pts: np.ndarray, hw: float) -> np.ndarray:
+    """A 0.4 m bar across the arriving lanes (right half), STOP_LINE_SETBACK m before the end."""
+    end, prev = pts[-1], pts[-2]
+    d = (end - prev) / np.linalg.norm(end - prev)
+    right = np.array([d[1], -d[0]])
+    a = end - d * (STOP_LINE_SETBACK + 0.4)
+    return np.array([a, a + d * 0.4, a + d * 0.4 + right * hw, a + right * hw])
+
+
+def _crosswalk(pts: np.ndarray, hw: float) -> list[np.ndarray]:
+    """Zebra stripes across the road, from 0.5 to 3.5 m before its end."""
+    end, prev = pts[-1], pts[-2]
+    d = (end - prev) / np.linalg.norm(end - prev)
+    right = np.array([d[1], -d[0]])
+    stripes = []
+    for off in np.arange(-hw + 0.4, hw - 0.3, 1.0):
+        a = end - d * 3.5 + right * off
+        stripes.append(np.array([a, a + d * 3.0, a + d * 3.0 + right * 0.5, a + right * 0.5]))
+    return stripes
+
+
+def bodies(world) -> tuple[list[Prism], list[Panel]]:
+    """The 3D bodies of a world at its current time: actors, light and sign poles, lamps."""
+    prisms, panels = [], []
+    actors = [a for a in world.actors if a.active or a.behaviour == "pedestrian_step_out"]
+    boxes, parts = [], []  # one row per prism, their corners computed in one call
+    for a in actors:
+        box = a.box
+        if a.kind == "pedestrian":
+            boxes += [[*box[:3], 0.35, 0.45], [*box[:3], 0.24, 0.24]]
+            parts += [(0.0, a.height - 0.28, a.color, "pedestrian"), (a.height - 0.28, a.height, (210, 170, 140),
+                                                                      "pedestrian")]
+        elif a.behaviour == "prop":
+            boxes.append(box)
+            parts.append((0.0, a.height, a.color, "static"))
+        else:
+            kind = "vehicle" if a.kind == "vehicle" else "static"
+            back = 0.1 * a.length * np.array([math.cos(box[2]), math.sin(box[2])])
+            boxes += [box, [box[0] - back[0], box[1] - back[1], box[2], 0.55 * a.length, 0.9 * a.width]]
+            glass = tuple(int(0.5 * c + 40) for c in a.color)
+            parts += [(0.25, 0.55 * a.height + 0.2, a.color, kind), (0.55 * a.height + 0.2, a.height, glass, kind)]
+    for light in world.ground.lights:
+        boxes += [[*light.position, 0.0, 0.15, 0.15], [*light.position, light.facing, 0.35, 0.45]]
+        parts += [(0.0, 4.2, POLE, "pole"), (3.4, 4.6, (30, 30, 30), "pole")]
+        state = world.town.junctions[light.junction].light_state(light.road, world.time)
+        centre = light.position + 0.18 * np.array([math.cos(light.facing), math.sin(light.facing)])
+        for k, name in enumerate(("red", "yellow", "green")):
+            lit = state == name
+            panels.append(Panel(_disc(centre, light.facing, 4.35 - 0.4 * k, 0.14), LAMP[name] if lit else LAMP_OFF,
+                                emissive=lit))
+    for sign in world.ground.signs:
+        boxes.append([*sign.position, 0.0, 0.15, 0.15])
+        parts.append((0.0, 2.2, POLE, "pole"))
+        front = 0.05 * np.array([math.cos(sign.facing), math.sin(sign.facing)])
+        panels.append(Panel(_disc(sign.position + front, sign.facing, 2.35, 0.38, n=8), STOP_RED))
+    if boxes:
+        corners = box_corners(np.array(boxes, dtype=float))
+        prisms = [Prism(c, z0, z1, color, kind) for c, (z0, z1, color, kind) in zip(corners, parts)]
+    return prisms, panels
+
+
+def _disc(centre: np.ndarray, facing: float, z: float, radius: float, n: int = 10) -> np.ndarray:
+    """A vertical n-gon facing `facing` (yaw), centred at (centre, z)."""
+    side = np.array([-math.sin(facing), math.cos(facing)])
+    t = np.linspace(0, 2 * math.pi, n, endpoint=False) + math.pi / n
+    xy = centre[None] + side[None] * (radius * np.cos(t))[:, None]
+    return np.column_stack([xy, z + radius * np.sin(t)])
