@@ -102,20 +102,27 @@ def _side(lane, other) -> float:
 
 def random_route(town: Town, rng: np.random.Generator, min_length: float, max_length: float,
                  route_id: str = "route", tries: int = 200) -> Route:
-    """A route between random road lanes whose length lies in [min_length, max_length] m."""
+    """A route through random road lanes, chained by shortest paths until it is at least
+    `min_length` m long; kept if it is at most `max_length` m."""
     road_lanes = [lane.id for lane in town.lanes if not lane.is_connector and lane.length > 2 * LANE_WIDTH]
     for _ in range(tries):
-        a, b = rng.choice(road_lanes, 2, replace=False)
-        path = town.shortest_path(int(a), int(b))
-        route = build_route(town, path, route_id)
-        if min_length <= route.length <= max_length:
-            return route
+        path = [int(rng.choice(road_lanes))]
+        length = 0.0
+        while length < min_length:
+            goal = int(rng.choice(road_lanes))
+            if goal == path[-1]:
+                continue
+            path += town.shortest_path(path[-1], goal)[1:]
+            length = build_route(town, path, route_id).length
+        if length <= max_length:
+            return build_route(town, path, route_id)
     raise RouteError(f"route {route_id!r}: no route of {min_length}-{max_length} m found in town {town.seed}")
 
 
 # --- route files ---------------------------------------------------------------------
 
 ROUTE_KEYS = {"route_id", "town", "lanes", "weather", "daylight", "density", "scenarios", "seed"}
+FILE_KEYS = {"routes", "suite"}
 
 
 def load_routes(path: str | Path) -> list[dict]:
@@ -131,6 +138,8 @@ def load_routes(path: str | Path) -> list[dict]:
         raise RouteError(f"route file {str(path)!r}: not JSON ({exc})") from exc
     if not isinstance(data, dict) or not isinstance(data.get("routes"), list) or not data["routes"]:
         raise RouteError(f"route file {str(path)!r}: expected {{\"routes\": [...]}} with at least one route")
+    if set(data) - FILE_KEYS:
+        raise RouteError(f"route file {str(path)!r}: unknown keys {sorted(set(data) - FILE_KEYS)}")
     for i, spec in enumerate(data["routes"]):
         where = f"route file {str(path)!r}, route {i}"
         if not isinstance(spec, dict):

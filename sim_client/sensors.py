@@ -1,9 +1,9 @@
 """The ego's sensors and the step's privileged truth.
 
 Sensors: three cameras (left, front, right), the LiDAR, GNSS, IMU and speedometer with
-noise, the target point (next route node, ego frame) and the route command. Truth: every
-actor's box, class and velocity in the ego frame, light states, the junction flag, and the
-20x20x7 object-map target in the model's layout (`m2da.objects.encode`).
+noise, the target point (the next route node at least 7.5 m away, ego frame) and the route
+command. Truth: every actor's box, class and velocity in the ego frame, light states, the
+junction flag, and the 20x20x7 object-map target in the model's layout (`m2da.objects.encode`).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from .weather import look
 from .world import World
 
 LIDAR = LidarSpec()
+TARGET_MIN_DISTANCE = 7.5  # m: route nodes nearer than this are passed over, as CARLA's route planner does
 OBJECT_MAP = ObjectMapConfig()
 
 
@@ -77,8 +78,9 @@ class Sensors:
             points = self.lidar.scan(ego, prisms, self.look.lidar_noise, self.look.lidar_dropout, self.rng)
         i = self.progress()
         route = w.route
-        nodes = route.nodes[route.nodes > i + 3]
-        target_idx = int(nodes[0]) if len(nodes) else len(route.points) - 1
+        ahead = route.nodes[route.nodes > i]
+        far = ahead[np.linalg.norm(route.points[ahead] - w.ego.position, axis=1) > TARGET_MIN_DISTANCE]
+        target_idx = int(far[0]) if len(far) else len(route.points) - 1
         target = w.to_ego(route.points[target_idx])[0]
         gnss = (w.ego.x + self.rng.normal(0, 0.3), w.ego.y + self.rng.normal(0, 0.3))
         return SensorFrame(stamp=int(round(w.time * 1e9)), images=images, lidar=points, gnss=gnss,

@@ -1,0 +1,136 @@
+"""Drive routes and score them: one episode per route spec, results in the leaderboard layout.
+
+An agent gets the world (privileged agents read it) and, when it asks for them, the
+sensors of each step, and answers steer / throttle / brake. `run_route` loops until the
+scorer ends the route; `run_suite` does every route of a suite, repeated.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from tqdm import tqdm
+
+from .expert import Expert
+from .route import Route, build_route, load_routes
+from .scoring import RouteScorer, results
+from .sensors import SensorFrame, Sensors
+from .town import Town, TownParams
+from .world import World, WorldConfig
+
+SUITES_DIR = Path(__file__).parent / "suites"
+SUITES = ("smoke", "long10", "longest36")
+
+
+class Agent(Protocol):
+    needs_sensors: bool
+
+    def reset(self, world: World) -> None: ...
+
+    def act(self, world: World, frame: SensorFrame | None) -> tuple[float, float, float]: ...
+
+
+class ExpertAgent:
+    """The privileged expert as an agent."""
+
+    needs_sensors = False
+
+    def reset(self, world: World) -> None:
+        self.expert = Expert(world)
+
+    def act(self, world: World, frame: SensorFrame | None) -> tuple[float, float, float]:
+        c = self.expert.act()
+        return c.steer, c.throttle, c.brake
+
+
+@dataclass
+class Episode:
+    town: Town
+    route: Route
+    world: World
+
+
+def make_episode(spec: dict, repetition: int = 0) -> Episode:
+    """Town, route and world of a route spec (see `route.load_routes`)."""
+    params = TownParams(**spec["town"].get("params", {}))
+    town = Town.generate(spec["town"]["seed"], params)
+    route = build_route(town, spec["lanes"], spec["route_id"])
+    cfg = WorldConfig(seed=spec["seed"] + 1000 * repetition, density=spec["density"], weather=spec["weather"],
+                      daylight=spec["daylight"], scenarios=tuple(spec["scenarios"]))
+    return Episode(town, route, World(town, route, cfg))
+
+
+def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, render_dir: Path | None = None,
+              render_every: float = 10.0, sensors: bool | None = None, progress: bool = False) -> dict:
+    """Drive one route to its end and return its leaderboard record."""
+    ep = make_episode(spec, repetition)
+    world = ep.world
+    scorer = RouteScorer(ep.route.points, spec["route_id"])
+    use_sensors = agent.needs_sensors if sensors is None else sensors
+    suite_sensors = Sensors(world) if use_sensors or render_dir else None
+    agent.reset(world)
+    t0 = time.perf_counter()
+    bar = tqdm(total=round(ep.route.length), desc=spec["route_id"], unit="m", leave=False, disable=not progress)
+    next_render = 0.0
+    while True:
+        frame = suite_sensors.read() if suite_sensors is not None and (use_sensors or world.time >= next_render) \
+            else None
+        if render_dir is not None and frame is not None and world.time >= next_render:
+            from .render import write_frame
+            write_frame(Path(render_dir) / f"{spec['route_id']}_{world.step_count:06d}.png", world, frame)
+            next_render += render_every
+        steer, throttle, brake = agent.act(world, frame if use_sensors else None)
+        status = scorer.step(world.step(steer, throttle, brake))
+        if world.step_count % 100 == 0:
+            bar.n = round(scorer.completion / 100 * ep.route.length)
+            bar.refresh()
+        if status:
+            break
+    bar.close()
+    return scorer.record(index, time.perf_counter() - t0)
+
+
+def suite_path(suite: str) -> Path:
+    if suite not in SUITES:
+        raise ValueError(f"suite={suite!r}: expected one of {SUITES}")
+    return SUITES_DIR / f"{suite}.json"
+
+
+def run_suite(routes: list[dict], agent_factory, repetitions: int = 1, render_dir: Path | None = None,
+              progress: bool = True) -> dict:
+    """Every route, `repetitions` times (traffic seeds differ per repetition): the results file."""
+    reps = []
+    for rep in range(repetitions):
+        records = []
+        for i, spec in enumerate(tqdm(routes, desc=f"repetition {rep + 1}/{repetitions}", disable=not progress)):
+            records.append(run_route(spec, agent_factory(), i, rep, render_dir, progress=progress))
+        reps.append(records)
+    return results(reps)
+
+
+def load_suite(suite: str | None = None, route_file: str | None = None) -> list[dict]:
+    if (suite is None) == (route_file is None):
+        raise ValueError("give exactly one of a suite or a route file")
+    return load_routes(suite_path(suite) if suite else route_file)
+
+
+def summary_table(out: dict) -> str:
+    """A per-route table and the global line, for the terminal."""
+    lines = [f"{'route':<22}{'status':<40}{'DS':>8}{'RC':>8}{'IS':>7}  infractions"]
+    for r in out["_checkpoint"]["records"]:
+        s = r["scores"]
+        inf = ", ".join(f"{k}:{len(v)}" for k, v in r["infractions"].items() if v)
+        lines.append(f"{r['route_id']:<22}{r['status']:<40}{s['score_composed']:>8.1f}{s['score_route']:>8.1f}"
+                     f"{s['score_penalty']:>7.2f}  {inf}")
+    rep = out["repetitions"]["scores"]
+    lines.append(f"global over {out['repetitions']['count']} repetition(s): "
+                 f"DS {rep['score_composed']['mean']:.1f} +- {rep['score_composed']['std']:.1f}, "
+                 f"RC {rep['score_route']['mean']:.1f} +- {rep['score_route']['std']:.1f}, "
+                 f"IS {rep['score_penalty']['mean']:.3f} +- {rep['score_penalty']['std']:.3f}")
+    per_km = out["_checkpoint"]["global_record"]["infractions"]
+    lines.append("per km: " + ", ".join(f"{k} {v:.2f}" for k, v in per_km.items() if v))
+    return "\n".join(lines)
+
