@@ -131,10 +131,13 @@ def _crosswalk(pts: np.ndarray, hw: float) -> list[np.ndarray]:
     return stripes
 
 
-def bodies(world) -> tuple[list[Prism], list[Panel]]:
-    """The 3D bodies of a world at its current time: actors, light and sign poles, lamps."""
+def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
+    """The 3D bodies within `radius` m of the ego at the world's current time: actors,
+    light and sign poles, lamps."""
     prisms, panels = [], []
-    actors = [a for a in world.actors if a.active or a.behaviour == "pedestrian_step_out"]
+    ego = world.ego.position
+    near = lambda xy: np.hypot(*(xy - ego)) < radius  # noqa: E731
+    actors = [a for a in world.actors if (a.active or a.behaviour == "pedestrian_step_out") and near(a.state.position)]
     boxes, parts = [], []  # one row per prism, their corners computed in one call
     for a in actors:
         box = a.box
@@ -151,7 +154,7 @@ def bodies(world) -> tuple[list[Prism], list[Panel]]:
             boxes += [box, [box[0] - back[0], box[1] - back[1], box[2], 0.55 * a.length, 0.9 * a.width]]
             glass = tuple(int(0.5 * c + 40) for c in a.color)
             parts += [(0.25, 0.55 * a.height + 0.2, a.color, kind), (0.55 * a.height + 0.2, a.height, glass, kind)]
-    for light in world.ground.lights:
+    for light in (light for light in world.ground.lights if near(light.position)):
         boxes += [[*light.position, 0.0, 0.15, 0.15], [*light.position, light.facing, 0.35, 0.45]]
         parts += [(0.0, 4.2, POLE, "pole"), (3.4, 4.6, (30, 30, 30), "pole")]
         state = world.town.junctions[light.junction].light_state(light.road, world.time)
@@ -160,7 +163,7 @@ def bodies(world) -> tuple[list[Prism], list[Panel]]:
             lit = state == name
             panels.append(Panel(_disc(centre, light.facing, 4.35 - 0.4 * k, 0.14), LAMP[name] if lit else LAMP_OFF,
                                 emissive=lit))
-    for sign in world.ground.signs:
+    for sign in (sign for sign in world.ground.signs if near(sign.position)):
         boxes.append([*sign.position, 0.0, 0.15, 0.15])
         parts.append((0.0, 2.2, POLE, "pole"))
         front = 0.05 * np.array([math.cos(sign.facing), math.sin(sign.facing)])

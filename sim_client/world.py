@@ -269,6 +269,7 @@ class World:
         self._width = np.array([a.width for a in self.actors] + [self.ego_params.width])
         self._length = np.array([a.length for a in self.actors] + [self.ego_params.length])
         self._vehicle = np.array([a.kind == "vehicle" for a in self.actors] + [True])
+        self._blocking = np.array([a.kind != "static" or a.behaviour == "obstacle" for a in self.actors] + [True])
         self._ids = np.array([a.id for a in self.actors] + [0])
 
     def _ego_traffic_rules(self):
@@ -346,8 +347,8 @@ class World:
             return None, 0.0
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ahead, axis=0), axis=1))])
         best, best_v = None, 0.0
-        near = np.linalg.norm(self._pos - a.state.position, axis=1) < 45
-        near[i] = False
+        near = self._blocking & (np.linalg.norm(self._pos - a.state.position, axis=1) < 45)
+        near[i] = False  # parked cars and props stand off the lanes: only movers and obstacles block
         idx = np.nonzero(near)[0]
         a.blocker = None
         if len(idx):

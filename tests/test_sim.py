@@ -1,0 +1,170 @@
+import json
+import math
+
+import numpy as np
+import pytest
+
+from sim_client import vehicle
+from sim_client.camera import CAMERAS, camera_pose, project, to_camera
+from sim_client.expert import Expert
+from sim_client.route import RouteError, build_route, load_routes
+from sim_client.run import ExpertAgent, load_suite, make_episode, run_route
+from sim_client.scoring import RouteScorer
+from sim_client.sensors import Sensors, truth
+from sim_client.town import Town, TownParams
+from sim_client.world import Actor, World, WorldConfig
+
+SMALL = TownParams(columns=4, rows=4)
+
+
+def _straight_lane(town, min_length=45.0):
+    for lane in town.lanes:
+        if not lane.is_connector and lane.length > min_length and np.ptp(np.unwrap(lane.heading)) < 0.02:
+            return lane
+    raise AssertionError("no straight lane")
+
+
+def _bare_world(town, lane_ids, **cfg):
+    world = World(town, build_route(town, lane_ids), WorldConfig(density="empty", **cfg))
+    world.actors.clear()
+    return world
+
+
+def test_town_is_deterministic_and_connected():
+    a, b = Town.generate(7, SMALL), Town.generate(7, SMALL)
+    assert len(a.lanes) == len(b.lanes)
+    assert all(np.array_equal(x.points, y.points) for x, y in zip(a.lanes, b.lanes))
+    assert all(lane.successors for lane in a.lanes)
+    controls = {j.control for j in a.junctions}
+    assert "lights" in controls or "stop" in controls
+    road = [lane.id for lane in a.lanes if not lane.is_connector]
+    for start, goal in zip(road[::5], road[3::7]):
+        assert a.shortest_path(start, goal)[-1] == goal
+
+
+def test_same_seed_same_drive():
+    spec = load_suite("smoke")[0]
+    first, second = run_route(spec, ExpertAgent()), run_route(spec, ExpertAgent())
+    for rec in (first, second):
+        rec["meta"].pop("duration_system")
+    assert first == second
+    assert first["status"] == "Completed" and first["scores"]["score_composed"] == 100.0
+
+
+def test_a_car_10_m_ahead_is_seen_where_projection_says():
+    town = Town.generate(3, SMALL)
+    lane = _straight_lane(town)
+    world = _bare_world(town, [lane.id])
+    h = float(lane.heading[0])
+    fwd = np.array([math.cos(h), math.sin(h)])
+    centre = world.ego.position + fwd * (10.0 + 4.5 / 2)  # rear bumper 10 m ahead of the ego centre
+    car = Actor(1, "static", 4.5, 1.9, 1.5, vehicle.VehicleState(*centre, h), (200, 30, 30), "parked")
+    world.actors.append(car)
+    sensors = Sensors(world)
+    frame = sensors.read()
+    pts = frame.lidar
+    on_car = pts[(np.abs(pts[:, 1]) < 0.7) & (pts[:, 2] > 0.5) & (pts[:, 2] < 1.2) & (pts[:, 0] > 0)]
+    assert len(on_car) > 5
+    assert on_car[:, 0].min() == pytest.approx(10.0, abs=0.1)
+    spec = CAMERAS[1]
+    pos, yaw = camera_pose(spec, (world.ego.x, world.ego.y, world.ego.yaw))
+    rear = np.array([[*(world.ego.position + fwd * 10.0), 0.6]])
+    u, v = project(spec, to_camera(rear, pos, yaw))[0]
+    assert abs(u - 400) < 2  # straight ahead
+    pixel = frame.images["front"][int(round(v)), int(round(u))]
+    assert pixel[0] > 2 * pixel[1] and pixel[0] > 80, pixel  # the car's red, shaded
+    assert np.all(frame.images["front"][int(round(v)), 20] != pixel)
+
+
+def test_truth_holds_the_object_map_target():
+    town = Town.generate(3, SMALL)
+    lane = _straight_lane(town)
+    world = _bare_world(town, [lane.id])
+    h = float(lane.heading[0])
+    xy = world.ego.position + 8.0 * np.array([math.cos(h), math.sin(h)])
+    world.actors.append(Actor(1, "vehicle", 4.5, 1.9, 1.5, vehicle.VehicleState(*xy, h, 3.0), (0, 0, 255)))
+    t = truth(world)
+    assert t["boxes"][0, :2] == pytest.approx([8.0, 0.0], abs=1e-6)
+    grid = t["object_map"]
+    assert grid[..., 0].sum() == 1 and grid[..., 6].max() == pytest.approx(3.0)
+
+
+def _junction_route(town, control):
+    """A road lane into a junction of the given control, then across it."""
+    for lane in town.lanes:
+        if lane.is_connector or lane.length < 40:
+            continue
+        jn = town.junctions[lane.end_junction]
+        if jn.control == control:
+            conn = next(c for c in lane.successors if town.lanes[c].turn == "straight") if any(
+                town.lanes[c].turn == "straight" for c in lane.successors) else lane.successors[0]
+            return lane, jn, [lane.id, conn, town.lanes[conn].successors[0]]
+    raise AssertionError(f"no {control} junction")
+
+
+def test_expert_stops_at_a_red_light():
+    town = Town.generate(3, SMALL)
+    lane, jn, lanes = _junction_route(town, "lights")
+    jn.groups = ((), ())  # every approach red, for good
+    world = _bare_world(town, lanes)
+    expert, scorer = Expert(world), RouteScorer(world.route.points, "red")
+    for _ in range(int(30 / vehicle.DT)):
+        c = expert.act()
+        scorer.step(world.step(c.steer, c.throttle, c.brake))
+    assert world.ego.speed < 0.05
+    assert town.in_junction(world.ego.position) is None
+    gap = np.hypot(*(world.ego.position - lane.points[-1]))
+    assert gap < 8.0  # waiting at the stop line, not far back
+    assert scorer.infractions["red_light"] == []
+
+
+def test_expert_brakes_for_a_crossing_pedestrian():
+    town = Town.generate(3, SMALL)
+    lane = _straight_lane(town)
+    world = _bare_world(town, [lane.id])
+    h = float(lane.heading[0])
+    fwd, left = np.array([math.cos(h), math.sin(h)]), np.array([-math.sin(h), math.cos(h)])
+    start = world.ego.position + fwd * 25.0 - left * 4.0
+    walk = np.array([start, start + left * 12.0])
+    world.actors.append(Actor(1, "pedestrian", 0.5, 0.5, 1.7, vehicle.VehicleState(*start, h + math.pi / 2, 0.7),
+                              (250, 200, 0), "crossing", walk, None, 0, 0.7))
+    expert, scorer = Expert(world), RouteScorer(world.route.points, "ped")
+    closest = math.inf
+    for _ in range(int(25 / vehicle.DT)):
+        c = expert.act()
+        scorer.step(world.step(c.steer, c.throttle, c.brake))
+        closest = min(closest, float(np.hypot(*(world.actors[0].state.position - world.ego.position))))
+    assert scorer.infractions["collisions_pedestrian"] == []
+    assert closest > 2.5
+    assert np.dot(world.ego.position - start, fwd) > 0  # and it went on once the way was clear
+
+
+def test_malformed_route_files_are_named(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(RouteError, match="not JSON"):
+        load_routes(bad)
+    spec = load_suite("smoke")[0]
+    for change, message in [({"lanes": "north"}, "lanes='north'"), ({"weather": None, "extra": 1}, "unknown"),
+                            ({"town": {"seed": "x"}}, "town=")]:
+        broken = {**spec, **change}
+        bad.write_text(json.dumps({"routes": [broken]}))
+        with pytest.raises(RouteError, match=message):
+            load_routes(bad)
+    missing = {k: v for k, v in spec.items() if k != "density"}
+    bad.write_text(json.dumps({"routes": [missing]}))
+    with pytest.raises(RouteError, match=r"missing \['density'\]"):
+        load_routes(bad)
+    with pytest.raises(RouteError, match="no such file"):
+        load_routes(tmp_path / "absent.json")
+    with pytest.raises(RouteError, match="does not follow lane"):
+        make_episode({**spec, "lanes": [spec["lanes"][0], spec["lanes"][0]]})  # a lane never follows itself
+
+
+def test_vehicle_limits_and_bad_controls():
+    state = vehicle.VehicleState(0, 0, 0, 0)
+    for _ in range(200):
+        state = vehicle.step(state, 1.0, 1.0, 0.0, vehicle.VehicleParams())
+    assert state.yaw != 0 and 0 < state.speed <= 25
+    with pytest.raises(ValueError, match="throttle=1.5"):
+        vehicle.step(state, 0.0, 1.5, 0.0, vehicle.VehicleParams())
