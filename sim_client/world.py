@@ -3,7 +3,8 @@ lights and stop signs, stepped at 20 Hz and deterministic for a seed.
 
 NPC vehicles follow random lane paths with IDM speed control and pure-pursuit steering,
 stop for red and yellow lights and at stop signs, and brake for whatever is in their lane
-ahead (the ego included). Pedestrians walk the sidewalks and now and then cross a road at
+ahead (the ego included). Beyond LOD_DISTANCE from the ego they re-plan their speed every
+LOD_EVERY steps only, as CARLA's hybrid mode spares far actors. Pedestrians walk the sidewalks and now and then cross a road at
 a junction's crosswalk. Parked cars and props stand beside the roads. Scenario actors
 (`SCENARIOS`) are placed along the ego's route.
 """
@@ -27,6 +28,7 @@ SCENARIOS = ("pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in", "
 DENSITIES = {"empty": (0, 0), "light": (8, 10), "normal": (20, 25), "dense": (40, 50)}
 NPC_CRUISE = (5.0, 8.0)  # m/s range of NPC desired speeds
 EGO = vehicle.VehicleParams()
+LOD_DISTANCE, LOD_EVERY = 70.0, 4  # NPCs this far from the ego re-plan their speed every 4th step
 
 
 @dataclass
@@ -52,6 +54,7 @@ class Actor:
     active: bool = True
     blocker: int | None = None  # id of what stopped this NPC last step (0: the ego)
     params: vehicle.VehicleParams = EGO
+    accel_cmd: float | None = None  # the last IDM acceleration (m/s^2)
 
     @property
     def box(self) -> np.ndarray:
@@ -323,7 +326,10 @@ class World:
         params = a.params
         wheel = math.atan2(2 * params.wheelbase * math.sin(alpha), max(np.hypot(*d), 1e-3))
         steer = float(np.clip(wheel / params.max_steer, -1, 1))
-        accel = self._idm(a, i)
+        far = np.hypot(*(pos - self.ego.position)) > LOD_DISTANCE
+        if not far or (self.step_count + a.id) % LOD_EVERY == 0 or a.accel_cmd is None:
+            a.accel_cmd = self._idm(a, i)
+        accel = a.accel_cmd
         throttle = float(np.clip(accel / params.max_accel, 0, 1))
         brake = float(np.clip(-accel / params.max_brake, 0, 1))
         a.state = vehicle.step(a.state, steer, throttle, brake, params)
