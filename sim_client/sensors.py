@@ -55,14 +55,16 @@ class Sensors:
         self.lidar = Lidar(lidar_spec) if lidar else None
         self.look = look(world.cfg.weather, world.cfg.daylight)
         self.rng = np.random.default_rng(world.cfg.seed + 7919)
-        self.index = 0
-        self.node = 0
+        self.index: int | None = None
 
     def progress(self) -> int:
-        """Index of the route point the ego has reached (searched in a window ahead)."""
-        pts = self.world.route.points
+        """Index of the route point the ego has reached: the nearest of all at the first
+        read, then searched in a window ahead of the last one."""
+        pts, ego = self.world.route.points, self.world.ego.position
+        if self.index is None:
+            self.index = int(np.argmin(np.linalg.norm(pts - ego, axis=1)))
         window = pts[self.index:self.index + 30]
-        self.index += int(np.argmin(np.linalg.norm(window - self.world.ego.position, axis=1)))
+        self.index += int(np.argmin(np.linalg.norm(window - ego, axis=1)))
         return self.index
 
     def read(self) -> SensorFrame:
