@@ -108,7 +108,10 @@ class Expert:
         if len(boxes) == 0:
             return math.inf, ""
         rel = w.to_ego(boxes[:, :2])
-        near = (np.hypot(rel[:, 0], rel[:, 1]) < 40) & (rel[:, 0] > -1.0)  # ahead or beside, not behind
+        # movers ahead or beside (not behind); static things only ahead of the front bumper,
+        # since braking cannot help with a parked car alongside
+        ahead_of = np.where(kinds == "static", w.ego_params.length / 2, -1.0)
+        near = (np.hypot(rel[:, 0], rel[:, 1]) < 40) & (rel[:, 0] > ahead_of)
         if not near.any():
             return math.inf, ""
         boxes, vel, kinds = boxes[near], vel[near], kinds[near]
