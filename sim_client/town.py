@@ -20,6 +20,7 @@ import numpy as np
 
 LANE_WIDTH = 3.5
 SIDEWALK_WIDTH = 2.5
+GRID_CELL = 10.0  # m, cells of the lane-point index that `locate` searches
 LANE_CHANGE_COST = 10.0  # metres a lane change counts for in routing
 LIGHT_PHASES = (("green", 10.0), ("yellow", 3.0), ("red", 1.0))  # then the other group's turn
 
@@ -132,6 +133,12 @@ class Town:
         self._hdg = np.concatenate([lane.heading for lane in lanes])
         self._lane_of = np.concatenate([np.full(len(lane.points), lane.id) for lane in lanes])
         self._idx_of = np.concatenate([np.arange(len(lane.points)) for lane in lanes])
+        cells = np.floor(self._pts / GRID_CELL).astype(int)
+        self._grid: dict[tuple[int, int], np.ndarray] = {}
+        order = np.lexsort((cells[:, 1], cells[:, 0]))
+        keys, starts = np.unique(cells[order], axis=0, return_index=True)
+        for key, chunk in zip(map(tuple, keys), np.split(order, starts[1:])):
+            self._grid[key] = chunk
 
     @classmethod
     def generate(cls, seed: int, params: TownParams = TownParams()) -> Town:
@@ -171,18 +178,34 @@ class Town:
     # --- queries -----------------------------------------------------------------
     def locate(self, xy, heading: float | None = None, max_heading_diff: float = math.pi / 2):
         """(lane id, point index, lateral offset m, left +) of the lane point nearest `xy`;
-        with `heading`, only lanes within `max_heading_diff` of it count. None if none does."""
-        d = np.linalg.norm(self._pts - np.asarray(xy, dtype=float), axis=1)
+        with `heading`, only lanes within `max_heading_diff` of it count. None if none does.
+
+        Searches the 3x3 index cells around `xy` first; a hit there within one cell size is
+        the nearest of all, otherwise every point is searched."""
+        xy = np.asarray(xy, dtype=float)
+        cx, cy = (int(v) for v in np.floor(xy / GRID_CELL))
+        near = [self._grid[(cx + i, cy + j)] for i in (-1, 0, 1) for j in (-1, 0, 1) if (cx + i, cy + j) in self._grid]
+        if near:
+            hit = self._nearest(xy, heading, max_heading_diff, np.concatenate(near))
+            if hit is not None and hit[1] <= GRID_CELL:
+                return hit[0]
+        hit = self._nearest(xy, heading, max_heading_diff, np.arange(len(self._pts)))
+        return None if hit is None else hit[0]
+
+    def _nearest(self, xy, heading, max_heading_diff, cand):
+        """((lane, index, lateral), distance) of the nearest candidate point, or None."""
+        d = np.linalg.norm(self._pts[cand] - xy, axis=1)
         if heading is not None:
-            diff = np.abs((self._hdg - heading + math.pi) % (2 * math.pi) - math.pi)
+            diff = np.abs((self._hdg[cand] - heading + math.pi) % (2 * math.pi) - math.pi)
             d = np.where(diff <= max_heading_diff, d, np.inf)
-        k = int(np.argmin(d))
-        if not np.isfinite(d[k]):
+        j = int(np.argmin(d))
+        if not np.isfinite(d[j]):
             return None
+        k = int(cand[j])
         lane, i = self.lanes[self._lane_of[k]], int(self._idx_of[k])
         h = lane.heading[i]
-        rel = np.asarray(xy, dtype=float) - lane.points[i]
-        return lane.id, i, float(-math.sin(h) * rel[0] + math.cos(h) * rel[1])
+        rel = xy - lane.points[i]
+        return (lane.id, i, float(-math.sin(h) * rel[0] + math.cos(h) * rel[1])), float(d[j])
 
     def in_junction(self, xy) -> int | None:
         """Id of the junction whose area holds `xy`, or None."""

@@ -61,11 +61,11 @@ def step(state: VehicleState, steer: float, throttle: float, brake: float, param
     """Advance one step; controls are validated (steer in [-1, 1], throttle and brake in [0, 1])."""
     check_control(steer, throttle, brake)
     target = steer * params.max_steer
-    delta = state.steer_angle + float(np.clip(target - state.steer_angle, -params.steer_rate * dt,
-                                              params.steer_rate * dt))
+    rate = params.steer_rate * dt
+    delta = state.steer_angle + min(max(target - state.steer_angle, -rate), rate)
     accel = throttle * params.max_accel - brake * params.max_brake
     resist = params.rolling + params.drag * state.speed ** 2 if state.speed > 0 else 0.0
-    speed = float(np.clip(state.speed + (accel - resist) * dt, 0.0, params.max_speed))
+    speed = min(max(state.speed + (accel - resist) * dt, 0.0), params.max_speed)
     mean_speed = (state.speed + speed) / 2
     yaw_rate = mean_speed * math.tan(delta) / params.wheelbase
     yaw = state.yaw + yaw_rate * dt

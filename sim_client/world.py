@@ -4,8 +4,9 @@ lights and stop signs, stepped at 20 Hz and deterministic for a seed.
 NPC vehicles follow random lane paths with IDM speed control and pure-pursuit steering,
 stop for red and yellow lights and at stop signs, and brake for whatever is in their lane
 ahead (the ego included). Beyond LOD_DISTANCE from the ego they re-plan their speed every
-LOD_EVERY steps only, as CARLA's hybrid mode spares far actors. Pedestrians walk the sidewalks and now and then cross a road at
-a junction's crosswalk. Parked cars and props stand beside the roads. Scenario actors
+LOD_EVERY steps only, as CARLA's hybrid mode spares far actors. Pedestrians walk the
+sidewalks; at a sidewalk's end they turn back or cross at the crosswalk, once no
+vehicle is close. Parked cars and props stand beside the roads. Scenario actors
 (`SCENARIOS`) are placed along the ego's route.
 """
 
@@ -55,14 +56,21 @@ class Actor:
     blocker: int | None = None  # id of what stopped this NPC last step (0: the ego)
     params: vehicle.VehicleParams = EGO
     accel_cmd: float | None = None  # the last IDM acceleration (m/s^2)
+    road: int = -1  # walkers: the road whose sidewalk they walk, and its side (+1 right, -1 left)
+    side: float = 0.0
+    crossing: bool = False
+
+    @property
+    def box_row(self) -> list[float]:
+        return [self.state.x, self.state.y, self.state.yaw, self.length, self.width]
 
     @property
     def box(self) -> np.ndarray:
-        return np.array([self.state.x, self.state.y, self.state.yaw, self.length, self.width])
+        return np.array(self.box_row)
 
     @property
-    def velocity(self) -> np.ndarray:
-        return self.state.speed * np.array([math.cos(self.state.yaw), math.sin(self.state.yaw)])
+    def velocity_row(self) -> list[float]:
+        return [self.state.speed * math.cos(self.state.yaw), self.state.speed * math.sin(self.state.yaw)]
 
 
 @dataclass(frozen=True)
@@ -167,7 +175,8 @@ class World:
             state = vehicle.VehicleState(float(walk[i, 0]), float(walk[i, 1]), math.atan2(d[1], d[0]), 0.0)
             color = tuple(int(c) for c in self.rng.integers(20, 240, 3))
             self.actors.append(Actor(self._next_id(), "pedestrian", 0.5, 0.5, float(self.rng.uniform(1.5, 1.9)),
-                                     state, color, "walker", walk, None, i, float(self.rng.uniform(1.0, 1.6))))
+                                     state, color, "walker", walk, None, i, float(self.rng.uniform(1.0, 1.6)),
+                                     road=road, side=side))
             return
 
     def _spawn_parked(self) -> None:
@@ -256,7 +265,7 @@ class World:
         ego_box = self.ego.box(self.ego_params)
         collisions = []
         if self.actors:
-            hit = boxes_overlap(ego_box[None], np.array([a.box for a in self.actors]))[0]
+            hit = boxes_overlap(ego_box[None], np.array([a.box_row for a in self.actors]))[0]
             collisions = [(a.id, a.kind) for a, h in zip(self.actors, hit) if h]
         red, stop_zone, in_lanes = self._ego_traffic_rules()
         return StepReport(self.time, (self.ego.x, self.ego.y), self.ego.speed,
@@ -265,8 +274,7 @@ class World:
     def _snapshot(self) -> None:
         """Positions, sizes, speeds and headings of all actors, the ego last, as arrays, so each
         NPC's look-ahead is one vectorised query instead of a loop over the others."""
-        pos = [a.state.position for a in self.actors] + [self.ego.position]
-        self._pos = np.array(pos).reshape(-1, 2)
+        self._pos = np.array([(a.state.x, a.state.y) for a in self.actors] + [(self.ego.x, self.ego.y)])
         self._yaw = np.array([a.state.yaw for a in self.actors] + [self.ego.yaw])
         self._speed = np.array([a.state.speed for a in self.actors] + [self.ego.speed])
         self._width = np.array([a.width for a in self.actors] + [self.ego_params.width])
@@ -325,13 +333,13 @@ class World:
         alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
         params = a.params
         wheel = math.atan2(2 * params.wheelbase * math.sin(alpha), max(np.hypot(*d), 1e-3))
-        steer = float(np.clip(wheel / params.max_steer, -1, 1))
-        far = np.hypot(*(pos - self.ego.position)) > LOD_DISTANCE
+        steer = min(max(wheel / params.max_steer, -1.0), 1.0)
+        far = math.hypot(pos[0] - self.ego.x, pos[1] - self.ego.y) > LOD_DISTANCE
         if not far or (self.step_count + a.id) % LOD_EVERY == 0 or a.accel_cmd is None:
             a.accel_cmd = self._idm(a, i)
         accel = a.accel_cmd
-        throttle = float(np.clip(accel / params.max_accel, 0, 1))
-        brake = float(np.clip(-accel / params.max_brake, 0, 1))
+        throttle = min(max(accel / params.max_accel, 0.0), 1.0)
+        brake = min(max(-accel / params.max_brake, 0.0), 1.0)
         a.state = vehicle.step(a.state, steer, throttle, brake, params)
 
     def _idm(self, a: Actor, i: int, headway: float = 1.2, s0: float = 2.5, a_max: float = 2.0,
@@ -421,8 +429,10 @@ class World:
             if a.behaviour != "walker":
                 a.state.speed = 0.0
                 return
-            a.path = path = path[::-1]  # turn back at the sidewalk's end
-            a.progress = 0
+            if not self._next_leg(a):
+                a.state.speed = 0.0  # waiting at the kerb
+                return
+            path = a.path
         target = path[a.progress + 1]
         d = target - a.state.position
         dist = float(np.hypot(*d))
@@ -434,13 +444,40 @@ class World:
         a.state = vehicle.VehicleState(a.state.x + move * math.cos(heading), a.state.y + move * math.sin(heading),
                                        heading, a.cruise)
 
+    def _next_leg(self, a: Actor) -> bool:
+        """At a sidewalk's end: cross at the crosswalk (half the time, when no vehicle is
+        within 12 m of it), or turn back. After a crossing, walk the far sidewalk away from
+        the junction. False while waiting to cross."""
+        if a.crossing:
+            walk = self._sidewalk(a.road, a.side)
+            start = int(np.argmin(np.linalg.norm(walk - a.state.position, axis=1)))
+            a.path = walk if start < len(walk) / 2 else walk[::-1]
+            a.progress, a.crossing = int(np.argmin(np.linalg.norm(a.path - a.state.position, axis=1))), False
+            return True
+        if a.wait_until == 0.0:
+            a.wait_until = -1.0 if self.rng.random() < 0.5 else 1.0  # -1: will cross
+        if a.wait_until > 0:
+            a.path, a.progress, a.wait_until = a.path[::-1], 0, 0.0
+            return True
+        road = self.town.roads[a.road]
+        back = a.path[max(len(a.path) - 3, 0)]  # the crosswalk lies ~2 m before the road's end
+        other = offset_polyline(road.centerline, -a.side * (road.half_width + SIDEWALK_WIDTH / 2))
+        target = other[int(np.argmin(np.linalg.norm(other - back, axis=1)))]
+        middle = (back + target) / 2
+        movers = self._vehicle & (self._speed > 1.0)
+        if (np.linalg.norm(self._pos[movers] - middle, axis=1) < 12.0).any():
+            return False
+        a.path, a.progress, a.side, a.crossing, a.wait_until = np.array([a.state.position, back, target]), 0, -a.side, \
+            True, 0.0
+        return True
+
     # --- truth -------------------------------------------------------------------------
     def actor_arrays(self):
         """Boxes (N, 5), kinds (N,), velocities (N, 2), ids (N,) of all actors in the world frame."""
         if not self.actors:
             return np.zeros((0, 5)), np.array([], dtype=object), np.zeros((0, 2)), np.zeros(0, int)
-        return (np.array([a.box for a in self.actors]), np.array([a.kind for a in self.actors], dtype=object),
-                np.array([a.velocity for a in self.actors]), np.array([a.id for a in self.actors]))
+        return (np.array([a.box_row for a in self.actors]), np.array([a.kind for a in self.actors], dtype=object),
+                np.array([a.velocity_row for a in self.actors]), np.array([a.id for a in self.actors]))
 
     def to_ego(self, xy: np.ndarray) -> np.ndarray:
         """World points (N, 2) -> ego frame (x forward, y left)."""
