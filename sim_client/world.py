@@ -58,7 +58,7 @@ class Actor:
     accel_cmd: float | None = None  # the last IDM acceleration (m/s^2)
     road: int = -1  # walkers: the road whose sidewalk they walk, and its side (+1 right, -1 left)
     side: float = 0.0
-    crossing: bool = False
+    crossing: bool = False  # walkers: on a crosswalk; cut-in NPCs: has cut in
 
     @property
     def box_row(self) -> list[float]:
@@ -121,28 +121,31 @@ class World:
             return False
         return all(np.hypot(*(np.asarray(xy) - a.state.position)) >= radius for a in self.actors)
 
-    def _lane_path(self, lane_id: int, start: int, length: float = 400.0):
-        """A random path of lanes from (lane, point index): points and lane ids."""
+    def _lane_path(self, lane_id: int, start: int, length: float = 400.0, prefer: str | None = None):
+        """A random path of lanes from (lane, point index): points and lane ids. `prefer`: the
+        turn to take at the first junction when there is one."""
         pts, ids, lane = [], [], self.town.lanes[lane_id]
         pts.append(lane.points[start:])
         ids.append(np.full(len(pts[-1]), lane.id))
         total = lane.length - lane.s[start]
         while total < length and lane.successors:
-            lane = self.town.lanes[int(self.rng.choice(lane.successors))]
+            options = [n for n in lane.successors if self.town.lanes[n].turn == prefer] or lane.successors
+            prefer = None
+            lane = self.town.lanes[int(self.rng.choice(options))]
             pts.append(lane.points[1:])
             ids.append(np.full(len(pts[-1]), lane.id))
             total += lane.length
         return np.vstack(pts), np.concatenate(ids)
 
     def _spawn_npc(self, lane_id: int | None = None, index: int | None = None, behaviour: str = "npc",
-                   cruise: float | None = None) -> Actor | None:
+                   cruise: float | None = None, prefer: str | None = None) -> Actor | None:
         road_lanes = [lane for lane in self.town.lanes if not lane.is_connector and lane.length > 10]
         for _ in range(20):
             lane = self.town.lanes[lane_id] if lane_id is not None else road_lanes[self.rng.integers(len(road_lanes))]
             i = index if index is not None else int(self.rng.integers(0, max(len(lane.points) - 5, 1)))
             if lane_id is None and not self._clear(lane.points[i], 8.0):
                 continue
-            path, ids = self._lane_path(lane.id, i)
+            path, ids = self._lane_path(lane.id, i, prefer=prefer)
             length, width = float(self.rng.uniform(3.9, 5.2)), float(self.rng.uniform(1.7, 2.1))
             color = tuple(int(c) for c in self.rng.integers(30, 230, 3))
             speed = cruise if cruise is not None else float(self.rng.uniform(*NPC_CRUISE))
@@ -209,42 +212,67 @@ class World:
         return int(min(np.searchsorted(s, distance), len(s) - 1))
 
     def _spawn_scenario(self, name: str) -> None:
-        """Place a scenario's actors along the route, a third of the way in."""
+        """Place a scenario's actors along the route, about a third of the way in (junction
+        scenarios at the first fitting junction). A route with no place for it goes without."""
         i = self._route_index_at(min(self.route.length / 3, 120.0))
         lane_id = int(self.route.lanes[i])
         lane = self.town.lanes[lane_id]
         j = int(np.argmin(np.linalg.norm(lane.points - self.route.points[i], axis=1)))
+        p, h = lane.points[j], float(lane.heading[j])
+        right = np.array([math.sin(h), -math.cos(h)])
         if name == "slow_lead":
             self._spawn_npc(lane_id, j, "slow_lead", cruise=2.0)
-        elif name == "obstacle":
-            a = self._spawn_npc(lane_id, j, "obstacle", cruise=0.0)
-            if a is not None:
-                a.kind, a.state.speed = "static", 0.0
+        elif name == "obstacle":  # a broken-down car on the shoulder, jutting 0.4 m into the lane
+            xy = p + right * (LANE_WIDTH / 2 + 1.9 / 2 - 0.4)
+            self.actors.append(Actor(self._next_id(), "static", 4.5, 1.9, 1.5, vehicle.VehicleState(*xy, h),
+                                     (230, 120, 0), "obstacle"))
         elif name == "pedestrian_step_out":
-            p, h = lane.points[j], lane.heading[j]
-            right = np.array([math.sin(h), -math.cos(h)])
             car_xy = p + right * (LANE_WIDTH / 2 + 1.1)
             self.actors.append(Actor(self._next_id(), "static", 4.5, 1.9, 1.5,
                                      vehicle.VehicleState(*car_xy, h), (120, 30, 30), "parked"))
-            start = p + right * (LANE_WIDTH / 2 + 1.1) + np.array([math.cos(h), math.sin(h)]) * 3.0
+            start = car_xy + np.array([math.cos(h), math.sin(h)]) * 3.0
             walk = np.array([start + right * 2.0, start, start - right * (LANE_WIDTH * 2 + 2)])
             self.actors.append(Actor(self._next_id(), "pedestrian", 0.5, 0.5, 1.7,
                                      vehicle.VehicleState(*walk[0], math.atan2(-right[1], -right[0])), (200, 160, 40),
                                      "pedestrian_step_out", walk, None, 0, 1.8, trigger=18.0, active=False))
-        else:  # the others need a junction on the route: the first one
-            junction_points = np.nonzero(self.route.in_junction)[0]
-            if len(junction_points) == 0:
+        elif name == "cut_in":
+            self._spawn_cut_in(i)
+        else:
+            self._spawn_at_junction(name)
+
+    def _spawn_cut_in(self, i: int) -> None:
+        """An NPC in the next lane, faster than the ego, that cuts into its lane ahead of it."""
+        for k in range(i, len(self.route.points)):
+            lane = self.town.lanes[int(self.route.lanes[k])]
+            j = int(np.argmin(np.linalg.norm(lane.points - self.route.points[k], axis=1)))
+            if lane.neighbors and not lane.is_connector and lane.length - lane.s[j] > 40 and j >= 12:
+                other = self.town.lanes[lane.neighbors[0]]
+                a = self._spawn_npc(other.id, j - 12, "cut_in", cruise=7.5)
+                if a is not None:
+                    a.trigger, a.active = 25.0, False
                 return
-            conn = self.town.lanes[int(self.route.lanes[junction_points[0]])]
-            jn = self.town.junctions[conn.start_junction]
-            incoming = [ln for ln in self.town.lanes if not ln.is_connector and ln.end_junction == jn.id
-                        and ln.road != self.town.lanes[int(self.route.lanes[junction_points[0] - 1])].road]
-            if not incoming:
+
+    def _spawn_at_junction(self, name: str) -> None:
+        """red_light_runner: crossing traffic that ignores its red light; unprotected_left:
+        oncoming traffic at the route's first left turn. Both go straight on."""
+        turns = {"red_light_runner": None, "unprotected_left": "left"}[name]
+        for k in np.nonzero(self.route.in_junction)[0]:
+            conn = self.town.lanes[int(self.route.lanes[k])]
+            if turns is not None and conn.turn != turns or k == 0:
+                continue
+            before = self.town.lanes[int(self.route.lanes[k - 1])]
+            want = math.pi / 2 if name == "red_light_runner" else math.pi
+            candidates = [ln for ln in self.town.lanes if not ln.is_connector and ln.end_junction == conn.start_junction
+                          and ln.road != before.road]
+            if not candidates:
                 return
-            src = incoming[int(self.rng.integers(len(incoming)))]
-            a = self._spawn_npc(src.id, max(len(src.points) - 25, 0), name, cruise=7.0)
+            diff = [abs(abs((ln.heading[-1] - before.heading[-1] + math.pi) % (2 * math.pi) - math.pi) - want)
+                    for ln in candidates]
+            src = candidates[int(np.argmin(diff))]
+            a = self._spawn_npc(src.id, max(len(src.points) - 25, 0), name, cruise=7.0, prefer="straight")
             if a is not None:
-                a.trigger, a.active = 35.0, False
+                a.trigger, a.active = 45.0, False
+            return
 
     # --- stepping --------------------------------------------------------------------
     def step(self, steer: float, throttle: float, brake: float) -> StepReport:
@@ -316,6 +344,8 @@ class World:
 
     # --- NPC behaviour -----------------------------------------------------------------
     def _drive_npc(self, a: Actor, i: int) -> None:
+        if a.behaviour == "cut_in" and not a.crossing:
+            self._maybe_cut_in(a)
         path = a.path
         pos = a.state.position
         window = path[a.progress:a.progress + 30]
@@ -341,6 +371,23 @@ class World:
         throttle = min(max(accel / params.max_accel, 0.0), 1.0)
         brake = min(max(-accel / params.max_brake, 0.0), 1.0)
         a.state = vehicle.step(a.state, steer, throttle, brake, params)
+
+    def _maybe_cut_in(self, a: Actor) -> None:
+        """Once 4-10 m ahead of the ego, swerve into the ego's lane over 10 m (`crossing` marks it done)."""
+        ahead = self.to_ego(a.state.position)[0, 0]
+        if not 4.0 < ahead < 10.0:
+            return
+        hit = self.town.locate(self.ego.position, self.ego.yaw)
+        if hit is None:
+            return
+        lane = self.town.lanes[hit[0]]
+        j = int(np.argmin(np.linalg.norm(lane.points - a.state.position, axis=1)))
+        join = min(j + 10, len(lane.points) - 1)
+        rest, ids = self._lane_path(lane.id, join)
+        blend = np.linspace(a.state.position, lane.points[join], 10, endpoint=False)
+        a.path = np.vstack([blend, rest])
+        a.path_lanes = np.concatenate([np.full(len(blend), lane.id), ids])
+        a.progress, a.crossing = 0, True
 
     def _idm(self, a: Actor, i: int, headway: float = 1.2, s0: float = 2.5, a_max: float = 2.0,
              b: float = 3.0) -> float:
