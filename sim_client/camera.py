@@ -161,14 +161,20 @@ class Renderer:
         cam = to_camera(np.concatenate([f[0] for f in faces]), pos, yaw)
         z = cam[:, 2]
         depth = np.add.reduceat(z, starts) / sizes
-        zmax = np.maximum.reduceat(z, starts)
-        order = np.argsort(-depth)
-        for k in order:
+        zmin, zmax = np.minimum.reduceat(z, starts), np.maximum.reduceat(z, starts)
+        uv = project(spec, np.column_stack([cam[:, :2], np.maximum(z, NEAR)]))
+        uv = np.round(np.clip(uv, -8000, 8000) * 4).astype(np.int32)
+        colors = self._shade_many(np.array([f[1] for f in faces], dtype=float), np.array([f[2] for f in faces]),
+                                  np.maximum(depth, 0.0), look)
+        for k in np.argsort(-depth):
             if zmax[k] < NEAR or depth[k] > FAR or depth[k] < -1.0:
                 continue
-            _, color, lambert, emissive = faces[k]
-            shade = color if emissive else self._shade(color, lambert, max(float(depth[k]), 0.0), look)
-            self._fill(img, spec, cam[starts[k]:starts[k] + sizes[k]], shade)
+            color = faces[k][1] if faces[k][3] else tuple(int(c) for c in colors[k])
+            a, n = starts[k], sizes[k]
+            if zmin[k] >= NEAR:
+                cv2.fillPoly(img, [uv[a:a + n]], color, lineType=cv2.LINE_8, shift=2)
+            else:
+                self._fill(img, spec, cam[a:a + n], color)
 
     def _fill(self, img, spec, cam, color):
         """Fill one camera-frame polygon, clipped at the near plane."""
@@ -182,12 +188,19 @@ class Renderer:
         cv2.fillPoly(img, [np.round(uv * 4).astype(np.int32)], color, lineType=cv2.LINE_8, shift=2)
 
     @staticmethod
-    def _shade(color, lambert: float, depth: float, look: Look):
-        c = np.array(color, dtype=float) * lambert * look.brightness * np.array(look.tint)
+    def _shade_many(colors: np.ndarray, lambert: np.ndarray, depth: np.ndarray, look: Look) -> np.ndarray:
+        """`_shade` for many faces at once: colors (F, 3), lambert (F,), depth (F,) -> (F, 3)."""
+        c = colors * (lambert * look.brightness)[:, None] * np.array(look.tint)
         if math.isfinite(look.fog_distance):
-            f = 1 - 0.5 ** (depth / look.fog_distance)
+            f = (1 - 0.5 ** (depth / look.fog_distance))[:, None]
             c = c * (1 - f) + np.array(look.sky, dtype=float) * f
-        return tuple(int(v) for v in np.clip(c, 0, 255))
+        return np.clip(c, 0, 255)
+
+    @staticmethod
+    def _shade(color, lambert: float, depth: float, look: Look) -> tuple[int, int, int]:
+        """Surface colour lit by `lambert` and the daylight, fogged by `depth` (m)."""
+        c = Renderer._shade_many(np.array([color], dtype=float), np.array([lambert]), np.array([depth]), look)[0]
+        return tuple(int(v) for v in c)
 
     @staticmethod
     def _rain(img, look: Look, rng: np.random.Generator):
