@@ -2,6 +2,7 @@
 
     m2da-sim run --suite smoke --agent expert [--repetitions N] [--out results.json] [--render DIR]
     m2da-sim run --routes my_routes.json --agent expert
+    m2da-sim run --seed 42                      # a random route in the town of seed 42
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import sys
 from pathlib import Path
 
 from .route import RouteError
-from .run import SUITES, ExpertAgent, load_suite, run_suite, summary_table
+from .run import SUITES, ExpertAgent, load_suite, random_spec, run_suite, summary_table
 
 AGENTS = {"expert": ExpertAgent}
 
@@ -24,6 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     which = run.add_mutually_exclusive_group(required=True)
     which.add_argument("--suite", choices=SUITES)
     which.add_argument("--routes", help="a route file (JSON, see sim_client/suites/*.json)")
+    which.add_argument("--seed", type=int, help="one random 300-600 m route in the town of this seed")
     run.add_argument("--agent", choices=sorted(AGENTS), default="expert")
     run.add_argument("--repetitions", type=int, default=1)
     run.add_argument("--out", type=Path, help="write the results JSON (leaderboard layout) here")
@@ -33,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.repetitions < 1:
         parser.error(f"--repetitions={args.repetitions}: expected at least 1")
     try:
-        routes = load_suite(args.suite, args.routes)
+        routes = [random_spec(args.seed)] if args.seed is not None else load_suite(args.suite, args.routes)
     except RouteError as exc:
         print(f"m2da-sim: {exc}", file=sys.stderr)
         return 2

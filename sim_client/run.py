@@ -7,15 +7,17 @@ scorer ends the route; `run_suite` does every route of a suite, repeated.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+import numpy as np
 from tqdm import tqdm
 
 from .expert import Expert
-from .route import Route, build_route, load_routes
+from .route import Route, build_route, load_routes, random_route
 from .scoring import RouteScorer, results
 from .sensors import SensorFrame, Sensors
 from .town import Town, TownParams
@@ -115,6 +117,16 @@ def load_suite(suite: str | None = None, route_file: str | None = None) -> list[
     if (suite is None) == (route_file is None):
         raise ValueError("give exactly one of a suite or a route file")
     return load_routes(suite_path(suite) if suite else route_file)
+
+
+def random_spec(seed: int, min_length: float = 300.0, max_length: float = 600.0) -> dict:
+    """A one-route spec: a random route in the default town of `seed`, normal traffic, clear noon."""
+    params = TownParams()
+    route = random_route(Town.generate(seed, params), np.random.default_rng(seed), min_length, max_length,
+                         f"seed{seed}")
+    return {"route_id": route.route_id, "town": {"seed": seed, "params": dataclasses.asdict(params)},
+            "lanes": route.lane_ids, "weather": "clear", "daylight": "noon", "density": "normal", "scenarios": [],
+            "seed": seed}
 
 
 def summary_table(out: dict) -> str:

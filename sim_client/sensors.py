@@ -3,7 +3,8 @@
 Sensors: three cameras (left, front, right), the LiDAR, GNSS, IMU and speedometer with
 noise, the target point (the next route node at least 7.5 m away, ego frame) and the route
 command. Truth: every actor's box, class and velocity in the ego frame, light states, the
-junction flag, and the 20x20x7 object-map target in the model's layout (`m2da.objects.encode`).
+junction flag, and the 20x20x7 object-map target in the model's layout (`m2da.objects.encode`);
+the future-waypoint label comes from the drive's poses (`future_waypoints`).
 """
 
 from __future__ import annotations
@@ -110,3 +111,17 @@ def truth(world: World, cfg: ObjectMapConfig = OBJECT_MAP) -> dict:
     return {"boxes": ego_boxes, "kinds": kinds, "velocity": vel_ego, "ids": ids, "lights": lights,
             "junction": world.town.in_junction(world.ego.position) is not None,
             "object_map": objects.encode(agents[moving], cfg)}
+
+
+def future_waypoints(poses: np.ndarray, index: int, count: int = 10, every: int = 10) -> np.ndarray:
+    """The ego's next `count` positions, `every` steps apart (0.5 s at 20 Hz), in the ego frame
+    of step `index`: the waypoint label of that step. poses (T, 3) world (x, y, yaw) of a
+    drive; past its end the last pose repeats (the vehicle stood still)."""
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 2 or poses.shape[1] != 3 or not 0 <= index < len(poses):
+        raise ValueError(f"poses of shape {poses.shape}, index {index}: expected (T, 3) and 0 <= index < T")
+    picks = np.minimum(index + every * np.arange(1, count + 1), len(poses) - 1)
+    x, y, yaw = poses[index]
+    d = poses[picks, :2] - [x, y]
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])

@@ -168,3 +168,25 @@ def test_vehicle_limits_and_bad_controls():
     assert state.yaw != 0 and 0 < state.speed <= 25
     with pytest.raises(ValueError, match="throttle=1.5"):
         vehicle.step(state, 0.0, 1.5, 0.0, vehicle.VehicleParams())
+
+
+def test_future_waypoints_are_in_the_ego_frame():
+    from sim_client.sensors import future_waypoints
+    t = np.arange(60) * 0.05
+    poses = np.column_stack([10 + 2.0 * t, 5 + 0 * t, np.full(60, math.pi / 2)])  # drives east, faces north
+    wp = future_waypoints(poses, 0)
+    assert wp.shape == (10, 2)
+    assert wp[0] == pytest.approx([0.0, -1.0])  # 1 m east = 1 m to its right
+    assert wp[-1] == pytest.approx(wp[-2])  # past the end: stands
+    with pytest.raises(ValueError, match="index 60"):
+        future_waypoints(poses, 60)
+
+
+def test_cli_runs_a_seeded_route_and_writes_leaderboard_json(tmp_path, capsys):
+    from sim_client.cli import main
+    out = tmp_path / "r.json"
+    assert main(["run", "--seed", "3", "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["_checkpoint"]["records"][0]["route_id"] == "seed3"
+    assert "global over 1 repetition" in capsys.readouterr().out
+    assert main(["run", "--routes", str(tmp_path / "none.json")]) == 2
