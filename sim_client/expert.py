@@ -16,6 +16,7 @@ import numpy as np
 
 from m2da.geometry import boxes_overlap
 
+from .town import STOP_LINE_SETBACK
 from .world import World
 
 CRUISE, JUNCTION_SPEED = 4.0, 3.0
@@ -78,7 +79,7 @@ class Expert:
         if len(entries) == 0 or entries[0] == 0:
             return math.inf, ""
         entry = self.index + int(entries[0])
-        distance = self.s[entry] - here - w.ego_params.length / 2 - 0.5
+        distance = self.s[entry] - here - w.ego_params.length / 2 - STOP_LINE_SETBACK  # front bumper to stop line
         if distance > 40:
             return math.inf, ""
         lane = w.town.lanes[int(route.lanes[entry - 1])]
@@ -89,16 +90,16 @@ class Expert:
             state = jn.light_state(lane.road, w.time)
             can_stop = w.ego.speed ** 2 / (2 * 4.0) < distance
             if state == "red" or (state == "yellow" and can_stop):
-                return self._stop_speed(distance - 1.0), f"{state}_light"
+                return self._stop_speed(distance - 1.0), f"{state}_light"  # 1 m for the speed loop's lag
         elif jn.control == "stop" and lane.id not in self.stopped_signs:
-            if w.ego.speed < 0.1 and distance < 4.0:
+            if w.ego.speed < 0.1 and distance < 3.0:
                 if self.stop_wait_until is None:
                     self.stop_wait_until = w.time + 1.5
                 if w.time >= self.stop_wait_until:
                     self.stopped_signs.add(lane.id)
                     self.stop_wait_until = None
                     return math.inf, ""
-            return self._stop_speed(distance - 0.5), "stop_sign"
+            return self._stop_speed(distance - 1.0), "stop_sign"
         return math.inf, ""
 
     def _hazard_limit(self, here: float) -> tuple[float, str]:

@@ -15,7 +15,7 @@ import numpy as np
 
 from m2da.geometry import box_corners
 
-from .town import LANE_WIDTH, SIDEWALK_WIDTH, Town, offset_polyline
+from .town import LANE_WIDTH, SIDEWALK_WIDTH, STOP_LINE_SETBACK, Town, offset_polyline
 
 ASPHALT, SIDEWALK, GRASS = (72, 72, 76), (150, 148, 140), (70, 105, 55)
 WHITE, YELLOW = (225, 225, 220), (220, 180, 40)
@@ -23,7 +23,6 @@ LAMP = {"red": (255, 30, 20), "yellow": (255, 200, 0), "green": (40, 255, 90)}
 LAMP_OFF = (35, 35, 35)
 STOP_RED = (200, 20, 25)
 POLE = (110, 110, 115)
-STOP_LINE_SETBACK = 4.0  # m from a road's end to its stop line; crosswalks lie in between
 
 
 @dataclass

@@ -20,6 +20,8 @@ import numpy as np
 
 LANE_WIDTH = 3.5
 SIDEWALK_WIDTH = 2.5
+STOP_LINE_SETBACK = 4.0  # m from a road's end to its stop line; the crosswalk lies in between
+STOP_ZONE = 10.0  # m before a stop-sign junction in which the ego must come to a stop
 GRID_CELL = 10.0  # m, cells of the lane-point index that `locate` searches
 LANE_CHANGE_COST = 10.0  # metres a lane change counts for in routing
 LIGHT_PHASES = (("green", 10.0), ("yellow", 3.0), ("red", 1.0))  # then the other group's turn

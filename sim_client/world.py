@@ -23,7 +23,7 @@ from . import vehicle
 from .route import Route
 from .scene import Ground
 from .scoring import StepReport
-from .town import LANE_WIDTH, SIDEWALK_WIDTH, Town, offset_polyline
+from .town import LANE_WIDTH, SIDEWALK_WIDTH, STOP_LINE_SETBACK, STOP_ZONE, Town, offset_polyline
 
 SCENARIOS = ("pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in", "unprotected_left", "obstacle")
 DENSITIES = {"empty": (0, 0), "light": (8, 10), "normal": (20, 25), "dense": (40, 50)}
@@ -329,7 +329,7 @@ class World:
             if not lane.is_connector and abs(hit[2]) < LANE_WIDTH:
                 self._ego_lane = lane.id
                 jn = self.town.junctions[lane.end_junction]
-                if jn.control == "stop" and lane.length - lane.s[hit[1]] < 6.0:
+                if jn.control == "stop" and lane.length - lane.s[hit[1]] < STOP_ZONE:
                     stop_zone = lane.id
         wrong_way = junction is None and self._opposite_lane(self.ego.position)
         return red, stop_zone, self.town.on_road(self.ego.position) and not wrong_way
@@ -440,7 +440,7 @@ class World:
                 if lane.is_connector:
                     return None
                 jn = self.town.junctions[lane.end_junction]
-                dist = s[k] - a.length / 2
+                dist = s[k] - a.length / 2 - STOP_LINE_SETBACK
                 if a.behaviour == "red_light_runner":
                     return None
                 if self._cross_traffic_inside(jn, a, float(self.town.lanes[int(lanes[k])].heading[0])):

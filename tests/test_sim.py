@@ -113,8 +113,8 @@ def test_expert_stops_at_a_red_light():
         scorer.step(world.step(c.steer, c.throttle, c.brake))
     assert world.ego.speed < 0.05
     assert town.in_junction(world.ego.position) is None
-    gap = np.hypot(*(world.ego.position - lane.points[-1]))
-    assert gap < 8.0  # waiting at the stop line, not far back
+    gap = np.hypot(*(world.ego.position - lane.points[-1])) - world.ego_params.length / 2
+    assert 3.0 < gap < 5.5  # front bumper at the stop line (4 m before the junction), not far back
     assert scorer.infractions["red_light"] == []
 
 
