@@ -119,7 +119,7 @@ class Expert:
         speed = max(w.ego.speed, 1.0)
         best = math.inf
         moving = (kinds != "static")[:, None]
-        margin = np.where(moving, [0.0, 0.0, 0.0, 1.0, 0.4], [0.0, 0.0, 0.0, 0.2, 0.2])
+        margin = np.where(moving, [0.0, 0.0, 0.0, 1.0, 0.4], [0.0, 0.0, 0.0, 0.2, -0.4])  # statics: ego inflation only
         for t in HORIZON:
             dist = here + speed * t
             k = min(int(np.searchsorted(self.s, dist)), len(self.s) - 1)

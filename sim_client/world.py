@@ -109,8 +109,8 @@ class World:
             self._spawn_npc()
         for _ in range(n_walkers):
             self._spawn_walker()
-        for name in cfg.scenarios:
-            self._spawn_scenario(name)
+        for k, name in enumerate(cfg.scenarios):  # spread along the route, 25 m apart at least
+            self._spawn_scenario(name, min(self.route.length * (k + 1) / (len(cfg.scenarios) + 1), 80.0 + 60.0 * k))
 
     # --- spawning --------------------------------------------------------------------
     def _next_id(self) -> int:
@@ -211,27 +211,33 @@ class World:
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.route.points, axis=0), axis=1))])
         return int(min(np.searchsorted(s, distance), len(s) - 1))
 
-    def _spawn_scenario(self, name: str) -> None:
-        """Place a scenario's actors along the route, about a third of the way in (junction
-        scenarios at the first fitting junction). A route with no place for it goes without."""
-        i = self._route_index_at(min(self.route.length / 3, 120.0))
+    def _spawn_scenario(self, name: str, distance: float) -> None:
+        """Place a scenario's actors `distance` m along the route (junction scenarios at the
+        first fitting junction). A route with no place for it goes without."""
+        i = self._route_index_at(distance)
+        while i < len(self.route.points) - 1 and self.town.lanes[int(self.route.lanes[i])].is_connector:
+            i += 1  # not inside a junction
         lane_id = int(self.route.lanes[i])
         lane = self.town.lanes[lane_id]
+        if lane.is_connector:
+            return
         j = int(np.argmin(np.linalg.norm(lane.points - self.route.points[i], axis=1)))
         p, h = lane.points[j], float(lane.heading[j])
         right = np.array([math.sin(h), -math.cos(h)])
+        road = self.town.roads[lane.road]
+        kerb = road.half_width - (lane.lane_index + 0.5) * LANE_WIDTH  # lane centre to the right road edge
         if name == "slow_lead":
             self._spawn_npc(lane_id, j, "slow_lead", cruise=2.0)
-        elif name == "obstacle":  # a broken-down car on the shoulder, jutting 0.4 m into the lane
-            xy = p + right * (LANE_WIDTH / 2 + 1.9 / 2 - 0.4)
+        elif name == "obstacle":  # a broken-down car on the shoulder, right at the lane's edge
+            xy = p + right * (kerb + 1.9 / 2 + 0.05)
             self.actors.append(Actor(self._next_id(), "static", 4.5, 1.9, 1.5, vehicle.VehicleState(*xy, h),
                                      (230, 120, 0), "obstacle"))
         elif name == "pedestrian_step_out":
-            car_xy = p + right * (LANE_WIDTH / 2 + 1.1)
+            car_xy = p + right * (kerb + 1.1)
             self.actors.append(Actor(self._next_id(), "static", 4.5, 1.9, 1.5,
                                      vehicle.VehicleState(*car_xy, h), (120, 30, 30), "parked"))
             start = car_xy + np.array([math.cos(h), math.sin(h)]) * 3.0
-            walk = np.array([start + right * 2.0, start, start - right * (LANE_WIDTH * 2 + 2)])
+            walk = np.array([start + right * 2.0, start, start - right * (2 * road.half_width + 3.0)])
             self.actors.append(Actor(self._next_id(), "pedestrian", 0.5, 0.5, 1.7,
                                      vehicle.VehicleState(*walk[0], math.atan2(-right[1], -right[0])), (200, 160, 40),
                                      "pedestrian_step_out", walk, None, 0, 1.8, trigger=18.0, active=False))
