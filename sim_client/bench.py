@@ -39,11 +39,12 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     cv2.setNumThreads(1)  # one core, as the target says
-    spec = load_suite("longest36")[0]  # dense traffic
-    print(f"route {spec['route_id']} ({spec['density']} traffic), {args.steps} steps:")
-    print(f"  all sensors (3 x 800x600 cameras + 32-channel LiDAR): {steps_per_second(spec, args.steps, True):.1f} "
-          "steps/s (target >= 20)")
-    print(f"  privileged only: {steps_per_second(spec, args.steps, False):.1f} steps/s (target >= 200)")
+    for spec in (load_suite("long10")[0], load_suite("longest36")[0]):  # normal and dense traffic
+        print(f"route {spec['route_id']} ({spec['density']} traffic, {spec['weather']} {spec['daylight']}), "
+              f"{args.steps} steps:")
+        print(f"  all sensors (3 x 800x600 cameras + 32-channel LiDAR): "
+              f"{steps_per_second(spec, args.steps, True):.1f} steps/s (target >= 20)")
+        print(f"  privileged only: {steps_per_second(spec, args.steps, False):.1f} steps/s (target >= 200)")
     for suite in args.suites:
         t0 = time.perf_counter()
         out = run_suite(load_suite(suite), ExpertAgent, progress=True)
