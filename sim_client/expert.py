@@ -39,8 +39,7 @@ class Expert:
         self.index = 0  # progress along the route's points
         self.stopped_signs: set[int] = set()
         self.stop_wait_until: float | None = None
-        s = np.linalg.norm(np.diff(world.route.points, axis=0), axis=1)
-        self.s = np.concatenate([[0.0], np.cumsum(s)])
+        self.s = world.route.s
 
     def act(self) -> ExpertControl:
         w, route = self.world, self.world.route

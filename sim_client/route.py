@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .town import LANE_WIDTH, Town
+from .town import LANE_WIDTH, Town, arc_length
 
 COMMANDS = ("follow", "left", "right", "straight", "change_left", "change_right")
 NODE_SPACING = 40.0
@@ -40,8 +40,13 @@ class Route:
     nodes: np.ndarray
 
     @property
+    def s(self) -> np.ndarray:
+        """(N,) arc length of each point from the start, m."""
+        return arc_length(self.points)
+
+    @property
     def length(self) -> float:
-        return float(np.linalg.norm(np.diff(self.points, axis=0), axis=1).sum())
+        return float(self.s[-1])
 
 
 def build_route(town: Town, lane_ids: list[int], route_id: str = "route") -> Route:
@@ -86,7 +91,7 @@ def build_route(town: Town, lane_ids: list[int], route_id: str = "route") -> Rou
     keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-6])
     index_map = np.cumsum(keep) - 1
     points = points[keep]
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    s = arc_length(points)
     nodes = set(index_map[np.asarray(node_at)].tolist()) | {len(points) - 1}
     nodes |= {int(np.searchsorted(s, d)) for d in np.arange(NODE_SPACING, s[-1], NODE_SPACING)}
     return Route(route_id, town.seed, list(lane_ids), points, np.asarray(cmds)[keep], np.asarray(lanes)[keep],

@@ -71,7 +71,7 @@ class Lane:
         d = np.diff(self.points, axis=0)
         self.heading = np.arctan2(d[:, 1], d[:, 0])
         self.heading = np.append(self.heading, self.heading[-1])
-        self.s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(d, axis=1))])
+        self.s = arc_length(self.points)
 
     @property
     def length(self) -> float:
@@ -290,9 +290,13 @@ def _road_centerline(a, b, bulge, ra, rb, step=1.0):
     return _resample(curve[keep], step)
 
 
+def arc_length(points: np.ndarray) -> np.ndarray:
+    """(N,) cumulative distance along a polyline (N, 2), starting at 0."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
 def _resample(points, step=1.0):
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = arc_length(points)
     n = max(int(round(s[-1] / step)), 1)
     t = np.linspace(0, s[-1], n + 1)
     return np.column_stack([np.interp(t, s, points[:, 0]), np.interp(t, s, points[:, 1])])

@@ -23,7 +23,7 @@ from . import vehicle
 from .route import Route
 from .scene import Ground
 from .scoring import StepReport
-from .town import LANE_WIDTH, SIDEWALK_WIDTH, STOP_LINE_SETBACK, STOP_ZONE, Town, offset_polyline
+from .town import LANE_WIDTH, SIDEWALK_WIDTH, STOP_LINE_SETBACK, STOP_ZONE, Town, arc_length, offset_polyline
 
 SCENARIOS = ("pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in", "unprotected_left", "obstacle")
 DENSITIES = {"empty": (0, 0), "light": (8, 10), "normal": (20, 25), "dense": (40, 50)}
@@ -208,7 +208,7 @@ class World:
                                                  "prop"))
 
     def _route_index_at(self, distance: float) -> int:
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.route.points, axis=0), axis=1))])
+        s = self.route.s
         return int(min(np.searchsorted(s, distance), len(s) - 1))
 
     def _spawn_scenario(self, name: str, distance: float) -> None:
@@ -412,7 +412,7 @@ class World:
         ahead = a.path[a.progress:a.progress + 40]
         if len(ahead) < 2:
             return None, 0.0
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ahead, axis=0), axis=1))])
+        s = arc_length(ahead)
         best, best_v = None, 0.0
         near = self._blocking & (np.linalg.norm(self._pos - a.state.position, axis=1) < 45)
         near[i] = False  # parked cars and props stand off the lanes: only movers and obstacles block
