@@ -1,6 +1,7 @@
 """The privileged rule-based expert, in the manner of CARLA's autopilots.
 
-It follows its route at 4 m/s (3 m/s in junctions) with pure-pursuit steering, stops for
+It follows its route at 4 m/s (3 m/s in junctions) with pure-pursuit steering (changing
+lanes around an obstacle that blocks its lane where the road has another), stops for
 red and yellow lights and at stop signs, and forecasts every other actor with a
 constant-velocity model over the next 3 s: where the ego's swept box along the route
 would meet an actor's forecast box, it slows so as to stop short of that point.
@@ -40,11 +41,12 @@ class Expert:
         self.stopped_signs: set[int] = set()
         self.stop_wait_until: float | None = None
         self.s = world.route.s
+        self.path = self._detour(world.route.points.copy())
 
     def act(self) -> ExpertControl:
         w, route = self.world, self.world.route
         ego = w.ego
-        window = route.points[self.index:self.index + 20]
+        window = self.path[self.index:self.index + 20]
         self.index += int(np.argmin(np.linalg.norm(window - ego.position, axis=1)))
         here = self.s[self.index]
 
@@ -55,7 +57,7 @@ class Expert:
                 target, reason = limit, why
 
         look = max(3.0, 1.2 * ego.speed)
-        aim = route.points[min(np.searchsorted(self.s, here + look), len(route.points) - 1)]
+        aim = self.path[min(np.searchsorted(self.s, here + look), len(self.path) - 1)]
         d = aim - ego.position
         alpha = (math.atan2(d[1], d[0]) - ego.yaw + math.pi) % (2 * math.pi) - math.pi
         wheel = math.atan2(2 * w.ego_params.wheelbase * math.sin(alpha), max(np.hypot(*d), 1e-3))
@@ -66,6 +68,28 @@ class Expert:
         throttle = float(np.clip(accel / w.ego_params.max_accel + 0.05, 0.0, 0.75)) if accel > -0.3 else 0.0
         brake = float(np.clip(-accel / w.ego_params.max_brake, 0.0, 1.0)) if accel < -0.5 else 0.0
         return ExpertControl(steer, throttle, brake, target, reason)
+
+    def _detour(self, path: np.ndarray) -> np.ndarray:
+        """The route's points with a lane change around every obstacle that blocks a lane of a
+        multi-lane road: shifted into the next lane from 20 m before it to 12 m past it, with
+        10 m ramps. The hazard check then waits for a gap in that lane."""
+        w = self.world
+        for a in w.actors:
+            if a.behaviour != "obstacle":
+                continue
+            k = int(np.argmin(np.linalg.norm(path - a.state.position, axis=1)))
+            if np.hypot(*(path[k] - a.state.position)) > (a.width + w.ego_params.width) / 2:
+                continue  # not in the way
+            lane = w.town.lanes[int(w.route.lanes[k])]
+            if not lane.neighbors:
+                continue
+            other = w.town.lanes[lane.neighbors[0]].points
+            near = other[np.argmin(np.linalg.norm(other - path[k], axis=1))]
+            shift = near - path[k]
+            ds = self.s - self.s[k]
+            ramp = np.clip(np.minimum((ds + 30.0) / 10.0, (22.0 - ds) / 10.0), 0.0, 1.0)
+            path = path + ramp[:, None] * shift
+        return path
 
     def _stop_speed(self, distance: float) -> float:
         """Highest speed from which the expert still stops within `distance` m."""
@@ -123,8 +147,8 @@ class Expert:
             dist = here + speed * t
             k = min(int(np.searchsorted(self.s, dist)), len(self.s) - 1)
             k2 = min(k + 1, len(self.s) - 1)
-            seg = w.route.points[k2] - w.route.points[max(k2 - 1, 0)]
-            ego_box = np.array([*w.route.points[k], math.atan2(seg[1], seg[0]),
+            seg = self.path[k2] - self.path[max(k2 - 1, 0)]
+            ego_box = np.array([*self.path[k], math.atan2(seg[1], seg[0]),
                                 w.ego_params.length + 1.0, w.ego_params.width + 0.4])
             if t == 0.0:
                 ego_box = np.array([w.ego.x, w.ego.y, w.ego.yaw, w.ego_params.length + 1.0, w.ego_params.width + 0.4])

@@ -228,8 +228,8 @@ class World:
         kerb = road.half_width - (lane.lane_index + 0.5) * LANE_WIDTH  # lane centre to the right road edge
         if name == "slow_lead":
             self._spawn_npc(lane_id, j, "slow_lead", cruise=2.0)
-        elif name == "obstacle":  # a broken-down car on the shoulder, right at the lane's edge
-            xy = p + right * (kerb + 1.9 / 2 + 0.05)
+        elif name == "obstacle":  # a broken-down car in the lane where there is another, else at its edge
+            xy = p if lane.neighbors else p + right * (kerb + 1.9 / 2 + 0.05)
             self.actors.append(Actor(self._next_id(), "static", 4.5, 1.9, 1.5, vehicle.VehicleState(*xy, h),
                                      (230, 120, 0), "obstacle"))
         elif name == "pedestrian_step_out":
