@@ -190,3 +190,38 @@ def test_cli_runs_a_seeded_route_and_writes_leaderboard_json(tmp_path, capsys):
     assert data["_checkpoint"]["records"][0]["route_id"] == "seed3"
     assert "global over 1 repetition" in capsys.readouterr().out
     assert main(["run", "--routes", str(tmp_path / "none.json")]) == 2
+
+
+@pytest.mark.parametrize("name", ["pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in",
+                                  "unprotected_left", "obstacle"])
+def test_each_scenario_places_its_actors(name):
+    routes = load_suite("longest36")
+    spec = next(s for s in routes if name in s["scenarios"])
+    world = make_episode({**spec, "scenarios": [name], "density": "empty"}).world
+    placed = [a for a in world.actors if a.behaviour == name]
+    assert placed, f"{name} placed nothing on {spec['route_id']}"
+    if name == "obstacle":
+        assert placed[0].kind == "static"
+    if name in ("red_light_runner", "unprotected_left", "cut_in", "pedestrian_step_out"):
+        assert not placed[0].active and placed[0].trigger > 0  # waits for the ego to come near
+
+
+def test_cut_in_npc_moves_into_the_ego_lane_and_the_expert_keeps_clear():
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=70.0)
+    world = _bare_world(town, [lane.id])
+    world.ego.speed = 4.0
+    other = town.lanes[lane.neighbors[0]]
+    npc = world._spawn_npc(other.id, 0, "cut_in", cruise=8.0)
+    expert, scorer = Expert(world), RouteScorer(world.route.points, "cut")
+    after = 0
+    for _ in range(int(15 / vehicle.DT)):
+        c = expert.act()
+        scorer.step(world.step(c.steer, c.throttle, c.brake))
+        after += npc.crossing
+        if after > 40:  # 2 s after it began to cut in
+            break
+    assert npc.crossing  # it cut in
+    hit = town.locate(npc.state.position, npc.state.yaw)
+    assert hit[0] == lane.id and world.to_ego(npc.state.position)[0, 0] > 0  # in the ego's lane, ahead
+    assert scorer.infractions["collisions_vehicle"] == []
