@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,7 @@ class Route:
     in_junction: np.ndarray
     nodes: np.ndarray
 
-    @property
+    @cached_property
     def s(self) -> np.ndarray:
         """(N,) arc length of each point from the start, m."""
         return arc_length(self.points)
