@@ -39,6 +39,7 @@ class Expert:
         self.world = world
         self.index = 0  # progress along the route's points
         self.stopped_signs: set[int] = set()
+        self.light_decision: dict[tuple[int, int], str] = {}  # (junction, road) -> 'stop' or 'go' on yellow
         self.stop_wait_until: float | None = None
         self.s = world.route.s
         self.path = self._detour(world.route.points.copy())
@@ -111,8 +112,13 @@ class Expert:
         jn = w.town.junctions[lane.end_junction]
         if jn.control == "lights":
             state = jn.light_state(lane.road, w.time)
-            can_stop = w.ego.speed ** 2 / (2 * 4.0) < distance
-            if state == "red" or (state == "yellow" and can_stop):
+            key = (jn.id, lane.road)
+            if state == "green":
+                self.light_decision.pop(key, None)
+            elif state == "yellow" and key not in self.light_decision:  # decide once, then keep to it
+                self.light_decision[key] = "stop" if w.ego.speed ** 2 / (2 * 4.0) < distance else "go"
+            going = self.light_decision.get(key) == "go" and (state == "yellow" or distance < 0.5)
+            if state != "green" and not going:
                 return self._stop_speed(distance - 1.0), f"{state}_light"  # 1 m for the speed loop's lag
         elif jn.control == "stop" and lane.id not in self.stopped_signs:
             if w.ego.speed < 0.1 and distance < 3.0:
