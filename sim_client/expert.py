@@ -38,7 +38,7 @@ class Expert:
     def __init__(self, world: World):
         self.world = world
         self.index = 0  # progress along the route's points
-        self.stopped_signs: set[int] = set()
+        self.stopped_signs: set[int] = set()  # route indices of the junction entries it has stopped for
         self.light_decision: dict[tuple[int, int], str] = {}  # (junction, road) -> 'stop' or 'go' on yellow
         self.stop_wait_until: float | None = None
         self.s = world.route.s
@@ -120,12 +120,12 @@ class Expert:
             going = self.light_decision.get(key) == "go" and (state == "yellow" or distance < 0.5)
             if state != "green" and not going:
                 return self._stop_speed(distance - 1.0), f"{state}_light"  # 1 m for the speed loop's lag
-        elif jn.control == "stop" and lane.id not in self.stopped_signs:
+        elif jn.control == "stop" and entry not in self.stopped_signs:  # a route may pass one sign twice
             if w.ego.speed < 0.1 and distance < 3.0:
                 if self.stop_wait_until is None:
                     self.stop_wait_until = w.time + 1.5
                 if w.time >= self.stop_wait_until:
-                    self.stopped_signs.add(lane.id)
+                    self.stopped_signs.add(entry)
                     self.stop_wait_until = None
                     return math.inf, ""
             return self._stop_speed(distance - 1.0), "stop_sign"

@@ -356,6 +356,8 @@ class World:
         pos = a.state.position
         window = path[a.progress:a.progress + 30]
         a.progress += int(np.argmin(np.linalg.norm(window - pos, axis=1)))
+        if a.stopped_at and self.town.lanes[int(a.path_lanes[a.progress])].is_connector:
+            a.stopped_at.clear()  # through the junction: the next visit to that sign stops again
         if a.progress >= len(path) - 12:  # extend the path before it runs out
             lane = int(a.path_lanes[-1])
             more, ids = self._lane_path(lane, len(self.town.lanes[lane].points) - 1)
