@@ -65,6 +65,13 @@ def project(spec: CameraSpec, cam: np.ndarray) -> np.ndarray:
     return np.column_stack([spec.width / 2 + f * cam[:, 0] / cam[:, 2], spec.height / 2 + f * cam[:, 1] / cam[:, 2]])
 
 
+def _fixed_point_pixels(spec: CameraSpec, cam: np.ndarray) -> np.ndarray:
+    """Pixels of camera-frame points (N, 3) as int32 with 2 fractional bits (fillPoly's
+    shift=2), depth floored at the near plane; only valid for polygons wholly in front."""
+    uv = project(spec, np.column_stack([cam[:, :2], np.maximum(cam[:, 2], NEAR)]))
+    return np.round(np.clip(uv, -8000, 8000) * 4).astype(np.int32)
+
+
 def _clip_near(poly: np.ndarray) -> np.ndarray:
     """Sutherland-Hodgman against z >= NEAR for one camera-frame polygon (K, 3)."""
     out = []
@@ -118,8 +125,7 @@ class Renderer:
             u = spec.width / 2 + spec.focal * cam[:, 0] / np.maximum(z, NEAR)
         umin, umax = np.minimum.reduceat(u, starts), np.maximum.reduceat(u, starts)
         visible = (zmax > NEAR) & (zmin < FAR) & (umax > -spec.width) & (umin < 2 * spec.width)
-        uv = project(spec, np.column_stack([cam[:, :2], np.maximum(z, NEAR)]))
-        uv = np.round(np.clip(uv, -8000, 8000) * 4).astype(np.int32)
+        uv = _fixed_point_pixels(spec, cam)
         bands: dict[int, list[np.ndarray]] = {}
         for k in np.nonzero(visible)[0]:
             a, n = starts[k], sizes[k]
@@ -162,8 +168,7 @@ class Renderer:
         z = cam[:, 2]
         depth = np.add.reduceat(z, starts) / sizes
         zmin, zmax = np.minimum.reduceat(z, starts), np.maximum.reduceat(z, starts)
-        uv = project(spec, np.column_stack([cam[:, :2], np.maximum(z, NEAR)]))
-        uv = np.round(np.clip(uv, -8000, 8000) * 4).astype(np.int32)
+        uv = _fixed_point_pixels(spec, cam)
         colors = self._shade_many(np.array([f[1] for f in faces], dtype=float), np.array([f[2] for f in faces]),
                                   np.maximum(depth, 0.0), look)
         for k in np.argsort(-depth):

@@ -17,7 +17,7 @@ import numpy as np
 
 from m2da.geometry import boxes_overlap
 
-from .town import STOP_LINE_SETBACK
+from .town import STOP_LINE_SETBACK, advance_along
 from .world import World
 
 CRUISE, JUNCTION_SPEED = 4.0, 3.0
@@ -47,8 +47,7 @@ class Expert:
     def act(self) -> ExpertControl:
         w, route = self.world, self.world.route
         ego = w.ego
-        window = self.path[self.index:self.index + 20]
-        self.index += int(np.argmin(np.linalg.norm(window - ego.position, axis=1)))
+        self.index = advance_along(self.path, self.index, ego.position, window=20)
         here = self.s[self.index]
 
         ahead = np.searchsorted(self.s, here + 8.0)

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .town import arc_length
+
 PENALTY = {"collisions_pedestrian": 0.50, "collisions_vehicle": 0.60, "collisions_layout": 0.65,
            "red_light": 0.70, "stop_infraction": 0.80}
 INFRACTIONS = ("collisions_pedestrian", "collisions_vehicle", "collisions_layout", "red_light",
@@ -82,7 +84,7 @@ class RouteScorer:
             raise ValueError(f"route {route_id!r}: points of shape {route.shape}: expected (N >= 2, 2) finite")
         self.route, self.route_id, self.rules = route, route_id, rules
         seg = np.diff(route, axis=0)
-        self.cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
+        self.cum = arc_length(route)
         self.length = float(self.cum[-1])
         self.direction = np.vstack([seg, seg[-1:]]) / np.maximum(np.linalg.norm(np.vstack([seg, seg[-1:]]),
                                                                                 axis=1, keepdims=True), 1e-9)

@@ -21,6 +21,7 @@ from .camera import CAMERAS, Renderer
 from .lidar import Lidar, LidarSpec
 from .route import COMMANDS
 from .scene import bodies
+from .town import advance_along
 from .weather import look
 from .world import World
 
@@ -64,8 +65,7 @@ class Sensors:
         pts, ego = self.world.route.points, self.world.ego.position
         if self.index is None:
             self.index = int(np.argmin(np.linalg.norm(pts - ego, axis=1)))
-        window = pts[self.index:self.index + 30]
-        self.index += int(np.argmin(np.linalg.norm(window - ego, axis=1)))
+        self.index = advance_along(pts, self.index, ego)
         return self.index
 
     def read(self) -> SensorFrame:

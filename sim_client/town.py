@@ -216,13 +216,6 @@ class Town:
                 return j.id
         return None
 
-    def on_road(self, xy) -> bool:
-        """Whether `xy` lies on a driving lane or inside a junction."""
-        if self.in_junction(xy) is not None:
-            return True
-        hit = self.locate(xy)
-        return hit is not None and abs(hit[2]) <= LANE_WIDTH / 2 + 0.3
-
     def shortest_path(self, start: int, goal: int) -> list[int]:
         """Lane ids from `start` to `goal` (both included), fewest metres; a step to a
         neighbor lane is a lane change. Raises if `goal` cannot be reached."""
@@ -293,6 +286,13 @@ def _road_centerline(a, b, bulge, ra, rb, step=1.0):
 def arc_length(points: np.ndarray) -> np.ndarray:
     """(N,) cumulative distance along a polyline (N, 2), starting at 0."""
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
+def advance_along(points: np.ndarray, index: int, xy, window: int = 30) -> int:
+    """Index of the point of `points` nearest `xy`, searched in the `window` points from
+    `index` on: progress along a path that only moves forward."""
+    ahead = points[index:index + window]
+    return index + int(np.argmin(np.linalg.norm(ahead - np.asarray(xy), axis=1)))
 
 
 def _resample(points, step=1.0):

@@ -23,7 +23,16 @@ from . import vehicle
 from .route import Route
 from .scene import Ground
 from .scoring import StepReport
-from .town import LANE_WIDTH, SIDEWALK_WIDTH, STOP_LINE_SETBACK, STOP_ZONE, Town, arc_length, offset_polyline
+from .town import (
+    LANE_WIDTH,
+    SIDEWALK_WIDTH,
+    STOP_LINE_SETBACK,
+    STOP_ZONE,
+    Town,
+    advance_along,
+    arc_length,
+    offset_polyline,
+)
 
 SCENARIOS = ("pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in", "unprotected_left", "obstacle")
 DENSITIES = {"empty": (0, 0), "light": (8, 10), "normal": (20, 25), "dense": (40, 50)}
@@ -337,16 +346,14 @@ class World:
                 jn = self.town.junctions[lane.end_junction]
                 if jn.control == "stop" and lane.length - lane.s[hit[1]] < STOP_ZONE:
                     stop_zone = lane.id
-        wrong_way = junction is None and self._opposite_lane(self.ego.position)
-        return red, stop_zone, self.town.on_road(self.ego.position) and not wrong_way
-
-    def _opposite_lane(self, xy) -> bool:
-        """Whether the nearest lane to `xy` runs against the ego's heading."""
-        near = self.town.locate(xy)
-        if near is None or abs(near[2]) > LANE_WIDTH / 2:
-            return False
-        h = self.town.lanes[near[0]].heading[near[1]]
-        return abs((h - self.ego.yaw + math.pi) % (2 * math.pi) - math.pi) > math.pi / 2
+        if junction is not None:
+            return red, stop_zone, True
+        near = self.town.locate(self.ego.position)  # nearest lane whatever its direction
+        on_road = near is not None and abs(near[2]) <= LANE_WIDTH / 2 + 0.3
+        lane_heading = self.town.lanes[near[0]].heading[near[1]] if near is not None else self.ego.yaw
+        against = abs((lane_heading - self.ego.yaw + math.pi) % (2 * math.pi) - math.pi) > math.pi / 2
+        wrong_way = on_road and abs(near[2]) <= LANE_WIDTH / 2 and against
+        return red, stop_zone, on_road and not wrong_way
 
     # --- NPC behaviour -----------------------------------------------------------------
     def _drive_npc(self, a: Actor, i: int) -> None:
@@ -354,8 +361,7 @@ class World:
             self._maybe_cut_in(a)
         path = a.path
         pos = a.state.position
-        window = path[a.progress:a.progress + 30]
-        a.progress += int(np.argmin(np.linalg.norm(window - pos, axis=1)))
+        a.progress = advance_along(path, a.progress, pos)
         if a.stopped_at and self.town.lanes[int(a.path_lanes[a.progress])].is_connector:
             a.stopped_at.clear()  # through the junction: the next visit to that sign stops again
         if a.progress >= len(path) - 12:  # extend the path before it runs out
