@@ -18,7 +18,7 @@ bench: $(STAMP)
 	$(BIN)/python -m m2da.bench
 
 lint: $(STAMP)
-	$(BIN)/ruff check m2da tests
+	$(BIN)/ruff check m2da client service sim_client tests
 
 clean:
 	rm -rf $(VENV) build *.egg-info
