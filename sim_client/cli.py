@@ -3,6 +3,7 @@
     m2da-sim run --suite smoke --agent expert [--repetitions N] [--out results.json] [--render DIR]
     m2da-sim run --routes my_routes.json --agent expert
     m2da-sim run --seed 42                      # a random route in the town of seed 42
+    m2da-sim run --suite smoke --agent service --connect tcp/127.0.0.1:7447 [--realtime] [--jpeg]
 """
 
 from __future__ import annotations
@@ -12,10 +13,13 @@ import json
 import sys
 from pathlib import Path
 
+from client.errors import WireError
+from client.session import ZenohSettings
+
 from .route import RouteError
 from .run import SUITES, ExpertAgent, load_suite, random_spec, run_suite, summary_table
 
-AGENTS = {"expert": ExpertAgent}
+AGENTS = ("expert", "service")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,11 +30,21 @@ def main(argv: list[str] | None = None) -> int:
     which.add_argument("--suite", choices=SUITES)
     which.add_argument("--routes", help="a route file (JSON, see sim_client/suites/*.json)")
     which.add_argument("--seed", type=int, help="one random 300-600 m route in the town of this seed")
-    run.add_argument("--agent", choices=sorted(AGENTS), default="expert")
+    run.add_argument("--agent", choices=AGENTS, default="expert",
+                     help="expert: the privileged rule-based driver; service: the M2DA service over Zenoh")
     run.add_argument("--repetitions", type=int, default=1)
     run.add_argument("--out", type=Path, help="write the results JSON (leaderboard layout) here")
     run.add_argument("--render", type=Path, help="write sample frames as PNG into this folder")
     run.add_argument("--only", type=int, nargs="+", help="run only these route indices")
+    svc = run.add_argument_group("service agent")
+    svc.add_argument("--vehicle", default="ego", help="this vehicle's id on the wire")
+    svc.add_argument("--namespace", default="m2da")
+    svc.add_argument("--deadline-ms", type=float, default=2000.0,
+                     help="lockstep: how long to wait for a frame's control before braking")
+    svc.add_argument("--realtime", action="store_true", help="step at 20 Hz wall-clock, apply the newest control")
+    svc.add_argument("--jpeg", action="store_true", help="send cameras as JPEG CompressedImage instead of RawImage")
+    svc.add_argument("--wait-service", type=float, default=60.0, help="seconds to wait for a service to be up")
+    ZenohSettings.add_arguments(run)
     args = parser.parse_args(argv)
     if args.repetitions < 1:
         parser.error(f"--repetitions={args.repetitions}: expected at least 1")
@@ -44,13 +58,44 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             parser.error(f"--only {bad}: the suite has routes 0..{len(routes) - 1}")
         routes = [routes[i] for i in args.only]
-    out = run_suite(routes, AGENTS[args.agent], args.repetitions, args.render)
+    if args.agent == "expert":
+        out = run_suite(routes, ExpertAgent, args.repetitions, args.render)
+    else:
+        try:
+            out = run_with_service(args, routes)
+        except WireError as exc:
+            print(f"m2da-sim: {exc}", file=sys.stderr)
+            return 2
+        if out is None:
+            return 3
     print(summary_table(out))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(out, indent=1))
         print(f"results: {args.out}")
     return 0
+
+
+def run_with_service(args, routes: list[dict]) -> dict | None:
+    """Drive the routes through the service; None (and a message) when no service is up."""
+    from client.client import M2DAClient
+
+    from .service_agent import ServiceAgent
+
+    with M2DAClient(args.vehicle, ZenohSettings.from_args(args).config(), args.namespace, jpeg=args.jpeg) as client:
+        if not client.wait_for_service(args.wait_service):
+            print(f"m2da-sim: no M2DA service answered on namespace {args.namespace!r} within "
+                  f"{args.wait_service:.0f} s (is m2da-service running and reachable?)", file=sys.stderr)
+            return None
+        info = client.info()
+        for i in info:
+            ck = i.get("checkpoint", {})
+            print(f"service {i.get('service_id')}: checkpoint {ck.get('path')} digest {str(ck.get('digest'))[:12]} "
+                  f"({'trained' if ck.get('trained') else 'UNTRAINED: random weights, do not expect it to drive'})")
+        out = run_suite(routes, lambda: ServiceAgent(client, args.deadline_ms / 1e3, args.realtime),
+                        args.repetitions, args.render)
+        out["service"] = info
+        return out
 
 
 if __name__ == "__main__":

@@ -92,7 +92,10 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
         if status:
             break
     bar.close()
-    return scorer.record(index, time.perf_counter() - t0)
+    record = scorer.record(index, time.perf_counter() - t0)
+    if hasattr(agent, "report"):
+        record["agent"] = agent.report()
+    return record
 
 
 def suite_path(suite: str) -> Path:
@@ -142,6 +145,12 @@ def summary_table(out: dict) -> str:
                  f"DS {rep['score_composed']['mean']:.1f} +- {rep['score_composed']['std']:.1f}, "
                  f"RC {rep['score_route']['mean']:.1f} +- {rep['score_route']['std']:.1f}, "
                  f"IS {rep['score_penalty']['mean']:.3f} +- {rep['score_penalty']['std']:.3f}")
+    agents = [r["agent"] for r in out["_checkpoint"]["records"] if "agent" in r]
+    if agents:
+        frames, missed = sum(a["frames"] for a in agents), sum(a["no_answer"] for a in agents)
+        p50 = float(np.median([a["latency_ms"]["p50"] for a in agents]))
+        lines.append(f"service: {frames} frames, {missed} without an answer in time (braked), "
+                     f"latency p50 {p50:.0f} ms (median over routes)")
     per_km = out["_checkpoint"]["global_record"]["infractions"]
     lines.append("per km: " + ", ".join(f"{k} {v:.2f}" for k, v in per_km.items() if v))
     return "\n".join(lines)

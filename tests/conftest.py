@@ -19,3 +19,13 @@ def tiny_cfg():
 def tiny_model(tiny_cfg):
     torch.manual_seed(0)
     return build(tiny_cfg)
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory):
+    """An untrained `tiny` checkpoint file, written once per test session."""
+    from m2da import checkpoint
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.safetensors"
+    return checkpoint.save(path, build(preset("tiny")), {"trained": "false"})

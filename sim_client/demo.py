@@ -1,0 +1,76 @@
+"""`make demo`: the embedded default on one machine. Starts `m2da-service` (peer mode on a
+free loopback port, the checkpoint at the default path; an untrained `lite` one is created
+there at first run), drives the smoke suite through it with one simulated vehicle, prints
+the scores and says plainly whether the checkpoint is trained. The service is stopped at
+the end (SIGTERM, so it closes its Zenoh session).
+
+    python -m sim_client.demo [--checkpoint PATH] [--suite smoke] [--only 0] [--out results.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from client.client import M2DAClient
+from client.session import zenoh_config
+
+from .run import SUITES, load_suite, run_suite, summary_table
+from .service_agent import ServiceAgent
+
+DEFAULT_CHECKPOINT = "checkpoints/m2da_lite.safetensors"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="m2da-demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
+    parser.add_argument("--suite", choices=SUITES, default="smoke")
+    parser.add_argument("--only", type=int, nargs="+", help="only these route indices")
+    parser.add_argument("--out", type=Path, default=Path("runs/demo/results.json"))
+    args = parser.parse_args(argv)
+    routes = load_suite(args.suite)
+    if args.only:
+        routes = [routes[i] for i in args.only]
+    service_port, vehicle_port = free_port(), free_port()
+    service = subprocess.Popen([sys.executable, "-m", "service", "--listen", f"tcp/127.0.0.1:{service_port}",
+                                "--checkpoint", args.checkpoint, "--init-untrained", "lite"])
+    try:
+        config = zenoh_config(listen=[f"tcp/127.0.0.1:{vehicle_port}"], connect=[f"tcp/127.0.0.1:{service_port}"])
+        with M2DAClient("ego", config) as client:
+            print("demo: waiting for the service to load its checkpoint ...", flush=True)
+            while not client.wait_for_service(1.0):
+                if service.poll() is not None:
+                    print(f"demo: m2da-service exited with code {service.returncode}", file=sys.stderr)
+                    return 1
+            info = client.info()
+            ckpt = info[0]["checkpoint"] if info else {}
+            out = run_suite(routes, lambda: ServiceAgent(client), 1)
+            out["service"] = info
+    finally:
+        service.terminate()
+        service.wait(30)
+    print(summary_table(out))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=1))
+    print(f"results: {args.out}")
+    if ckpt.get("trained"):
+        print(f"checkpoint {ckpt.get('path')} (digest {str(ckpt.get('digest'))[:12]}) is TRAINED.")
+    else:
+        print(f"checkpoint {ckpt.get('path')} is UNTRAINED (random weights): these scores show the stack runs end "
+              "to end, not that it drives. Train one with the training issue's m2da-train, or put a trained "
+              f"checkpoint at {DEFAULT_CHECKPOINT}.")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

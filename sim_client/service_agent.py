@@ -1,0 +1,76 @@
+"""The simulated vehicle driven by the M2DA service over Zenoh.
+
+Each step publishes the three cameras, the LiDAR and the ego state (GNSS position,
+compass, speed, target point, command) with the step's stamp. Lockstep (default): wait
+for the control of that stamp; none within the deadline brakes and is counted. Real
+time: step at 20 Hz of wall-clock time and apply the newest control that has come back
+(a control older than `max_age_s` of simulation time brakes instead).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from client.client import Frame, M2DAClient
+from client.messages import State
+
+from .sensors import SensorFrame
+from .vehicle import DT
+from .world import World
+
+
+class ServiceAgent:
+    needs_sensors = True
+
+    def __init__(self, client: M2DAClient, deadline_s: float = 2.0, realtime: bool = False, max_age_s: float = 0.5):
+        if not deadline_s > 0:
+            raise ValueError(f"deadline_s={deadline_s!r}: expected > 0")
+        self.client, self.deadline_s, self.realtime, self.max_age_s = client, deadline_s, realtime, max_age_s
+
+    def reset(self, world: World) -> None:
+        self.frames = self.timeouts = self.overruns = 0
+        self.reasons: dict[str, int] = {}
+        self.latencies: list[float] = []
+        self.next_tick = time.monotonic()
+
+    def act(self, world: World, frame: SensorFrame | None) -> tuple[float, float, float]:
+        if frame is None:
+            raise ValueError("ServiceAgent needs the sensors of every step")
+        state = State(frame.stamp, [float(frame.gnss[0]), float(frame.gnss[1]), float(frame.compass)],
+                      float(frame.speed), [float(v) for v in frame.target_point], frame.command)
+        sent = time.perf_counter()
+        self.client.send(Frame(frame.stamp, frame.images, frame.lidar, state))
+        self.frames += 1
+        if self.realtime:
+            response = self.client.latest()
+            if response is not None and not 0 <= frame.stamp - response.stamp <= self.max_age_s * 1e9:
+                response = None
+            self._tick()
+        else:
+            response = self.client.wait(frame.stamp, self.deadline_s)
+            if response is not None and response.received:
+                self.latencies.append((response.received - sent) * 1e3)
+        if response is None:
+            self.timeouts += 1
+            return 0.0, 0.0, 1.0
+        c = response.control
+        self.reasons[c.reason] = self.reasons.get(c.reason, 0) + 1
+        return c.steer, c.throttle, c.brake
+
+    def _tick(self) -> None:
+        self.next_tick += DT
+        left = self.next_tick - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+        else:
+            self.overruns += 1
+            self.next_tick = time.monotonic()
+
+    def report(self) -> dict:
+        """What the route's record keeps of the service: frames, missed answers, reasons, latency."""
+        lat = np.array(self.latencies) if self.latencies else np.zeros(1)
+        return {"frames": self.frames, "no_answer": self.timeouts, "reasons": dict(sorted(self.reasons.items())),
+                "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
+                "mode": "realtime" if self.realtime else "lockstep", "overruns": self.overruns}

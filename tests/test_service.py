@@ -1,0 +1,95 @@
+"""End to end on loopback: m2da-service in a subprocess with a tiny checkpoint, a client
+sending frames, good and bad."""
+
+import time
+
+import numpy as np
+import pytest
+from zenoh_helpers import endpoint, free_port, running, sensor_frame
+
+from client import foxglove
+from client.client import M2DAClient
+from client.messages import Plan
+from client.session import zenoh_config
+
+MS = 1_000_000
+
+
+@pytest.fixture(scope="module")
+def service(tiny_checkpoint):
+    port = free_port()
+    with running(["service", "--listen", endpoint(port), "--checkpoint", str(tiny_checkpoint), "--precision", "fp32",
+                  "--threads", "1", "--deadline-ms", "150", "--service-id", "test-svc"]) as proc:
+        yield port, proc
+
+
+@pytest.fixture
+def client(service):
+    port, _ = service
+    config = zenoh_config(listen=[endpoint(free_port())], connect=[endpoint(port)])
+    with M2DAClient("car-1", config) as c:
+        assert c.wait_for_service(60), "the service did not come up"
+        yield c
+
+
+def test_every_frame_gets_a_plan_and_control_and_bad_input_does_not_stop_the_service(client):
+    rng = np.random.default_rng(0)
+    session, base = client.session, 10_000 * MS
+    bad = [  # (key, payload, encoding)
+        ("m2da/car-1/sensor/camera/front", b"\x0a\xff\xff\xff\x0f", foxglove.RAW_IMAGE),
+        ("m2da/car-1/sensor/lidar", foxglove.encode_pointcloud(1, np.ones((50, 4), np.float32))[:-7],
+         foxglove.POINT_CLOUD),
+        ("m2da/car-1/state", b'{"stamp": 1, "pose": [0, 0]}', "application/json;m2da.State"),
+        ("m2da/car-1/state", b"{" + b" " * 70_000 + b"}", "application/json;m2da.State"),
+        ("m2da/car-1/sensor/camera/left", b"{}", "application/json;m2da.State"),
+        ("m2da/car-1/sensor/radar", b"x", "text/plain"),
+    ]
+    for i in range(5):
+        stamp = base + i * 50 * MS
+        key, payload, encoding = bad[i]
+        session.put(key, payload, encoding=encoding)
+        frame = sensor_frame(stamp, rng)
+        client.send(frame)
+        response = client.wait(stamp, 30)
+        assert response is not None, f"no answer for frame {i}"
+        assert response.stamp == stamp and response.control.stamp == stamp
+        assert response.control.reason not in ("stale_input", "bad_input")
+        assert isinstance(response.plan, Plan) and len(response.plan.waypoints) == 10
+        assert response.traffic is not None and response.objects is not None and response.objects.stamp == stamp
+        assert response.attention is not None and response.attention.ndim == 2
+        assert set(response.control.parts) == {"plan", "traffic", "attention", "objects"}
+        assert {"forward_ms", "preprocess_ms", "decode_ms"} <= set(response.control.timings_ms)
+    session.put(*bad[5][:2], encoding=bad[5][2])
+    time.sleep(0.2)
+    [info] = client.info()
+    assert info["service_id"] == "test-svc" and info["checkpoint"]["trained"] is False
+    assert len(info["checkpoint"]["digest"]) == 64
+    assert info["counters"]["frames"] >= 5 and info["counters"]["rejected"] >= 6
+    assert "DecodeError" in info["rejected_by"] and "KeyExprError" in info["rejected_by"]
+    assert info["latency_ms"]["forward_ms"]["n"] >= 5
+    assert client.errors.count == 0
+
+
+def test_a_frame_missing_its_lidar_is_answered_with_a_stale_input_brake(client):
+    rng = np.random.default_rng(1)
+    stamp = 500_000 * MS
+    payloads = client.encode(sensor_frame(stamp, rng))
+    del payloads["sensor/lidar"]
+    client.publish(payloads)
+    response = client.wait(stamp, 10)
+    assert response is not None and response.control.reason == "stale_input"
+    assert response.control.brake == 1.0 and response.control.throttle == 0.0
+    assert response.plan is None
+    [info] = client.info()
+    assert info["counters"]["stale_input"] >= 1 and info["assembly"]["stale"] >= 1
+
+
+def test_a_frame_with_unusable_values_gets_a_bad_input_brake_and_the_next_is_served(client):
+    rng = np.random.default_rng(2)
+    stamp = 900_000 * MS
+    client.send(sensor_frame(stamp, rng, size=(1, 1)))  # decodes fine, too small to crop
+    response = client.wait(stamp, 10)
+    assert response is not None and response.control.reason == "bad_input"
+    client.send(sensor_frame(stamp + 50 * MS, rng))
+    response = client.wait(stamp + 50 * MS, 30)
+    assert response is not None and response.control.reason not in ("stale_input", "bad_input")
