@@ -17,6 +17,9 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python -m sim_client.demo
 
+bench-service: $(STAMP)
+	$(BIN)/python -m sim_client.bench_service
+
 bench: $(STAMP)
 	$(BIN)/python -m m2da.bench
 

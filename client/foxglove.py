@@ -90,24 +90,25 @@ def decode_image(encoding: str, payload: bytes, min_side: int = 0) -> tuple[int,
         if not (0 < w <= MAX_IMAGE_SIDE and 0 < h <= MAX_IMAGE_SIDE) or msg.step < 3 * w:
             raise DecodeError(f"RawImage of {w}x{h}, step {msg.step}: expected 1..{MAX_IMAGE_SIDE} pixels a side "
                               "and step >= 3 * width")
-        if len(msg.data) != msg.step * h:
-            raise DecodeError(f"RawImage {w}x{h} step {msg.step}: {len(msg.data)} data bytes, "
-                              f"expected {msg.step * h}")
-        image = np.frombuffer(msg.data, np.uint8).reshape(h, msg.step)[:, :3 * w].reshape(h, w, 3)
+        data = msg.data  # each access to a bytes field copies it
+        if len(data) != msg.step * h:
+            raise DecodeError(f"RawImage {w}x{h} step {msg.step}: {len(data)} data bytes, expected {msg.step * h}")
+        image = np.frombuffer(data, np.uint8).reshape(h, msg.step)[:, :3 * w].reshape(h, w, 3)
         return _stamp(msg), image[..., ::-1] if msg.encoding == "bgr8" else image
     if encoding == COMPRESSED_IMAGE:
         msg = _parse(CompressedImage, payload, MAX_IMAGE_BYTES)
         if msg.format.lower() not in ("jpeg", "jpg"):
             raise DecodeError(f"CompressedImage format {msg.format!r}: expected 'jpeg'")
-        h, w = jpeg_size(msg.data)
+        data = msg.data
+        h, w = jpeg_size(data)
         factor = 1
         while factor < 8 and min(h, w) // (2 * factor) >= min_side > 0:
             factor *= 2
         flags = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
                  8: cv2.IMREAD_REDUCED_COLOR_8}[factor]
-        bgr = cv2.imdecode(np.frombuffer(msg.data, np.uint8), flags)
+        bgr = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
         if bgr is None:
-            raise DecodeError(f"CompressedImage: {len(msg.data)} bytes of JPEG did not decode")
+            raise DecodeError(f"CompressedImage: {len(data)} bytes of JPEG did not decode")
         return _stamp(msg), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     raise DecodeError(f"camera encoding {encoding!r}: expected {RAW_IMAGE!r} or {COMPRESSED_IMAGE!r}")
 
@@ -158,11 +159,12 @@ def decode_pointcloud(payload: bytes) -> tuple[int, np.ndarray]:
     expected = [(n, 4 * i, FLOAT32) for i, n in enumerate(POINT_FIELDS)]
     if fields != expected or msg.point_stride != 16:
         raise DecodeError(f"PointCloud fields {fields} stride {msg.point_stride}: expected {expected} stride 16")
-    if len(msg.data) % 16:
-        raise DecodeError(f"PointCloud: {len(msg.data)} data bytes is not a whole number of 16-byte points")
+    data = msg.data
+    if len(data) % 16:
+        raise DecodeError(f"PointCloud: {len(data)} data bytes is not a whole number of 16-byte points")
     if msg.frame_id != EGO_FRAME:
         raise DecodeError(f"PointCloud frame_id {msg.frame_id!r}: expected {EGO_FRAME!r}")
-    return _stamp(msg), np.frombuffer(msg.data, np.float32).reshape(-1, 4)
+    return _stamp(msg), np.frombuffer(data, np.float32).reshape(-1, 4)
 
 
 # ---- attention ---------------------------------------------------------------------------------
@@ -181,10 +183,11 @@ def encode_attention(stamp: int, attention: np.ndarray) -> bytes:
 def decode_attention(payload: bytes) -> tuple[int, np.ndarray]:
     msg = _parse(RawImage, payload, MAX_IMAGE_BYTES)
     w, h = msg.width, msg.height
-    if msg.encoding != "32FC1" or msg.step != 4 * w or len(msg.data) != 4 * w * h or not (w and h):
-        raise DecodeError(f"attention RawImage {msg.encoding!r} {w}x{h} step {msg.step}, {len(msg.data)} bytes: "
+    data = msg.data
+    if msg.encoding != "32FC1" or msg.step != 4 * w or len(data) != 4 * w * h or not (w and h):
+        raise DecodeError(f"attention RawImage {msg.encoding!r} {w}x{h} step {msg.step}, {len(data)} bytes: "
                           "expected '32FC1' with step 4 * width")
-    return _stamp(msg), np.frombuffer(msg.data, np.float32).reshape(h, w)
+    return _stamp(msg), np.frombuffer(data, np.float32).reshape(h, w)
 
 
 # ---- objects ------------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ from . import objects
 from .checkpoint import load
 from .controller import Control, Controller
 from .model import M2DA, for_inference
-from .preprocess import SensorError, camera_views, lidar_bev
+from .preprocess import SensorError, center_crop, lidar_bev
 from .tracking import AgentTracker, Tracks
 
 
@@ -30,7 +30,8 @@ from .tracking import AgentTracker, Tracks
 class Frame:
     """One vehicle's sensors at one stamp (integer ns). Images HxWx3 uint8 RGB (left, front,
     right cameras); lidar (N, 4) float32 [x, y, z, intensity] in the ego frame; speed m/s;
-    target_point (2,) m in the ego frame; pose (x, y, yaw) in the world (m, rad)."""
+    target_point (2,) m in the ego frame; pose (x, y, yaw) in the world (m, rad). A sensor
+    may be None when its model input is given to `step` ready-made."""
 
     stamp: int
     left: np.ndarray
@@ -84,35 +85,48 @@ class DrivePipeline:
         """Forget a vehicle's recurrent, tracking and controller state."""
         self.vehicles.pop(vehicle, None)
 
-    def prepare(self, vehicle: str, frame: Frame) -> dict[str, np.ndarray]:
-        """Validate a frame and turn it into model inputs (numpy, one sample)."""
-        for name in ("left", "front", "right"):
-            image = getattr(frame, name)
-            if not isinstance(image, np.ndarray):
-                raise SensorError(f"vehicle {vehicle!r}: camera {name!r} is missing")
-        lidar = frame.lidar
-        if not isinstance(lidar, np.ndarray) or lidar.ndim != 2 or lidar.shape[1] < 3:
-            raise SensorError(f"vehicle {vehicle!r}: lidar of shape {getattr(lidar, 'shape', None)}: "
-                              "expected (N, 4) points")
+    def camera_input(self, name: str, image: np.ndarray) -> np.ndarray:
+        """One camera's model input: its crop, HxWx3 uint8 (front f x f, sides s x s)."""
+        if not isinstance(image, np.ndarray):
+            raise SensorError(f"camera {name!r} is missing")
+        cam = self.cfg.camera
+        resize, crop = (cam.front_resize, cam.front_crop) if name == "front" else (cam.side_resize, cam.side_crop)
+        try:
+            return center_crop(image, resize, crop)
+        except SensorError as exc:
+            raise SensorError(f"camera {name!r}: {exc}") from None
+
+    def lidar_input(self, points: np.ndarray) -> np.ndarray:
+        """The LiDAR's model input: the BEV histogram (2, rows, cols) float32."""
+        if not isinstance(points, np.ndarray) or points.ndim != 2 or points.shape[1] < 3:
+            raise SensorError(f"lidar of shape {getattr(points, 'shape', None)}: expected (N, 4) points")
+        return lidar_bev(points, self.cfg.lidar)
+
+    def prepare(self, vehicle: str, frame: Frame, parts: dict[str, np.ndarray] | None = None) -> dict:
+        """Validate a frame and turn it into model inputs (numpy, one sample). `parts`: camera
+        and lidar inputs made already (by camera_input / lidar_input, e.g. as each sensor
+        message arrived); the frame's own images and points are used for the others."""
+        parts = parts or {}
+        try:
+            sample = {name: parts[name] if name in parts else self.camera_input(name, getattr(frame, name))
+                      for name in ("left", "front", "right")}
+            sample["lidar"] = parts["lidar"] if "lidar" in parts else self.lidar_input(frame.lidar)
+        except SensorError as exc:
+            raise SensorError(f"vehicle {vehicle!r}: {exc}") from None
         target = np.asarray(frame.target_point, dtype=np.float32)
         if target.shape != (2,) or not np.all(np.isfinite(target)):
             raise SensorError(f"vehicle {vehicle!r}: target_point={frame.target_point!r}: expected 2 finite numbers")
         if not math.isfinite(frame.speed) or len(frame.pose) != 3 or not all(map(math.isfinite, frame.pose)):
             raise SensorError(f"vehicle {vehicle!r}: speed={frame.speed!r} pose={frame.pose!r}: expected finite values")
-        try:
-            views = camera_views(frame.left, frame.front, frame.right, self.cfg.camera)
-        except SensorError as exc:
-            raise SensorError(f"vehicle {vehicle!r}: {exc}") from exc
-        sample = {k: np.ascontiguousarray(v.transpose(2, 0, 1)) for k, v in views.items()}
-        sample["lidar"] = lidar_bev(lidar, self.cfg.lidar)
         sample["target_point"] = target
         return sample
 
-    def step(self, frames: dict[str, Frame]) -> dict[str, Result]:
-        """Run one batched forward for the given vehicles' frames and update their state."""
+    def step(self, frames: dict[str, Frame], parts: dict[str, dict] | None = None) -> dict[str, Result]:
+        """Run one batched forward for the given vehicles' frames and update their state.
+        parts: per vehicle, model inputs made already (see `prepare`)."""
         t0 = time.perf_counter()
         ids = list(frames)
-        samples = [self.prepare(v, frames[v]) for v in ids]
+        samples = [self.prepare(v, frames[v], (parts or {}).get(v)) for v in ids]
         states = []
         for v in ids:
             state = self.vehicles.get(v)
@@ -122,7 +136,9 @@ class DrivePipeline:
         inputs = {}
         for key in samples[0]:
             batch = torch.from_numpy(np.stack([s[key] for s in samples])).to(self.device)
-            inputs[key] = batch.float().div_(255) if batch.dtype == torch.uint8 else batch
+            if batch.dtype == torch.uint8:  # B x H x W x 3 -> B x 3 x H x W, channels-last in memory
+                batch = batch.permute(0, 3, 1, 2).float().div_(255)
+            inputs[key] = batch
         hidden = self._hidden(states) if self.model.attention is not None else None
         t1 = time.perf_counter()
         with torch.no_grad():

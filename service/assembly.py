@@ -23,13 +23,14 @@ RESTART_GAP_NS = 1_000_000_000
 @dataclass
 class PendingFrame:
     """The parts of one frame received so far (topic -> decoded value); first: the
-    monotonic time (s) its first part arrived; decode_ms: time spent decoding its parts."""
+    monotonic time (s) its first part arrived; cost_ms: time spent on its parts as they
+    arrived, by stage (summed over parts)."""
 
     vehicle: str
     stamp: int
     first: float
     parts: dict = field(default_factory=dict)
-    decode_ms: float = 0.0
+    cost_ms: dict = field(default_factory=dict)
 
     def missing(self, topics=SENSOR_TOPICS) -> list[str]:
         return [t for t in topics if t not in self.parts]
@@ -61,7 +62,7 @@ class FrameAssembler:
         self.vehicles: dict[str, _VehicleFrames] = {}
         self.counters = AssemblyCounters()
 
-    def add(self, vehicle: str, topic: str, stamp: int, value, now: float, decode_ms: float = 0.0) -> bool:
+    def add(self, vehicle: str, topic: str, stamp: int, value, now: float, cost_ms: dict | None = None) -> bool:
         """Store one part; True when it completed its frame."""
         if topic not in self.topics:
             raise ValueError(f"topic={topic!r}: expected one of {self.topics}")
@@ -80,7 +81,8 @@ class FrameAssembler:
         if topic in frame.parts:
             self.counters.duplicates += 1
         frame.parts[topic] = value
-        frame.decode_ms += decode_ms
+        for stage, ms in (cost_ms or {}).items():
+            frame.cost_ms[stage] = frame.cost_ms.get(stage, 0.0) + ms
         if frame.missing(self.topics):
             return False
         del v.pending[stamp]

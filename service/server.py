@@ -20,7 +20,7 @@ import zenoh
 
 from client import foxglove
 from client.errors import WireError
-from client.keys import CAMERAS, OUTPUT_TOPICS, Keys
+from client.keys import CAMERAS, Keys
 from client.messages import Control, Plan, State, Traffic
 from m2da.pipeline import DrivePipeline, Frame, Result
 from m2da.preprocess import SensorError
@@ -31,6 +31,7 @@ from .stats import Latencies
 
 log = logging.getLogger("m2da.service")
 WAYPOINT_DT = 0.5  # s between the model's waypoints
+CALLBACK_GRACE_S = 0.005
 ENCODINGS = {"plan": Plan.encoding(), "traffic": Traffic.encoding(), "control": Control.encoding(),
              "attention": foxglove.RAW_IMAGE, "objects": foxglove.SCENE_UPDATE}
 
@@ -82,6 +83,8 @@ class Service:
     # ---- input -----------------------------------------------------------------------------
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        """Decode a part and make its model input right away (crops, BEV), so that when a
+        frame's last part arrives little work is left; then hand it to the assembler."""
         t0 = time.perf_counter()
         key = str(sample.key_expr)
         try:
@@ -90,10 +93,19 @@ class Service:
         except WireError as exc:
             self._reject(key, exc)
             return
-        ms = (time.perf_counter() - t0) * 1e3
+        t1 = time.perf_counter()
+        try:
+            if topic.startswith("sensor/camera/"):
+                value = self.pipeline.camera_input(topic.rsplit("/", 1)[1], value)
+            elif topic == "sensor/lidar":
+                value = self.pipeline.lidar_input(value)
+        except SensorError as exc:
+            value = SensorError(f"vehicle {vehicle!r}: {exc}")  # its frame gets a bad_input brake
+        t2 = time.perf_counter()
         with self.cond:
             self.counters["parts"] += 1
-            self.assembler.add(vehicle, topic, stamp, value, time.monotonic(), ms)
+            self.assembler.add(vehicle, topic, stamp, value, time.monotonic(),
+                               {"decode_ms": (t1 - t0) * 1e3, "input_ms": (t2 - t1) * 1e3})
             self.cond.notify()
 
     def decode(self, topic: str, encoding: str, payload: bytes) -> tuple[int, object]:
@@ -129,6 +141,10 @@ class Service:
                     if deadline is not None and deadline <= now:
                         break
                     self.cond.wait(min(deadline - now, 0.2) if deadline is not None else 0.2)
+                if not self.assembler.has_ready() and self.assembler.next_deadline() is not None:
+                    # parts may sit in Zenoh's queue, their callbacks held up while the model ran:
+                    # let them in before calling a frame stale
+                    self.cond.wait(CALLBACK_GRACE_S)
                 stale = self.assembler.expire(time.monotonic())
                 batch = self.assembler.take(self.cfg.max_batch)
             for frame in stale:
@@ -145,24 +161,29 @@ class Service:
 
     def _serve(self, batch: list[PendingFrame]) -> None:
         taken = time.monotonic()
-        frames = {}
+        good = []
         for pending in batch:
             last = self.last_seen.get(pending.vehicle)
             if last is not None and taken - last > self.cfg.forget_after_s:
                 self.pipeline.reset(pending.vehicle)  # it went away and came back: start afresh
             self.last_seen[pending.vehicle] = taken
-            frames[pending.vehicle] = _frame(pending)
+            errors = [v for v in pending.parts.values() if isinstance(v, SensorError)]
+            if errors:
+                self._bad_input(pending, errors[0])
+            else:
+                good.append(pending)
+        frames = {p.vehicle: _frame(p) for p in good}
+        inputs = {p.vehicle: _inputs(p) for p in good}
         try:
-            results = self.pipeline.step(frames)
+            results = self.pipeline.step(frames, inputs) if good else {}
         except SensorError:  # find the culprit(s); serve the rest one by one
             results = {}
-            for pending in batch:
+            for pending in good:
                 try:
-                    results.update(self.pipeline.step({pending.vehicle: frames[pending.vehicle]}))
+                    results.update(self.pipeline.step({pending.vehicle: frames[pending.vehicle]},
+                                                      {pending.vehicle: inputs[pending.vehicle]}))
                 except SensorError as exc:
-                    log.warning("%s", exc)
-                    self.last_error = str(exc)
-                    self._publish_brake(pending, "bad_input")
+                    self._bad_input(pending, exc)
         with self.cond:
             self.counters["batches"] += 1
             self.batch_sizes[len(batch)] = self.batch_sizes.get(len(batch), 0) + 1
@@ -180,10 +201,10 @@ class Service:
         return pubs[topic]
 
     def _publish_result(self, pending: PendingFrame, result: Result, taken: float) -> None:
+        """Encode and publish the frame's outputs, then its control (which lists them and
+        carries the frame's timings, publish_ms included)."""
         t0 = time.perf_counter()
         stamp, c = result.stamp, result.control
-        timings = {"decode_ms": pending.decode_ms, "wait_ms": (taken - pending.first) * 1e3,
-                   **{k: v for k, v in result.timings.items() if k.endswith("_ms")}}
         payloads = {
             "plan": Plan(stamp, result.waypoints.round(4).tolist(), WAYPOINT_DT).encode(),
             "traffic": Traffic(stamp, **{k: float(v) for k, v in result.traffic.items()}).encode(),
@@ -193,16 +214,23 @@ class Service:
         }
         if result.attention is not None:
             payloads["attention"] = foxglove.encode_attention(stamp, result.attention)
-        payloads["control"] = Control(stamp, float(c.steer), float(c.throttle), float(c.brake), c.reason,
-                                      float(c.target_speed), list(payloads), timings).encode()
-        for topic in OUTPUT_TOPICS:  # control last
-            if topic in payloads:
-                self._publisher(pending.vehicle, topic).put(payloads[topic])
-        publish_ms = (time.perf_counter() - t0) * 1e3
+        for topic, payload in payloads.items():
+            self._publisher(pending.vehicle, topic).put(payload)
+        timings = {**pending.cost_ms, "wait_ms": (taken - pending.first) * 1e3,
+                   **{k: v for k, v in result.timings.items() if k.endswith("_ms")},
+                   "publish_ms": (time.perf_counter() - t0) * 1e3}
+        control = Control(stamp, float(c.steer), float(c.throttle), float(c.brake), c.reason, float(c.target_speed),
+                          list(payloads), timings)
+        self._publisher(pending.vehicle, "control").put(control.encode())
         with self.cond:
             self.counters["frames"] += 1
-            self.latencies.add(**timings, publish_ms=publish_ms,
-                               service_ms=(time.monotonic() - pending.first) * 1e3)
+            self.latencies.add(**timings, service_ms=(time.monotonic() - pending.first) * 1e3)
+
+    def _bad_input(self, pending: PendingFrame, exc: SensorError) -> None:
+        log.warning("frame %d: %s: bad_input brake", pending.stamp, exc)
+        with self.cond:
+            self.last_error = str(exc)
+        self._publish_brake(pending, "bad_input")
 
     def _publish_brake(self, pending: PendingFrame, reason: str) -> None:
         with self.cond:
@@ -231,7 +259,13 @@ class Service:
 
 
 def _frame(pending: PendingFrame) -> Frame:
+    """The frame's state; its sensors travel as model inputs already made (see _inputs)."""
     state: State = pending.parts["state"]
-    images = {c: pending.parts[f"sensor/camera/{c}"] for c in CAMERAS}
-    return Frame(pending.stamp, images["left"], images["front"], images["right"], pending.parts["sensor/lidar"],
-                 float(state.speed), np.asarray(state.target_point, np.float32), tuple(state.pose))
+    return Frame(pending.stamp, None, None, None, None, float(state.speed),
+                 np.asarray(state.target_point, np.float32), tuple(state.pose))
+
+
+def _inputs(pending: PendingFrame) -> dict[str, np.ndarray]:
+    inputs = {c: pending.parts[f"sensor/camera/{c}"] for c in CAMERAS}
+    inputs["lidar"] = pending.parts["sensor/lidar"]
+    return inputs

@@ -63,7 +63,7 @@ def test_bad_frames_are_named(pipeline):
         pipeline.step({"a": frame})
     frame = _frame(0)
     frame.left = frame.left[..., 0]
-    with pytest.raises(SensorError, match=r"vehicle 'a': image of shape \(600, 800\)"):
+    with pytest.raises(SensorError, match=r"vehicle 'a': camera 'left': image of shape \(600, 800\)"):
         pipeline.step({"a": frame})
     frame = _frame(0)
     frame.target_point = np.array([np.nan, 0.0])

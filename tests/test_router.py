@@ -33,7 +33,8 @@ def test_router_joins_two_vehicles_and_one_service(tiny_checkpoint):
     with running(["service.router", "--listen", endpoint(router)]):
         wait_for_port(router)
         with running(["service", "--mode", "client", "--connect", endpoint(router), "--checkpoint",
-                      str(tiny_checkpoint), "--precision", "fp32", "--threads", "1", "--service-id", "svc"]):
+                      str(tiny_checkpoint), "--precision", "fp32", "--threads", "1", "--service-id", "svc",
+                      "--deadline-ms", "1000"]):
             serve_two(router)
 
 
