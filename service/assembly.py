@@ -86,6 +86,7 @@ class FrameAssembler:
         if frame.missing(self.topics):
             return False
         del v.pending[stamp]
+        frame.cost_ms["assemble_ms"] = (now - frame.first) * 1e3
         self.counters.complete += 1
         if v.closed is not None and v.closed - RESTART_GAP_NS < stamp <= v.closed:
             self.counters.late_parts += 1

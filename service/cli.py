@@ -16,6 +16,7 @@ import sys
 import threading
 from pathlib import Path
 
+import cv2
 import torch
 
 from client.errors import ConfigError
@@ -83,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = parse_config(argv)
         torch.set_num_threads(cfg.threads)
+        cv2.setNumThreads(1)  # sensor parts are cropped in parallel callbacks; no second thread pool
         pipeline, ckpt = load_pipeline(cfg)
         zenoh_config = cfg.zenoh.config()
     except (ConfigError, CheckpointError, ValueError) as exc:

@@ -20,7 +20,7 @@ import zenoh
 
 from client import foxglove
 from client.errors import WireError
-from client.keys import CAMERAS, Keys
+from client.keys import CAMERAS, SENSOR_TOPICS, Keys
 from client.messages import Control, Plan, State, Traffic
 from m2da.pipeline import DrivePipeline, Frame, Result
 from m2da.preprocess import SensorError
@@ -65,8 +65,10 @@ class Service:
     def start(self, session: zenoh.Session) -> None:
         self.session = session
         self._declared = [
-            session.declare_subscriber(self.keys.all_vehicles("sensor/**"), self._on_sample),
-            session.declare_subscriber(self.keys.all_vehicles("state"), self._on_sample),
+            # one subscriber per sensor: Zenoh runs their callbacks concurrently, so the parts
+            # of a frame are decoded and cropped in parallel (OpenCV and numpy release the GIL)
+            *(session.declare_subscriber(self.keys.all_vehicles(topic), self._on_sample) for topic in SENSOR_TOPICS),
+            session.declare_subscriber(self.keys.all_vehicles("sensor/**"), self._on_unknown_sensor),
             session.declare_queryable(self.keys.info(self.cfg.service_id), self._on_info),
             session.liveliness().declare_token(self.keys.service(self.cfg.service_id)),
         ]
@@ -107,6 +109,13 @@ class Service:
             self.assembler.add(vehicle, topic, stamp, value, time.monotonic(),
                                {"decode_ms": (t1 - t0) * 1e3, "input_ms": (t2 - t1) * 1e3})
             self.cond.notify()
+
+    def _on_unknown_sensor(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            self.keys.parse(key)
+        except WireError as exc:
+            self._reject(key, exc)
 
     def decode(self, topic: str, encoding: str, payload: bytes) -> tuple[int, object]:
         """One sensor part -> (stamp, value); raises WireError subclasses."""

@@ -55,7 +55,7 @@ def restamp(frame: Frame, stamp: int) -> Frame:
 
 
 def latency(client: M2DAClient, frames: list[Frame], count: int, base: int) -> dict:
-    e2e, per_stage = [], {k: [] for k in ("forward_ms", *STAGES)}
+    e2e, per_stage = [], {k: [] for k in ("forward_ms", "assemble_ms", "wait_ms", *STAGES)}
     for i in range(count):
         stamp = base + i * 50_000_000
         payloads = client.encode(restamp(frames[i % len(frames)], stamp))
@@ -132,6 +132,8 @@ def main(argv: list[str] | None = None) -> int:
                 m = latency(client, frames, args.frames, 10**11 * (3 + jpeg))
             over = m["e2e"] - m["forward_ms"]
             stages = [float(np.median(m[k])) for k in STAGES]
+            print(f"  first part to frame complete p50 {np.median(m['assemble_ms']):.2f} ms, to taken by the model "
+                  f"{np.median(m['wait_ms']):.2f} ms")
             print(f"{'jpeg' if jpeg else 'raw':<10}{np.median(m['e2e']):>9.1f}{np.percentile(m['e2e'], 99):>8.1f}"
                   f"{np.median(m['forward_ms']):>13.1f}{np.median(over):>14.2f}{np.percentile(over, 99):>8.2f}"
                   + "".join(f"{s:>16.2f}" for s in stages) + f"{np.median(over) - sum(stages):>10.2f}")
