@@ -9,7 +9,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from client.errors import ConfigError
+from client.errors import ConfigError, KeyExprError
 from client.keys import check_name
 from client.session import ZenohSettings
 
@@ -42,8 +42,11 @@ class ServiceConfig:
     def __post_init__(self):
         if not self.service_id:
             self.service_id = f"{socket.gethostname().split('.')[0]}-{os.getpid()}"
-        check_name(self.namespace, "namespace")
-        check_name(self.service_id, "service_id")
+        try:
+            check_name(self.namespace, "namespace")
+            check_name(self.service_id, "service_id")
+        except KeyExprError as exc:
+            raise ConfigError(str(exc)) from None
         if self.precision not in PRECISIONS:
             raise ConfigError(f"precision={self.precision!r}: expected one of {PRECISIONS}")
         for name in ("threads", "max_batch"):

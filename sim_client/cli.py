@@ -36,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--out", type=Path, help="write the results JSON (leaderboard layout) here")
     run.add_argument("--render", type=Path, help="write sample frames as PNG into this folder")
     run.add_argument("--only", type=int, nargs="+", help="run only these route indices")
+    run.add_argument("--time-limit", type=float, metavar="SECONDS",
+                     help="end each route after this much simulated time (a quick look, not a benchmark score)")
     svc = run.add_argument_group("service agent")
     svc.add_argument("--vehicle", default="ego", help="this vehicle's id on the wire")
     svc.add_argument("--namespace", default="m2da")
@@ -48,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.repetitions < 1:
         parser.error(f"--repetitions={args.repetitions}: expected at least 1")
+    if args.time_limit is not None and not args.time_limit > 0:
+        parser.error(f"--time-limit={args.time_limit}: expected > 0 seconds")
     try:
         routes = [random_spec(args.seed)] if args.seed is not None else load_suite(args.suite, args.routes)
     except RouteError as exc:
@@ -59,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--only {bad}: the suite has routes 0..{len(routes) - 1}")
         routes = [routes[i] for i in args.only]
     if args.agent == "expert":
-        out = run_suite(routes, ExpertAgent, args.repetitions, args.render)
+        out = run_suite(routes, ExpertAgent, args.repetitions, args.render, time_limit_s=args.time_limit)
     else:
         try:
             out = run_with_service(args, routes)
@@ -93,7 +97,7 @@ def run_with_service(args, routes: list[dict]) -> dict | None:
             print(f"service {i.get('service_id')}: checkpoint {ck.get('path')} digest {str(ck.get('digest'))[:12]} "
                   f"({'trained' if ck.get('trained') else 'UNTRAINED: random weights, do not expect it to drive'})")
         out = run_suite(routes, lambda: ServiceAgent(client, args.deadline_ms / 1e3, args.realtime),
-                        args.repetitions, args.render)
+                        args.repetitions, args.render, time_limit_s=args.time_limit)
         out["service"] = info
         return out
 

@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--suite", choices=SUITES, default="smoke")
     parser.add_argument("--only", type=int, nargs="+", help="only these route indices")
     parser.add_argument("--out", type=Path, default=Path("runs/demo/results.json"))
+    parser.add_argument("--untrained-limit", type=float, default=20.0,
+                        help="seconds of simulated driving per route when the checkpoint is untrained (0: none)")
     args = parser.parse_args(argv)
     routes = load_suite(args.suite)
     if args.only:
@@ -54,7 +56,11 @@ def main(argv: list[str] | None = None) -> int:
                     return 1
             info = client.info()
             ckpt = info[0]["checkpoint"] if info else {}
-            out = run_suite(routes, lambda: ServiceAgent(client), 1)
+            limit = None if ckpt.get("trained") else args.untrained_limit
+            if limit:
+                print(f"demo: the checkpoint is UNTRAINED; each route is cut short after {limit:g} s of driving "
+                      "(an untrained model rarely moves, and would take minutes to be declared blocked)")
+            out = run_suite(routes, lambda: ServiceAgent(client), 1, time_limit_s=limit)
             out["service"] = info
     finally:
         service.terminate()
@@ -67,8 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"checkpoint {ckpt.get('path')} (digest {str(ckpt.get('digest'))[:12]}) is TRAINED.")
     else:
         print(f"checkpoint {ckpt.get('path')} is UNTRAINED (random weights): these scores show the stack runs end "
-              "to end, not that it drives. Train one with the training issue's m2da-train, or put a trained "
-              f"checkpoint at {DEFAULT_CHECKPOINT}.")
+              f"to end, not that it drives. No trained checkpoint ships yet; put one at {args.checkpoint}.")
     return 0
 
 

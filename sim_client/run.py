@@ -25,6 +25,7 @@ from .world import World, WorldConfig
 
 SUITES_DIR = Path(__file__).parent / "suites"
 SUITES = ("smoke", "long10", "longest36")
+STATUS_CUT = "Failed - Cut short by the time limit"
 
 
 class Agent(Protocol):
@@ -66,8 +67,10 @@ def make_episode(spec: dict, repetition: int = 0) -> Episode:
 
 
 def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, render_dir: Path | None = None,
-              render_every: float = 10.0, sensors: bool | None = None, progress: bool = False) -> dict:
-    """Drive one route to its end and return its leaderboard record."""
+              render_every: float = 10.0, sensors: bool | None = None, progress: bool = False,
+              time_limit_s: float | None = None) -> dict:
+    """Drive one route to its end and return its leaderboard record. time_limit_s: end the
+    route after this much simulated time (status STATUS_CUT), e.g. for a quick look."""
     ep = make_episode(spec, repetition)
     world = ep.world
     scorer = RouteScorer(ep.route.points, spec["route_id"])
@@ -86,6 +89,8 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
             next_render += render_every
         steer, throttle, brake = agent.act(world, frame if use_sensors else None)
         status = scorer.step(world.step(steer, throttle, brake))
+        if status is None and time_limit_s is not None and world.time >= time_limit_s:
+            status = scorer.finish(f"{STATUS_CUT} at {time_limit_s:g} s")
         if world.step_count % 100 == 0:
             bar.n = round(scorer.completion / 100 * ep.route.length)
             bar.refresh()
@@ -105,13 +110,14 @@ def suite_path(suite: str) -> Path:
 
 
 def run_suite(routes: list[dict], agent_factory, repetitions: int = 1, render_dir: Path | None = None,
-              progress: bool = True) -> dict:
+              progress: bool = True, time_limit_s: float | None = None) -> dict:
     """Every route, `repetitions` times (traffic seeds differ per repetition): the results file."""
     reps = []
     for rep in range(repetitions):
         records = []
         for i, spec in enumerate(tqdm(routes, desc=f"repetition {rep + 1}/{repetitions}", disable=not progress)):
-            records.append(run_route(spec, agent_factory(), i, rep, render_dir, progress=progress))
+            records.append(run_route(spec, agent_factory(), i, rep, render_dir, progress=progress,
+                                     time_limit_s=time_limit_s))
         reps.append(records)
     return results(reps)
 
