@@ -55,7 +55,7 @@ def restamp(frame: Frame, stamp: int) -> Frame:
 
 
 def latency(client: M2DAClient, frames: list[Frame], count: int, base: int) -> dict:
-    e2e, per_stage = [], {k: [] for k in ("forward_ms", "assemble_ms", "wait_ms", *STAGES)}
+    e2e, per_stage = [], {}
     for i in range(count):
         stamp = base + i * 50_000_000
         payloads = client.encode(restamp(frames[i % len(frames)], stamp))
@@ -65,9 +65,8 @@ def latency(client: M2DAClient, frames: list[Frame], count: int, base: int) -> d
         if r is None or not r.received:
             raise RuntimeError(f"no complete answer for frame {i}")
         e2e.append((r.received - sent) * 1e3)
-        for k in per_stage:
-            if k in r.control.timings_ms:
-                per_stage[k].append(r.control.timings_ms[k])
+        for k, ms in r.control.timings_ms.items():
+            per_stage.setdefault(k, []).append(ms)
     return {"e2e": np.array(e2e), **{k: np.array(v) for k, v in per_stage.items()}}
 
 
@@ -102,49 +101,96 @@ def throughput(config_for, vehicles: int, frames: list[Frame], seconds: float, j
     return done / elapsed
 
 
+def echo_server(port: int, seconds: float = 600.0) -> None:
+    """The transport floor: a bare Zenoh peer that answers each complete frame (five parts)
+    at once with a brake control and nothing else, so the client measures Zenoh alone."""
+    import zenoh
+
+    from client.keys import SENSOR_TOPICS, Keys
+    from client.messages import Control
+
+    keys, lock, seen = Keys(), threading.Lock(), {}
+    with zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"])) as session:
+        def on_part(sample):
+            vehicle, topic = keys.parse(str(sample.key_expr))
+            payload = sample.payload.to_bytes()  # the copy every receiver makes
+            with lock:
+                parts = seen.setdefault(vehicle, [])
+                parts.append(State.decode(payload).stamp if topic == "state" else None)
+                if len(parts) < len(SENSOR_TOPICS):
+                    return
+                stamp = next(p for p in parts if p is not None)
+                seen[vehicle] = []
+            session.put(keys.vehicle(vehicle, "control"), Control.brake_for(stamp, "cruise").encode())
+
+        subs = [session.declare_subscriber(keys.all_vehicles(t), on_part) for t in SENSOR_TOPICS]
+        token = session.liveliness().declare_token(keys.service("echo"))
+        time.sleep(seconds)
+        token.undeclare()
+        for sub in subs:
+            sub.undeclare()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bench_service", description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT)
     parser.add_argument("--frames", type=int, default=100, help="frames timed per encoding")
     parser.add_argument("--seconds", type=float, default=15.0, help="length of each throughput run")
     parser.add_argument("--threads", type=int, default=2, help="the service's torch threads")
+    parser.add_argument("--echo-server", type=int, metavar="PORT", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.echo_server:
+        echo_server(args.echo_server)
+        return 0
     print("rendering frames ...", flush=True)
     frames = sim_frames(20)
     points = np.mean([len(f.lidar) for f in frames])
+    print(f"frames: 3 cameras 800x600 and {points:.0f} LiDAR points on average; service: {args.checkpoint}, "
+          f"{args.threads} torch threads; lockstep on loopback (peer to peer)")
+    echo = measure(lambda port: ["sim_client.bench_service", "--echo-server", str(port)], frames, 10, args.frames)
+    served = measure(lambda port: ["service", "--checkpoint", args.checkpoint, "--init-untrained", "lite", "--threads",
+                                   str(args.threads), "--listen", f"tcp/127.0.0.1:{port}"],
+                     frames, 10, args.frames, throughput_s=args.seconds)
+    for name in ("raw", "jpeg"):
+        m, floor = served[name], echo[name]["e2e"]
+        over = m["e2e"] - m["forward_ms"]
+        print(f"\n{name}: end to end p50 {np.median(m['e2e']):.1f} ms, p99 {np.percentile(m['e2e'], 99):.1f}; "
+              f"forward p50 {np.median(m['forward_ms']):.1f}; overhead (end to end - forward) p50 "
+              f"{np.median(over):.2f}, p99 {np.percentile(over, 99):.2f}")
+        print(f"  Zenoh alone (the same bytes answered by a bare peer): p50 {np.median(floor):.2f}, "
+              f"p99 {np.percentile(floor, 99):.2f}")
+        print("  service stages p50: " + ", ".join(f"{k[:-3]} {np.median(m[k]):.2f}" for k in STAGES)
+              + f"; first part to frame complete {np.median(m['assemble_ms']):.2f}"
+              + " (decode and input are per frame, summed over parts that run in parallel callbacks)")
+    for vehicles, fps in served["throughput"].items():
+        print(f"{vehicles} vehicle(s), raw, each in lockstep: {fps:.1f} frames/s served")
+    return 0
+
+
+def measure(command, frames: list[Frame], warmup: int, count: int, throughput_s: float = 0.0) -> dict:
+    """Start `python -m <command(port)>` (it listens on that loopback port), time raw and JPEG
+    frames against it, and (throughput_s > 0) frames per second for 1, 2 and 4 vehicles."""
     port = free_port()
-    service = subprocess.Popen([sys.executable, "-m", "service", "--listen", f"tcp/127.0.0.1:{port}", "--checkpoint",
-                                args.checkpoint, "--init-untrained", "lite", "--threads", str(args.threads)],
-                               stderr=subprocess.DEVNULL)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = subprocess.Popen([sys.executable, "-m", *command(port)], stderr=subprocess.DEVNULL)
 
     def config_for():
-        return zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[f"tcp/127.0.0.1:{port}"])
+        return zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[endpoint])
 
+    out: dict = {}
     try:
-        print(f"frames: 3 cameras 800x600, {points:.0f} LiDAR points on average; service threads {args.threads}")
-        print(f"{'encoding':<10}{'e2e p50':>9}{'p99':>8}{'forward p50':>13}{'overhead p50':>14}{'p99':>8}"
-              + "".join(f"{k[:-3] + ' p50':>16}" for k in STAGES) + f"{'rest p50':>10}   (ms)")
         for jpeg in (False, True):
             with M2DAClient("bench", config_for(), jpeg=jpeg) as client:
                 if not client.wait_for_service(120):
-                    raise RuntimeError("the service did not come up")
-                latency(client, frames, 10, 10**11 * (1 + jpeg))  # warm-up
-                m = latency(client, frames, args.frames, 10**11 * (3 + jpeg))
-            over = m["e2e"] - m["forward_ms"]
-            stages = [float(np.median(m[k])) for k in STAGES]
-            print(f"  first part to frame complete p50 {np.median(m['assemble_ms']):.2f} ms, to taken by the model "
-                  f"{np.median(m['wait_ms']):.2f} ms")
-            print(f"{'jpeg' if jpeg else 'raw':<10}{np.median(m['e2e']):>9.1f}{np.percentile(m['e2e'], 99):>8.1f}"
-                  f"{np.median(m['forward_ms']):>13.1f}{np.median(over):>14.2f}{np.percentile(over, 99):>8.2f}"
-                  + "".join(f"{s:>16.2f}" for s in stages) + f"{np.median(over) - sum(stages):>10.2f}")
-        for vehicles in (1, 2, 4):
-            fps = throughput(config_for, vehicles, frames, args.seconds, jpeg=False)
-            print(f"{vehicles} vehicle(s), raw, lockstep: {fps:.1f} frames/s served")
+                    raise RuntimeError(f"{command(port)[0]} did not come up")
+                latency(client, frames, warmup, 10**11 * (1 + jpeg))
+                out["jpeg" if jpeg else "raw"] = latency(client, frames, count, 10**11 * (3 + jpeg))
+        if throughput_s:
+            out["throughput"] = {n: throughput(config_for, n, frames, throughput_s, jpeg=False) for n in (1, 2, 4)}
     finally:
-        service.terminate()
-        service.wait(30)
-    return 0
-
+        proc.terminate()
+        proc.wait(30)
+    return out
 
 if __name__ == "__main__":
     sys.exit(main())
