@@ -33,6 +33,7 @@ class ServiceAgent:
         self.frames = self.timeouts = self.overruns = 0
         self.reasons: dict[str, int] = {}
         self.latencies: list[float] = []
+        self.sent: dict[int, float] = {}  # real time: stamp -> when it was sent, until answered
         self.next_tick = time.monotonic()
 
     def act(self, world: World, frame: SensorFrame | None) -> tuple[float, float, float]:
@@ -44,9 +45,13 @@ class ServiceAgent:
         self.client.send(Frame(frame.stamp, frame.images, frame.lidar, state))
         self.frames += 1
         if self.realtime:
+            self.sent[frame.stamp] = sent
             response = self.client.latest()
             if response is not None and not 0 <= frame.stamp - response.stamp <= self.max_age_s * 1e9:
                 response = None
+            if response is not None and response.stamp in self.sent:
+                self.latencies.append((response.received - self.sent[response.stamp]) * 1e3)
+            self.sent = {k: v for k, v in self.sent.items() if k > (response.stamp if response else -1)}
             self._tick()
         else:
             response = self.client.wait(frame.stamp, self.deadline_s)
