@@ -54,6 +54,7 @@ class Response:
     attention: np.ndarray | None = None
     objects: foxglove.Agents | None = None
     received: float = 0.0
+    payloads: dict[str, bytes] = field(default_factory=dict)  # topic -> the bytes as received
 
 
 @dataclass
@@ -61,6 +62,34 @@ class ClientErrors:
     count: int = 0
     last: str = ""
     by_topic: dict[str, int] = field(default_factory=dict)
+
+
+def encode_frame(frame: Frame, jpeg: bool = False, jpeg_quality: int = 90) -> dict[str, bytes]:
+    """A sensor frame's payloads by topic (see `sensor_encodings` for their encodings)."""
+    missing = [c for c in CAMERAS if c not in frame.images]
+    if missing:
+        raise ValueError(f"frame {frame.stamp}: cameras {missing} missing")
+    if frame.state.stamp != frame.stamp:
+        raise ValueError(f"frame {frame.stamp}: state stamp {frame.state.stamp} differs")
+    out = {}
+    for c in CAMERAS:
+        image = frame.images[c]
+        out[f"sensor/camera/{c}"] = foxglove.encode_jpeg_image(frame.stamp, image, c, jpeg_quality) if jpeg \
+            else foxglove.encode_raw_image(frame.stamp, image, c)
+    out["sensor/lidar"] = foxglove.encode_pointcloud(frame.stamp, frame.lidar)
+    out["state"] = frame.state.encode()
+    return out
+
+
+def sensor_encodings(jpeg: bool = False) -> dict[str, str]:
+    """Zenoh encoding of each sensor topic."""
+    image = foxglove.COMPRESSED_IMAGE if jpeg else foxglove.RAW_IMAGE
+    return {**{f"sensor/camera/{c}": image for c in CAMERAS}, "sensor/lidar": foxglove.POINT_CLOUD,
+            "state": State.encoding()}
+
+
+OUTPUT_ENCODINGS = {"plan": Plan.encoding(), "traffic": Traffic.encoding(), "control": Control.encoding(),
+                    "attention": foxglove.RAW_IMAGE, "objects": foxglove.SCENE_UPDATE}
 
 
 def _stamped(decode):
@@ -107,14 +136,9 @@ class M2DAClient:
         self._callbacks = []
         self._services: set[str] = set()
         self.errors = ClientErrors()
-        image_encoding = foxglove.COMPRESSED_IMAGE if jpeg else foxglove.RAW_IMAGE
-        self._pubs = {f"sensor/camera/{c}": self.session.declare_publisher(
-            self.keys.vehicle(vehicle, f"sensor/camera/{c}"), encoding=zenoh.Encoding(image_encoding))
-            for c in CAMERAS}
-        self._pubs["sensor/lidar"] = self.session.declare_publisher(
-            self.keys.vehicle(vehicle, "sensor/lidar"), encoding=zenoh.Encoding(foxglove.POINT_CLOUD))
-        self._pubs["state"] = self.session.declare_publisher(
-            self.keys.vehicle(vehicle, "state"), encoding=zenoh.Encoding(State.encoding()))
+        self._pubs = {topic: self.session.declare_publisher(self.keys.vehicle(vehicle, topic),
+                                                            encoding=zenoh.Encoding(encoding))
+                      for topic, encoding in sensor_encodings(jpeg).items()}
         self._subs = [self.session.declare_subscriber(self.keys.vehicle(vehicle, topic),
                                                       lambda s, t=topic: self._receive(t, s))
                       for topic in _DECODERS]
@@ -125,19 +149,7 @@ class M2DAClient:
 
     def encode(self, frame: Frame) -> dict[str, bytes]:
         """The frame's payloads by topic, exactly as `send` publishes them."""
-        missing = [c for c in CAMERAS if c not in frame.images]
-        if missing:
-            raise ValueError(f"frame {frame.stamp}: cameras {missing} missing")
-        if frame.state.stamp != frame.stamp:
-            raise ValueError(f"frame {frame.stamp}: state stamp {frame.state.stamp} differs")
-        out = {}
-        for c in CAMERAS:
-            image = frame.images[c]
-            out[f"sensor/camera/{c}"] = foxglove.encode_jpeg_image(frame.stamp, image, c, self.jpeg_quality) \
-                if self.jpeg else foxglove.encode_raw_image(frame.stamp, image, c)
-        out["sensor/lidar"] = foxglove.encode_pointcloud(frame.stamp, frame.lidar)
-        out["state"] = frame.state.encode()
-        return out
+        return encode_frame(frame, self.jpeg, self.jpeg_quality)
 
     def send(self, frame: Frame) -> None:
         self.publish(self.encode(frame))
@@ -150,8 +162,9 @@ class M2DAClient:
     # ---- receiving -------------------------------------------------------------------------
 
     def _receive(self, topic: str, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
         try:
-            stamp, value = _DECODERS[topic](sample.payload.to_bytes())
+            stamp, value = _DECODERS[topic](payload)
         except Exception as exc:  # DecodeError, or anything a hostile payload provokes: counted, never raised
             with self._lock:
                 self.errors.count += 1
@@ -166,6 +179,7 @@ class M2DAClient:
                 while len(self._pending) > KEEP_PENDING:
                     self._pending.popitem(last=False)
             setattr(response, topic, value)
+            response.payloads[topic] = payload
             if _complete(response):
                 response.received = time.perf_counter()
                 del self._pending[stamp]

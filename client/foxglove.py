@@ -216,15 +216,16 @@ def encode_objects(agents: Agents) -> bytes:
     is seen), 'detection/<i>' (cube; metadata score, speed) and 'track/<id>' (cube, a line
     through the predicted centres; metadata vx, vy, missed)."""
     msg = SceneUpdate()
-    _entity(msg, agents.stamp, "ego", EGO_BOX, (0.2, 0.8, 0.2, 0.8))
+    add_box_entity(msg, agents.stamp, "ego", EGO_BOX, (0.2, 0.8, 0.2, 0.8))
     for i, (x, y, yaw, length, width, speed, score) in enumerate(np.asarray(agents.detections, float)):
-        entity = _entity(msg, agents.stamp, f"detection/{i}", (x, y, yaw, length, width), (1.0, 0.6, 0.0, 0.5))
+        entity = add_box_entity(msg, agents.stamp, f"detection/{i}", (x, y, yaw, length, width),
+                                (1.0, 0.6, 0.0, 0.5))
         entity.metadata.add(key="score", value=repr(float(score)))
         entity.metadata.add(key="speed", value=repr(float(speed)))
     for tid, box, vel, pred, missed in zip(agents.track_ids, np.asarray(agents.tracks, float),
                                            np.asarray(agents.velocity, float), np.asarray(agents.predicted, float),
                                            np.asarray(agents.missed, float)):
-        entity = _entity(msg, agents.stamp, f"track/{int(tid)}", box, (0.1, 0.5, 1.0, 0.7))
+        entity = add_box_entity(msg, agents.stamp, f"track/{int(tid)}", box, (0.1, 0.5, 1.0, 0.7))
         for key, value in (("vx", vel[0]), ("vy", vel[1]), ("missed", missed)):
             entity.metadata.add(key=key, value=repr(float(value)))
         line = entity.lines.add(type=LinePrimitive.Type.Value("LINE_STRIP"), thickness=0.1)
@@ -235,9 +236,10 @@ def encode_objects(agents: Agents) -> bytes:
     return msg.SerializeToString()
 
 
-def _entity(msg: SceneUpdate, stamp: int, entity_id: str, box, rgba):
+def add_box_entity(msg: SceneUpdate, stamp: int, entity_id: str, box, rgba, frame_id: str = EGO_FRAME):
+    """Append an entity with one cube: box [x, y, yaw, length, width] in `frame_id`."""
     x, y, yaw, length, width = map(float, box)
-    entity = msg.entities.add(frame_id=EGO_FRAME, id=entity_id, frame_locked=True)
+    entity = msg.entities.add(frame_id=frame_id, id=entity_id, frame_locked=True)
     _set_stamp(entity, stamp)
     cube = entity.cubes.add(size={"x": length, "y": width, "z": AGENT_HEIGHT})
     cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = x, y, AGENT_HEIGHT / 2

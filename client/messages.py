@@ -20,15 +20,15 @@ COMMANDS = ("follow", "left", "right", "straight", "change_left", "change_right"
 ANSWER_PARTS = ("plan", "traffic", "attention", "objects")  # what may come with a control
 REASONS = ("cruise", "plan_stop", "red_light", "stop_sign", "obstacle", "emergency", "stale_input", "bad_input")
 
-_STAMP = {"type": "integer", "minimum": 0, "maximum": 2**63 - 1}
+STAMP = {"type": "integer", "minimum": 0, "maximum": 2**63 - 1}
 _NUMBER = {"type": "number"}
 _POINT = {"type": "array", "items": _NUMBER, "minItems": 2, "maxItems": 2}
 _UNIT = {"type": "number", "minimum": 0.0, "maximum": 1.0}
 
 
-def _schema(name: str, properties: dict, optional: tuple[str, ...] = ()) -> dict:
+def schema(name: str, properties: dict, optional: tuple[str, ...] = ()) -> dict:
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", "$id": f"m2da.{name}", "title": name,
-            "type": "object", "properties": {"stamp": _STAMP, **properties},
+            "type": "object", "properties": {"stamp": STAMP, **properties},
             "required": ["stamp", *(k for k in properties if k not in optional)], "additionalProperties": False}
 
 
@@ -36,6 +36,7 @@ class JsonMessage:
     """Shared codec of the JSON messages: `encode()` -> bytes, `decode(payload)` -> message."""
 
     SCHEMA: dict
+    MAX_BYTES = MAX_JSON_BYTES
 
     @classmethod
     def encoding(cls) -> str:
@@ -47,8 +48,8 @@ class JsonMessage:
     @classmethod
     def decode(cls, payload: bytes):
         name = cls.SCHEMA["$id"]
-        if len(payload) > MAX_JSON_BYTES:
-            raise DecodeError(f"{name}: payload of {len(payload)} bytes exceeds {MAX_JSON_BYTES}")
+        if len(payload) > cls.MAX_BYTES:
+            raise DecodeError(f"{name}: payload of {len(payload)} bytes exceeds {cls.MAX_BYTES}")
         try:
             value = json.loads(bytes(payload))
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -68,7 +69,7 @@ class State(JsonMessage):
     target_point: list[float]
     command: str = "follow"
 
-    SCHEMA = _schema("State", {"pose": {"type": "array", "items": _NUMBER, "minItems": 3, "maxItems": 3},
+    SCHEMA = schema("State", {"pose": {"type": "array", "items": _NUMBER, "minItems": 3, "maxItems": 3},
                                "speed": {"type": "number", "minimum": -100.0, "maximum": 100.0},
                                "target_point": _POINT, "command": {"type": "string", "enum": list(COMMANDS)}},
                      optional=("command",))
@@ -82,7 +83,7 @@ class Plan(JsonMessage):
     waypoints: list[list[float]]
     dt: float = 0.5
 
-    SCHEMA = _schema("Plan", {"waypoints": {"type": "array", "items": _POINT, "minItems": 1, "maxItems": 100},
+    SCHEMA = schema("Plan", {"waypoints": {"type": "array", "items": _POINT, "minItems": 1, "maxItems": 100},
                               "dt": {"type": "number", "minimum": 0.0}}, optional=("dt",))
 
 
@@ -102,7 +103,7 @@ class Control(JsonMessage):
     parts: list[str] = field(default_factory=list)
     timings_ms: dict[str, float] = field(default_factory=dict)
 
-    SCHEMA = _schema("Control", {"steer": {"type": "number", "minimum": -1.0, "maximum": 1.0},
+    SCHEMA = schema("Control", {"steer": {"type": "number", "minimum": -1.0, "maximum": 1.0},
                                  "throttle": _UNIT, "brake": _UNIT,
                                  "reason": {"type": "string", "enum": list(REASONS)},
                                  "target_speed": {"type": "number", "minimum": 0.0},
@@ -125,7 +126,7 @@ class Traffic(JsonMessage):
     stop_sign: float
     junction: float
 
-    SCHEMA = _schema("Traffic", {"red_light": _UNIT, "stop_sign": _UNIT, "junction": _UNIT})
+    SCHEMA = schema("Traffic", {"red_light": _UNIT, "stop_sign": _UNIT, "junction": _UNIT})
 
 
 JSON_MESSAGES = {cls.SCHEMA["$id"]: cls for cls in (State, Plan, Control, Traffic)}

@@ -19,6 +19,7 @@ import numpy as np
 import zenoh
 
 from client import foxglove
+from client.client import OUTPUT_ENCODINGS
 from client.errors import WireError
 from client.keys import CAMERAS, SENSOR_TOPICS, Keys
 from client.messages import Control, Plan, State, Traffic
@@ -32,8 +33,6 @@ from .stats import Latencies
 log = logging.getLogger("m2da.service")
 WAYPOINT_DT = 0.5  # s between the model's waypoints
 CALLBACK_GRACE_S = 0.005
-ENCODINGS = {"plan": Plan.encoding(), "traffic": Traffic.encoding(), "control": Control.encoding(),
-             "attention": foxglove.RAW_IMAGE, "objects": foxglove.SCENE_UPDATE}
 
 
 class Service:
@@ -206,7 +205,7 @@ class Service:
         pubs = self._publishers.setdefault(vehicle, {})
         if topic not in pubs:
             pubs[topic] = self.session.declare_publisher(self.keys.vehicle(vehicle, topic),
-                                                         encoding=zenoh.Encoding(ENCODINGS[topic]))
+                                                         encoding=zenoh.Encoding(OUTPUT_ENCODINGS[topic]))
         return pubs[topic]
 
     def _publish_result(self, pending: PendingFrame, result: Result, taken: float) -> None:

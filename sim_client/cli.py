@@ -17,7 +17,7 @@ from client.errors import WireError
 from client.session import ZenohSettings
 
 from .route import RouteError
-from .run import SUITES, ExpertAgent, load_suite, random_spec, run_suite, summary_table
+from .run import SUITES, ExpertAgent, Recording, load_suite, random_spec, run_suite, summary_table
 
 AGENTS = ("expert", "service")
 
@@ -36,6 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--out", type=Path, help="write the results JSON (leaderboard layout) here")
     run.add_argument("--render", type=Path, help="write sample frames as PNG into this folder")
     run.add_argument("--only", type=int, nargs="+", help="run only these route indices")
+    run.add_argument("--record", type=Path, metavar="FILE.mcap",
+                     help="record each drive to MCAP (several routes: FILE_<route>_r<rep>.mcap)")
     run.add_argument("--time-limit", type=float, metavar="SECONDS",
                      help="end each route after this much simulated time (a quick look, not a benchmark score)")
     svc = run.add_argument_group("service agent")
@@ -62,17 +64,23 @@ def main(argv: list[str] | None = None) -> int:
         if bad:
             parser.error(f"--only {bad}: the suite has routes 0..{len(routes) - 1}")
         routes = [routes[i] for i in args.only]
+    recording = Recording(args.record, args.jpeg, args.namespace, args.vehicle,
+                          {"suite": args.suite or args.routes or f"seed {args.seed}"}) if args.record else None
     if args.agent == "expert":
-        out = run_suite(routes, ExpertAgent, args.repetitions, args.render, time_limit_s=args.time_limit)
+        out = run_suite(routes, ExpertAgent, args.repetitions, args.render, time_limit_s=args.time_limit,
+                        recording=recording)
     else:
         try:
-            out = run_with_service(args, routes)
+            out = run_with_service(args, routes, recording)
         except WireError as exc:
             print(f"m2da-sim: {exc}", file=sys.stderr)
             return 2
         if out is None:
             return 3
     print(summary_table(out))
+    for r in out["_checkpoint"]["records"]:
+        if "recording" in r:
+            print(f"recording: {r['recording']['path']}")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(out, indent=1))
@@ -80,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def run_with_service(args, routes: list[dict]) -> dict | None:
+def run_with_service(args, routes: list[dict], recording: Recording | None) -> dict | None:
     """Drive the routes through the service; None (and a message) when no service is up."""
     from client.client import M2DAClient
 
@@ -96,8 +104,12 @@ def run_with_service(args, routes: list[dict]) -> dict | None:
             ck = i.get("checkpoint", {})
             print(f"service {i.get('service_id')}: checkpoint {ck.get('path')} digest {str(ck.get('digest'))[:12]} "
                   f"({'trained' if ck.get('trained') else 'UNTRAINED: random weights, do not expect it to drive'})")
+        if recording is not None and info:
+            recording.metadata.update(checkpoint=info[0]["checkpoint"].get("path"),
+                                      checkpoint_digest=info[0]["checkpoint"].get("digest"),
+                                      service_id=info[0].get("service_id"))
         out = run_suite(routes, lambda: ServiceAgent(client, args.deadline_ms / 1e3, args.realtime),
-                        args.repetitions, args.render, time_limit_s=args.time_limit)
+                        args.repetitions, args.render, time_limit_s=args.time_limit, recording=recording)
         out["service"] = info
         return out
 

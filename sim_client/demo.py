@@ -19,7 +19,7 @@ from pathlib import Path
 from client.client import M2DAClient
 from client.session import zenoh_config
 
-from .run import SUITES, load_suite, run_suite, summary_table
+from .run import SUITES, Recording, load_suite, run_suite, summary_table
 from .service_agent import ServiceAgent
 
 DEFAULT_CHECKPOINT = "checkpoints/m2da_lite.safetensors"
@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--suite", choices=SUITES, default="smoke")
     parser.add_argument("--only", type=int, nargs="+", help="only these route indices")
     parser.add_argument("--out", type=Path, default=Path("runs/demo/results.json"))
+    parser.add_argument("--record", type=Path, default=Path("runs/demo/drive.mcap"),
+                        help="MCAP recording (one file per route: drive_<route>_r0.mcap)")
     parser.add_argument("--untrained-limit", type=float, default=20.0,
                         help="seconds of simulated driving per route when the checkpoint is untrained (0: none)")
     args = parser.parse_args(argv)
@@ -60,7 +62,9 @@ def main(argv: list[str] | None = None) -> int:
             if limit:
                 print(f"demo: the checkpoint is UNTRAINED; each route is cut short after {limit:g} s of driving "
                       "(an untrained model rarely moves, and would take minutes to be declared blocked)")
-            out = run_suite(routes, lambda: ServiceAgent(client), 1, time_limit_s=limit)
+            recording = Recording(args.record, metadata={"suite": args.suite, "checkpoint": ckpt.get("path"),
+                                                         "checkpoint_digest": ckpt.get("digest")})
+            out = run_suite(routes, lambda: ServiceAgent(client), 1, time_limit_s=limit, recording=recording)
             out["service"] = info
     finally:
         service.terminate()
@@ -69,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=1))
     print(f"results: {args.out}")
+    for r in out["_checkpoint"]["records"]:
+        print(f"recording: {r['recording']['path']} ({r['recording']['bytes'] / 1e6:.1f} MB; "
+              f"inspect with m2da-mcap info / render)")
     if ckpt.get("trained"):
         print(f"checkpoint {ckpt.get('path')} (digest {str(ckpt.get('digest'))[:12]}) is TRAINED.")
     else:

@@ -8,6 +8,7 @@ scorer ends the route; `run_suite` does every route of a suite, repeated.
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,15 +67,45 @@ def make_episode(spec: dict, repetition: int = 0) -> Episode:
     return Episode(town, route, World(town, route, cfg))
 
 
+@dataclass
+class Recording:
+    """Where and how to record drives: `path` for one drive, or a stem for several
+    (stem_<route>_r<repetition>.mcap); sensors as JPEG when the agent does not send its own;
+    metadata for every file (suite, checkpoint digest, ...)."""
+
+    path: Path
+    jpeg: bool = False
+    namespace: str = "m2da"
+    vehicle: str = "ego"
+    metadata: dict = dataclasses.field(default_factory=dict)
+    many: bool = False
+
+    def file_for(self, route_id: str, repetition: int) -> Path:
+        if not self.many:
+            return self.path
+        return self.path.with_name(f"{self.path.stem}_{route_id}_r{repetition}{self.path.suffix or '.mcap'}")
+
+
 def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, render_dir: Path | None = None,
               render_every: float = 10.0, sensors: bool | None = None, progress: bool = False,
-              time_limit_s: float | None = None) -> dict:
+              time_limit_s: float | None = None, recording: Recording | None = None) -> dict:
     """Drive one route to its end and return its leaderboard record. time_limit_s: end the
-    route after this much simulated time (status STATUS_CUT), e.g. for a quick look."""
+    route after this much simulated time (status STATUS_CUT), e.g. for a quick look;
+    recording: write the drive to an MCAP file (see recording.py)."""
     ep = make_episode(spec, repetition)
     world = ep.world
     scorer = RouteScorer(ep.route.points, spec["route_id"])
-    use_sensors = agent.needs_sensors if sensors is None else sensors
+    use_sensors = (agent.needs_sensors or recording is not None) if sensors is None else sensors
+    log = None
+    if recording is not None:
+        from .recording import DriveLog, Recorder, software_version
+
+        recorder = Recorder(recording.file_for(spec["route_id"], repetition))
+        recorder.add_metadata("drive", {**recording.metadata, "route_id": spec["route_id"], "seed": spec["seed"],
+                                        "town_seed": spec["town"]["seed"], "repetition": repetition,
+                                        "software_version": software_version(), "agent": type(agent).__name__})
+        recorder.add_metadata("route_spec", {"json": json.dumps(spec)})
+        log = DriveLog(recorder, spec, ep.route, recording.namespace, recording.vehicle, recording.jpeg)
     suite_sensors = Sensors(world) if use_sensors or render_dir else None
     agent.reset(world)
     t0 = time.perf_counter()
@@ -87,8 +118,12 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
             from .render import write_frame
             write_frame(Path(render_dir) / f"{spec['route_id']}_{world.step_count:06d}.png", world, frame)
             next_render += render_every
-        steer, throttle, brake = agent.act(world, frame if use_sensors else None)
+        steer, throttle, brake = agent.act(world, frame if agent.needs_sensors else None)
+        if log is not None:
+            log.frame(world, frame, agent)
         status = scorer.step(world.step(steer, throttle, brake))
+        if log is not None:
+            log.step_done(scorer, frame.stamp)
         if status is None and time_limit_s is not None and world.time >= time_limit_s:
             status = scorer.finish(f"{STATUS_CUT} at {time_limit_s:g} s")
         if world.step_count % 100 == 0:
@@ -100,6 +135,11 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
     record = scorer.record(index, time.perf_counter() - t0)
     if hasattr(agent, "report"):
         record["agent"] = agent.report()
+    if log is not None:
+        log.end(record, int(round(world.time * 1e9)))
+        log.recorder.close()
+        record["recording"] = {"path": str(log.recorder.path), "bytes": log.recorder.path.stat().st_size,
+                               "record_ms_per_step": log.recorder.seconds * 1e3 / max(world.step_count, 1)}
     return record
 
 
@@ -110,14 +150,16 @@ def suite_path(suite: str) -> Path:
 
 
 def run_suite(routes: list[dict], agent_factory, repetitions: int = 1, render_dir: Path | None = None,
-              progress: bool = True, time_limit_s: float | None = None) -> dict:
+              progress: bool = True, time_limit_s: float | None = None, recording: Recording | None = None) -> dict:
     """Every route, `repetitions` times (traffic seeds differ per repetition): the results file."""
+    if recording is not None:
+        recording = dataclasses.replace(recording, many=len(routes) * repetitions > 1)
     reps = []
     for rep in range(repetitions):
         records = []
         for i, spec in enumerate(tqdm(routes, desc=f"repetition {rep + 1}/{repetitions}", disable=not progress)):
             records.append(run_route(spec, agent_factory(), i, rep, render_dir, progress=progress,
-                                     time_limit_s=time_limit_s))
+                                     time_limit_s=time_limit_s, recording=recording))
         reps.append(records)
     return results(reps)
 

@@ -106,11 +106,15 @@ def truth(world: World, cfg: ObjectMapConfig = OBJECT_MAP) -> dict:
     moving = np.array([k != "static" for k in kinds], dtype=bool)
     speeds = np.hypot(vel[:, 0], vel[:, 1]) if len(vel) else np.zeros(0)
     agents = np.column_stack([ego_boxes[:, :2], ego_boxes[:, 2], ego_boxes[:, 3], ego_boxes[:, 4], speeds])
-    lights = {(j.id, r): j.light_state(r, world.time) for j in world.town.junctions if j.control == "lights"
-              for r in j.roads}
-    return {"boxes": ego_boxes, "kinds": kinds, "velocity": vel_ego, "ids": ids, "lights": lights,
+    return {"boxes": ego_boxes, "kinds": kinds, "velocity": vel_ego, "ids": ids, "lights": light_states(world),
             "junction": world.town.in_junction(world.ego.position) is not None,
             "object_map": objects.encode(agents[moving], cfg)}
+
+
+def light_states(world: World) -> dict[tuple[int, int], str]:
+    """(junction id, road id) -> 'red' | 'yellow' | 'green' of every light now."""
+    return {(j.id, r): j.light_state(r, world.time) for j in world.town.junctions if j.control == "lights"
+            for r in j.roads}
 
 
 def future_waypoints(poses: np.ndarray, index: int, count: int = 10, every: int = 10) -> np.ndarray:

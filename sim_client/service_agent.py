@@ -21,6 +21,14 @@ from .vehicle import DT
 from .world import World
 
 
+def wire_frame(frame: SensorFrame) -> Frame:
+    """The simulator's sensor frame as a vehicle sends it: cameras, LiDAR, and the state it
+    knows (GNSS position and compass, speed, target point, command)."""
+    state = State(frame.stamp, [float(frame.gnss[0]), float(frame.gnss[1]), float(frame.compass)],
+                  float(frame.speed), [float(v) for v in frame.target_point], frame.command)
+    return Frame(frame.stamp, frame.images, frame.lidar, state)
+
+
 class ServiceAgent:
     needs_sensors = True
 
@@ -35,14 +43,15 @@ class ServiceAgent:
         self.latencies: list[float] = []
         self.sent: dict[int, float] = {}  # real time: stamp -> when it was sent, until answered
         self.next_tick = time.monotonic()
+        self.last_payloads, self.last_stamp, self.last_response = {}, None, None
 
     def act(self, world: World, frame: SensorFrame | None) -> tuple[float, float, float]:
         if frame is None:
             raise ValueError("ServiceAgent needs the sensors of every step")
-        state = State(frame.stamp, [float(frame.gnss[0]), float(frame.gnss[1]), float(frame.compass)],
-                      float(frame.speed), [float(v) for v in frame.target_point], frame.command)
+        payloads = self.client.encode(wire_frame(frame))
         sent = time.perf_counter()
-        self.client.send(Frame(frame.stamp, frame.images, frame.lidar, state))
+        self.client.publish(payloads)
+        self.last_payloads, self.last_stamp = payloads, frame.stamp
         self.frames += 1
         if self.realtime:
             self.sent[frame.stamp] = sent
@@ -60,6 +69,7 @@ class ServiceAgent:
         if response is None:
             self.timeouts += 1
             return 0.0, 0.0, 1.0
+        self.last_response = response
         c = response.control
         self.reasons[c.reason] = self.reasons.get(c.reason, 0) + 1
         return c.steer, c.throttle, c.brake
