@@ -36,7 +36,7 @@ def validate(value, schema: dict, path: str = "$") -> None:
         if not lo <= len(value) <= hi:
             raise DecodeError(f"{path}: {len(value)} items, expected {lo} to {hi}")
         for i, item in enumerate(value):
-            validate(item, schema["items"], f"{path}[{i}]")
+            validate(item, schema.get("items", {}), f"{path}[{i}]")
     if kind == "object":
         props = schema.get("properties", {})
         missing = [k for k in schema.get("required", ()) if k not in value]

@@ -59,7 +59,8 @@ class Lights(JsonMessage):
     stamp: int
     lights: list[list]
 
-    SCHEMA = schema("Lights", {"lights": {"type": "array", "maxItems": 10_000, "items": {"type": "array"}}})
+    SCHEMA = schema("Lights", {"lights": {"type": "array", "maxItems": 10_000,
+                                          "items": {"type": "array", "minItems": 3, "maxItems": 3}}})
 
 
 @dataclass

@@ -1,0 +1,294 @@
+"""`m2da-mcap`: look into, render, replay and repair drive recordings.
+
+    m2da-mcap info FILE.mcap                      # topics, counts, duration, route, scores
+    m2da-mcap render FILE.mcap --at 12.5 --out frame.png   [--video drive.mp4]
+    m2da-mcap replay FILE.mcap --connect tcp/127.0.0.1:7447  # through a running service; compare
+    m2da-mcap recover CRASHED.mcap --out FIXED.mcap
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
+
+from client.messages import Control, Plan
+
+SENSOR_SUFFIXES = ("/sensor/camera/left", "/sensor/camera/front", "/sensor/camera/right", "/sensor/lidar", "/state")
+
+
+class RecordingError(ValueError):
+    """A recording cannot be read or lacks what was asked for; the message says which."""
+
+
+def scan(path: str | Path):
+    """Every record of a file, in file order, also from a file whose writer crashed: yields
+    Schema, Channel, Message and Metadata records and stops at a truncated tail. Returns,
+    as the generator's value, the error that ended it early (None for a whole file)."""
+    try:
+        f = open(path, "rb")
+    except OSError as exc:
+        raise RecordingError(f"recording {str(path)!r}: {exc.strerror}") from None
+    with f:
+        try:
+            for record in StreamReader(f, skip_magic=False, emit_chunks=False).records:
+                if isinstance(record, (Schema, Channel, Message, Metadata)):
+                    yield record
+        except (McapError, EOFError, ValueError, OSError) as exc:  # the tail a crash cut off
+            return exc
+    return None
+
+
+class Drive:
+    """A recording in memory, messages grouped by topic: {topic: [(log_time, data)]} plus
+    channels' schemas and the metadata; `truncated` says why reading stopped early."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.messages: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+        self.metadata: dict[str, dict[str, str]] = {}
+        records = scan(path)
+        while True:
+            try:
+                record = next(records)
+            except StopIteration as stop:
+                self.truncated = stop.value
+                break
+            if isinstance(record, Schema):
+                self.schemas[record.id] = record
+            elif isinstance(record, Channel):
+                self.channels[record.id] = record
+            elif isinstance(record, Metadata):
+                self.metadata[record.name] = dict(record.metadata)
+            elif record.channel_id in self.channels:
+                self.messages[self.channels[record.channel_id].topic].append((record.log_time, record.data))
+        if not self.channels:
+            raise RecordingError(f"recording {str(path)!r} holds no channels (not an MCAP file, or empty)")
+
+    def topic(self, suffix: str) -> str | None:
+        """The topic ending in `suffix` (the vehicle's keys carry namespace and id)."""
+        found = [t for t in self.messages if t == suffix or t.endswith("/" + suffix.lstrip("/"))]
+        return found[0] if found else None
+
+    def at(self, suffix: str, stamp: int) -> bytes | None:
+        """The message of a topic with the newest log time <= stamp."""
+        topic = self.topic(suffix)
+        best = None
+        for t, data in self.messages.get(topic, []):
+            if t <= stamp and (best is None or t >= best[0]):
+                best = (t, data)
+        return best[1] if best else None
+
+    def stamps(self) -> list[int]:
+        topic = self.topic("state")
+        return sorted(t for t, _ in self.messages.get(topic, []))
+
+    def last_json(self, topic: str) -> dict | None:
+        messages = self.messages.get(topic)
+        return json.loads(messages[-1][1]) if messages else None
+
+
+# ---- info --------------------------------------------------------------------------------
+
+def info(drive: Drive) -> dict:
+    times = [t for msgs in drive.messages.values() for t, _ in msgs]
+    topics = {}
+    for ch in drive.channels.values():
+        schema = drive.schemas.get(ch.schema_id)
+        topics[ch.topic] = {"count": len(drive.messages.get(ch.topic, [])), "schema": schema.name if schema else "",
+                            "encoding": ch.message_encoding}
+    route = drive.last_json("truth/route")
+    result = drive.last_json("results/route")
+    out = {"path": str(drive.path), "bytes": drive.path.stat().st_size, "topics": topics,
+           "duration_s": (max(times) - min(times)) / 1e9 if times else 0.0, "metadata": drive.metadata,
+           "route": {"route_id": route["route_id"], "length_m": route["length"]} if route else None,
+           "result": result["record"] if result else None,
+           "complete": drive.truncated is None}
+    return out
+
+
+def print_info(summary: dict) -> None:
+    print(f"{summary['path']}: {summary['bytes'] / 1e6:.1f} MB, {summary['duration_s']:.1f} s"
+          + ("" if summary["complete"] else "  (writer did not finish: run `m2da-mcap recover`)"))
+    for name, values in summary["metadata"].items():
+        print(f"  {name}: " + ", ".join(f"{k}={v}" for k, v in values.items() if k != "json"))
+    if summary["route"]:
+        print(f"  route {summary['route']['route_id']}, {summary['route']['length_m']:.0f} m")
+    for topic, t in sorted(summary["topics"].items()):
+        print(f"  {topic:<36}{t['count']:>7}  {t['schema']}")
+    r = summary["result"]
+    if r:
+        s = r["scores"]
+        print(f"  {r['status']}: DS {s['score_composed']:.1f}, RC {s['score_route']:.1f}, IS {s['score_penalty']:.3f}; "
+              + ", ".join(f"{k} {len(v)}" for k, v in r["infractions"].items() if v))
+        if "tracking" in r:
+            print("  tracking vs truth: " + ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                                                      for k, v in r["tracking"].items()))
+
+
+# ---- replay ------------------------------------------------------------------------------
+
+def replay(drive: Drive, client, timeout: float) -> dict:
+    """Republish every recorded frame into the service (in order, one answer at a time) and
+    compare its answers with the recorded ones."""
+    parts = {suffix: dict(drive.messages.get(drive.topic(suffix), [])) for suffix in SENSOR_SUFFIXES}
+    plans = dict(drive.messages.get(drive.topic("plan"), []))
+    controls = dict(drive.messages.get(drive.topic("control"), []))
+    if not controls:
+        raise RecordingError(f"recording {str(drive.path)!r} has no service answers to compare with "
+                             "(was it driven by the expert?)")
+    stats = {"frames": 0, "compared": 0, "no_answer": 0, "max_waypoint_diff_m": 0.0, "max_steer_diff": 0.0,
+             "max_throttle_diff": 0.0, "max_brake_diff": 0.0, "reason_mismatches": 0}
+    for stamp in drive.stamps():
+        payloads = {suffix.lstrip("/"): parts[suffix].get(stamp) for suffix in SENSOR_SUFFIXES}
+        if any(p is None for p in payloads.values()):
+            continue
+        client.publish(payloads)
+        stats["frames"] += 1
+        answer = client.wait(stamp, timeout)
+        if answer is None or answer.control is None:
+            stats["no_answer"] += 1
+            continue
+        if stamp not in controls:
+            continue
+        stats["compared"] += 1
+        old = Control.decode(controls[stamp])
+        for name in ("steer", "throttle", "brake"):
+            key = f"max_{name}_diff"
+            stats[key] = max(stats[key], abs(getattr(old, name) - getattr(answer.control, name)))
+        stats["reason_mismatches"] += old.reason != answer.control.reason
+        if stamp in plans and answer.plan is not None:
+            diff = np.abs(np.array(Plan.decode(plans[stamp]).waypoints) - np.array(answer.plan.waypoints))
+            stats["max_waypoint_diff_m"] = max(stats["max_waypoint_diff_m"], float(diff.max()))
+    return stats
+
+
+# ---- recover -----------------------------------------------------------------------------
+
+def recover(path: str | Path, out: str | Path) -> dict:
+    """Copy every readable record of a (crashed) file into a new, indexed file."""
+    writer_file = open(out, "wb")
+    writer = Writer(writer_file)
+    writer.start(profile="", library="m2da-mcap recover")
+    schema_ids, channel_ids, messages = {}, {}, 0
+    records = scan(path)
+    while True:
+        try:
+            record = next(records)
+        except StopIteration as stop:
+            error = stop.value
+            break
+        if isinstance(record, Schema) and record.id not in schema_ids:
+            schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+        elif isinstance(record, Channel) and record.id not in channel_ids:
+            channel_ids[record.id] = writer.register_channel(record.topic, record.message_encoding,
+                                                             schema_ids.get(record.schema_id, 0), dict(record.metadata))
+        elif isinstance(record, Metadata):
+            writer.add_metadata(record.name, dict(record.metadata))
+        elif isinstance(record, Message) and record.channel_id in channel_ids:
+            writer.add_message(channel_ids[record.channel_id], record.log_time, record.data, record.publish_time,
+                               record.sequence)
+            messages += 1
+    writer.finish()
+    writer_file.close()
+    return {"messages": messages, "stopped_by": None if error is None else f"{type(error).__name__}: {error}"}
+
+
+def check_indexed(path: str | Path) -> int:
+    """The message count from a file's summary, read by the seeking reader (fails if unindexed)."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        raise RecordingError(f"recording {str(path)!r} has no summary section")
+    return summary.statistics.message_count
+
+
+# ---- command line ------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="m2da-mcap", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_info = sub.add_parser("info", help="topics, counts, duration, route and scores")
+    p_info.add_argument("file")
+    p_info.add_argument("--json", action="store_true")
+    p_render = sub.add_parser("render", help="one frame as a PNG (cameras, attention, BEV), or the drive as MP4")
+    p_render.add_argument("file")
+    p_render.add_argument("--at", type=float, default=0.0, metavar="SECONDS", help="simulation time of the frame")
+    p_render.add_argument("--out", type=Path, default=Path("frame.png"))
+    p_render.add_argument("--video", type=Path, metavar="MP4", help="also write every frame as a video")
+    p_replay = sub.add_parser("replay", help="republish the sensors into a running service and compare")
+    p_replay.add_argument("file")
+    p_replay.add_argument("--namespace", default="m2da")
+    p_replay.add_argument("--vehicle", default="replay", help="the vehicle id to replay as")
+    p_replay.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for each answer")
+    p_replay.add_argument("--tolerance", type=float, default=1e-4,
+                          help="largest waypoint (m) and control difference accepted")
+    p_recover = sub.add_parser("recover", help="rebuild a valid, indexed file from one whose writer crashed")
+    p_recover.add_argument("file")
+    p_recover.add_argument("--out", type=Path, required=True)
+    from client.session import ZenohSettings
+
+    ZenohSettings.add_arguments(p_replay)
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "recover":
+            result = recover(args.file, args.out)
+            print(f"{args.out}: {result['messages']} messages, {check_indexed(args.out)} indexed"
+                  + (f"; reading stopped at a cut-off tail ({result['stopped_by']})" if result["stopped_by"] else ""))
+            return 0
+        drive = Drive(args.file)
+        if args.command == "info":
+            summary = info(drive)
+            if args.json:
+                print(json.dumps(summary, indent=1))
+            else:
+                print_info(summary)
+            return 0
+        if args.command == "render":
+            from .mcap_render import render_at, render_video
+
+            size = render_at(drive, args.at, args.out)
+            print(f"{args.out}: {size[0]}x{size[1]}")
+            if args.video:
+                frames = render_video(drive, args.video)
+                print(f"{args.video}: {frames} frames")
+            return 0
+        return run_replay(args, drive)
+    except RecordingError as exc:
+        print(f"m2da-mcap: {exc}", file=sys.stderr)
+        return 2
+
+
+def run_replay(args, drive: Drive) -> int:
+    from client.client import M2DAClient
+    from client.session import ZenohSettings
+
+    with M2DAClient(args.vehicle, ZenohSettings.from_args(args).config(), args.namespace) as client:
+        if not client.wait_for_service(30):
+            print("m2da-mcap: no M2DA service answered", file=sys.stderr)
+            return 3
+        stats = replay(drive, client, args.timeout)
+    print(json.dumps(stats, indent=1))
+    worst = max(stats["max_waypoint_diff_m"], stats["max_steer_diff"], stats["max_throttle_diff"],
+                stats["max_brake_diff"])
+    if stats["compared"] == 0 or stats["no_answer"] or stats["reason_mismatches"] or worst > args.tolerance:
+        print(f"m2da-mcap: the replay differs from the recording (largest difference {worst:.3g}, "
+              f"tolerance {args.tolerance:g})", file=sys.stderr)
+        return 1
+    print(f"replay matches the recording: {stats['compared']} frames, largest difference {worst:.3g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,163 @@
+"""MCAP recording: every topic decodes with the schema stored beside it; the writer flushes
+often enough that a killed drive loses about a second; recover, render and replay work."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import cv2
+import numpy as np
+import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+from zenoh_helpers import endpoint, free_port, running
+
+from client.client import M2DAClient
+from client.messages import State
+from client.schema import validate
+from client.session import zenoh_config
+from sim_client import mcap_tool
+from sim_client.recording import Recorder
+from sim_client.run import ExpertAgent, Recording, load_suite, run_route
+from sim_client.service_agent import ServiceAgent
+
+SENSORS = ["sensor/camera/left", "sensor/camera/front", "sensor/camera/right", "sensor/lidar", "state"]
+TRUTH = ["truth/actors", "truth/ego_pose", "truth/route", "truth/lights", "results/route"]
+OUTPUTS = ["plan", "traffic", "attention", "objects", "control"]
+
+
+def decode_all(path):
+    """Every message decoded with its stored schema: protobuf through a message class built
+    from the stored FileDescriptorSet, JSON validated against the stored JSON schema."""
+    counts = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages():
+            if schema.encoding == "protobuf":
+                fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+                pool = descriptor_pool.DescriptorPool()
+                for proto in fds.file:
+                    pool.Add(proto)
+                cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+                decoded = cls.FromString(message.data)
+                assert decoded.ByteSize() == len(message.data), channel.topic
+            else:
+                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+                value = json.loads(message.data)
+                validate(value, json.loads(schema.data), channel.topic)
+                assert value["stamp"] == message.log_time or channel.topic in ("truth/route", "results/route")
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+def test_expert_drive_round_trips_with_the_stored_schemas(tmp_path):
+    path = tmp_path / "expert.mcap"
+    record = run_route(load_suite("smoke")[0], ExpertAgent(), time_limit_s=1.0,
+                       recording=Recording(path, jpeg=True, metadata={"suite": "smoke"}))
+    counts = decode_all(path)
+    steps = counts["m2da/ego/state"]
+    assert steps in (20, 21)  # 1 s of driving at 20 Hz
+    for topic in SENSORS:
+        assert counts[f"m2da/ego/{topic}"] == steps, topic
+    for topic in TRUTH:
+        assert counts.get(topic), topic
+    summary = mcap_tool.info(mcap_tool.Drive(path))
+    assert summary["metadata"]["drive"]["suite"] == "smoke" and summary["metadata"]["drive"]["route_id"] == "smoke_0"
+    assert summary["result"]["status"] == record["status"] and summary["complete"]
+    assert record["recording"]["bytes"] == path.stat().st_size
+
+
+def test_the_recorder_flushes_at_least_every_interval(tmp_path):
+    path = tmp_path / "live.mcap"
+    recorder = Recorder(path, flush_every_s=0.2)
+    start = time.monotonic()
+    i = 0
+    while time.monotonic() - start < 0.7:
+        recorder.record("m2da/ego/state", State.encoding(), State(i, [0, 0, 0], 1.0, [1, 0]).encode(), i)
+        i += 1
+        time.sleep(0.01)
+    on_disk = [r for r in mcap_tool.scan(path) if type(r).__name__ == "Message"]  # the writer is still open
+    assert len(on_disk) >= i * 0.5, f"{len(on_disk)} of {i} messages reached the file"
+    recorder.close()
+
+
+def test_a_drive_killed_mid_route_is_recovered(tmp_path):
+    path, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "sim_client.cli", "run", "--suite", "smoke", "--only", "0",
+                             "--agent", "expert", "--jpeg", "--record", str(path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while (not path.exists() or path.stat().st_size < 3_000_000) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(1.5)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    with pytest.raises(Exception):
+        with open(path, "rb") as f:
+            make_reader(f).get_summary().statistics  # the seeking reader cannot read it
+    result = mcap_tool.recover(path, fixed)
+    assert mcap_tool.check_indexed(fixed) == result["messages"] > 0
+    drive = mcap_tool.Drive(fixed)
+    stamps = drive.stamps()
+    assert stamps[-1] >= 1_000_000_000, "less than a second survived"
+    per_stamp = {t: {topic for topic, msgs in drive.messages.items() for s, _ in msgs if s == t} for t in stamps}
+    for t in stamps[:-1]:  # every step but the one being written when killed is whole
+        assert {f"m2da/ego/{s}" for s in SENSORS} | {"truth/actors", "truth/ego_pose"} <= per_stamp[t], t
+
+
+def test_recovering_garbage_says_so(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    with pytest.raises(mcap_tool.RecordingError, match="no channels"):
+        mcap_tool.Drive(bad)
+    assert mcap_tool.main(["info", str(tmp_path / "missing.mcap")]) == 2
+
+
+@pytest.fixture(scope="module")
+def service_drive(tiny_checkpoint, tmp_path_factory):
+    """A short drive through the service, recorded; the service stays up for the replay."""
+    port = free_port()
+    path = tmp_path_factory.mktemp("rec") / "service.mcap"
+    with running(["service", "--listen", endpoint(port), "--checkpoint", str(tiny_checkpoint), "--precision", "fp32",
+                  "--threads", "1", "--deadline-ms", "1000"]):
+        config = zenoh_config(listen=[endpoint(free_port())], connect=[endpoint(port)])
+        with M2DAClient("ego", config) as client:
+            assert client.wait_for_service(60)
+            run_route(load_suite("smoke")[0], ServiceAgent(client, deadline_s=30), time_limit_s=0.5,
+                      recording=Recording(path, metadata={"front_crop_fraction": 160 / 192}))
+        yield path, port
+
+
+def test_service_outputs_are_recorded_as_received(service_drive):
+    path, _ = service_drive
+    counts = decode_all(path)
+    steps = counts["m2da/ego/state"]
+    assert steps in (10, 11)  # 0.5 s of driving at 20 Hz
+    for topic in OUTPUTS:
+        assert counts[f"m2da/ego/{topic}"] == steps, topic
+
+
+def test_replay_through_the_service_matches(service_drive, capsys):
+    path, port = service_drive
+    code = mcap_tool.main(["replay", str(path), "--connect", endpoint(port), "--listen", endpoint(free_port()),
+                           "--tolerance", "0"])
+    out = capsys.readouterr()
+    assert code == 0, out.out + out.err
+    stats = json.loads(out.out[:out.out.rindex("}") + 1])
+    assert stats["compared"] == stats["frames"] >= 10 and stats["max_waypoint_diff_m"] == 0.0
+
+
+def test_render_draws_every_panel(service_drive, tmp_path):
+    path, _ = service_drive
+    png = tmp_path / "frame.png"
+    assert mcap_tool.main(["render", str(path), "--at", "0.3", "--out", str(png)]) == 0
+    image = cv2.imread(str(png))
+    assert image.shape == (700, 1200, 3)
+    panels = {"left": image[:300, :400], "front": image[:300, 400:800], "right": image[:300, 800:],
+              "attention": image[300:600, :400], "bev": image[300:, 400:800], "text": image[300:, 800:]}
+    for name, panel in panels.items():
+        assert panel.std() > 5, f"panel {name} is empty"
