@@ -208,7 +208,11 @@ def recover(path: str | Path, out: str | Path) -> dict:
 def check_indexed(path: str | Path) -> int:
     """The message count from a file's summary, read by the seeking reader (fails if unindexed)."""
     with open(path, "rb") as f:
-        summary = make_reader(f).get_summary()
+        try:
+            summary = make_reader(f).get_summary()
+        except McapError as exc:
+            raise RecordingError(f"recording {str(path)!r} is not readable by the seeking reader ({exc}); "
+                                 "did its writer crash? `m2da-mcap recover` rebuilds it") from None
     if summary is None or summary.statistics is None:
         raise RecordingError(f"recording {str(path)!r} has no summary section")
     return summary.statistics.message_count

@@ -20,8 +20,9 @@ from tqdm import tqdm
 from .expert import Expert
 from .route import Route, build_route, load_routes, random_route
 from .scoring import RouteScorer, results
-from .sensors import SensorFrame, Sensors
+from .sensors import SensorFrame, Sensors, truth
 from .town import Town, TownParams
+from .tracking_eval import TrackingEval
 from .world import World, WorldConfig
 
 SUITES_DIR = Path(__file__).parent / "suites"
@@ -111,6 +112,7 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
     t0 = time.perf_counter()
     bar = tqdm(total=round(ep.route.length), desc=spec["route_id"], unit="m", leave=False, disable=not progress)
     next_render = 0.0
+    tracking = None
     while True:
         frame = suite_sensors.read() if suite_sensors is not None and (use_sensors or world.time >= next_render) \
             else None
@@ -121,6 +123,10 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
         steer, throttle, brake = agent.act(world, frame if agent.needs_sensors else None)
         if log is not None:
             log.frame(world, frame, agent)
+        answer = getattr(agent, "last_response", None)
+        if answer is not None and answer.objects is not None and frame is not None and answer.stamp == frame.stamp:
+            tracking = tracking or TrackingEval()
+            tracking.update(answer.objects, truth(world))
         status = scorer.step(world.step(steer, throttle, brake))
         if log is not None:
             log.step_done(scorer, frame.stamp)
@@ -135,6 +141,8 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
     record = scorer.record(index, time.perf_counter() - t0)
     if hasattr(agent, "report"):
         record["agent"] = agent.report()
+    if tracking is not None:
+        record["tracking"] = tracking.summary()
     if log is not None:
         log.end(record, int(round(world.time * 1e9)))
         log.recorder.close()
@@ -199,6 +207,14 @@ def summary_table(out: dict) -> str:
         p50 = float(np.median([a["latency_ms"]["p50"] for a in agents]))
         lines.append(f"service: {frames} frames, {missed} without an answer in time (braked), "
                      f"latency p50 {p50:.0f} ms (median over routes)")
+    tracked = [r["tracking"] for r in out["_checkpoint"]["records"] if r.get("tracking", {}).get("matches")]
+    if tracked:
+        matches = sum(t["matches"] for t in tracked)
+        pos = sum(t["position_error_mean_m"] * t["matches"] for t in tracked) / matches
+        vel = sum(t["velocity_error_mean_mps"] * t["matches"] for t in tracked) / matches
+        lines.append(f"tracked agents vs truth: {matches} matches, position error {pos:.2f} m, velocity error "
+                     f"{vel:.2f} m/s, {sum(t['identity_switches'] for t in tracked)} identity switches, "
+                     f"{sum(t['missed_actors'] for t in tracked)} missed")
     per_km = out["_checkpoint"]["global_record"]["infractions"]
     lines.append("per km: " + ", ".join(f"{k} {v:.2f}" for k, v in per_km.items() if v))
     return "\n".join(lines)

@@ -8,7 +8,6 @@ import sys
 import time
 
 import cv2
-import numpy as np
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
@@ -96,9 +95,8 @@ def test_a_drive_killed_mid_route_is_recovered(tmp_path):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-    with pytest.raises(Exception):
-        with open(path, "rb") as f:
-            make_reader(f).get_summary().statistics  # the seeking reader cannot read it
+    with pytest.raises(mcap_tool.RecordingError, match="recover"):
+        mcap_tool.check_indexed(path)  # the seeking reader cannot read it
     result = mcap_tool.recover(path, fixed)
     assert mcap_tool.check_indexed(fixed) == result["messages"] > 0
     drive = mcap_tool.Drive(fixed)
@@ -139,6 +137,9 @@ def test_service_outputs_are_recorded_as_received(service_drive):
     assert steps in (10, 11)  # 0.5 s of driving at 20 Hz
     for topic in OUTPUTS:
         assert counts[f"m2da/ego/{topic}"] == steps, topic
+    result = mcap_tool.info(mcap_tool.Drive(path))["result"]
+    assert result["tracking"]["frames"] == steps  # tracked agents were compared with the truth each frame
+    assert result["agent"]["frames"] == steps and result["agent"]["no_answer"] == 0
 
 
 def test_replay_through_the_service_matches(service_drive, capsys):
