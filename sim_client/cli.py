@@ -88,6 +88,14 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def service_metadata(info: dict) -> dict:
+    """What a recording keeps of the service that drove: checkpoint, digest, id, crop."""
+    camera = info.get("model", {}).get("camera", {})
+    return {"checkpoint": info.get("checkpoint", {}).get("path"), "checkpoint_digest":
+            info.get("checkpoint", {}).get("digest"), "service_id": info.get("service_id"),
+            "front_crop_fraction": camera.get("front_crop", 7) / camera.get("front_resize", 8)}
+
+
 def run_with_service(args, routes: list[dict], recording: Recording | None) -> dict | None:
     """Drive the routes through the service; None (and a message) when no service is up."""
     from client.client import M2DAClient
@@ -105,9 +113,7 @@ def run_with_service(args, routes: list[dict], recording: Recording | None) -> d
             print(f"service {i.get('service_id')}: checkpoint {ck.get('path')} digest {str(ck.get('digest'))[:12]} "
                   f"({'trained' if ck.get('trained') else 'UNTRAINED: random weights, do not expect it to drive'})")
         if recording is not None and info:
-            recording.metadata.update(checkpoint=info[0]["checkpoint"].get("path"),
-                                      checkpoint_digest=info[0]["checkpoint"].get("digest"),
-                                      service_id=info[0].get("service_id"))
+            recording.metadata.update(service_metadata(info[0]))
         out = run_suite(routes, lambda: ServiceAgent(client, args.deadline_ms / 1e3, args.realtime),
                         args.repetitions, args.render, time_limit_s=args.time_limit, recording=recording)
         out["service"] = info

@@ -19,6 +19,7 @@ from pathlib import Path
 from client.client import M2DAClient
 from client.session import zenoh_config
 
+from .cli import service_metadata
 from .run import SUITES, Recording, load_suite, run_suite, summary_table
 from .service_agent import ServiceAgent
 
@@ -62,8 +63,7 @@ def main(argv: list[str] | None = None) -> int:
             if limit:
                 print(f"demo: the checkpoint is UNTRAINED; each route is cut short after {limit:g} s of driving "
                       "(an untrained model rarely moves, and would take minutes to be declared blocked)")
-            recording = Recording(args.record, metadata={"suite": args.suite, "checkpoint": ckpt.get("path"),
-                                                         "checkpoint_digest": ckpt.get("digest")})
+            recording = Recording(args.record, metadata={"suite": args.suite, **service_metadata(info[0])})
             out = run_suite(routes, lambda: ServiceAgent(client), 1, time_limit_s=limit, recording=recording)
             out["service"] = info
     finally:
