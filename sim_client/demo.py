@@ -63,7 +63,8 @@ def main(argv: list[str] | None = None) -> int:
             if limit:
                 print(f"demo: the checkpoint is UNTRAINED; each route is cut short after {limit:g} s of driving "
                       "(an untrained model rarely moves, and would take minutes to be declared blocked)")
-            recording = Recording(args.record, metadata={"suite": args.suite, **service_metadata(info[0])})
+            served_by = service_metadata(info[0]) if info else {}
+            recording = Recording(args.record, metadata={"suite": args.suite, **served_by})
             out = run_suite(routes, lambda: ServiceAgent(client), 1, time_limit_s=limit, recording=recording)
             out["service"] = info
     finally:

@@ -93,3 +93,30 @@ def test_a_frame_with_unusable_values_gets_a_bad_input_brake_and_the_next_is_ser
     client.send(sensor_frame(stamp + 50 * MS, rng))
     response = client.wait(stamp + 50 * MS, 30)
     assert response is not None and response.control.reason not in ("stale_input", "bad_input")
+
+
+def test_callbacks_see_every_answer(client):
+    rng = np.random.default_rng(3)
+    seen = []
+    client.on_response(lambda r: seen.append(r.stamp))
+    stamps = [2_000_000 * MS + i * 50 * MS for i in range(3)]
+    for stamp in stamps:
+        client.send(sensor_frame(stamp, rng))
+        assert client.wait(stamp, 30) is not None
+    assert seen == stamps
+    assert client.latest().stamp == stamps[-1]
+
+
+def test_liveliness_ends_when_the_service_stops(tiny_checkpoint):
+    port = free_port()
+    config = zenoh_config(listen=[endpoint(free_port())], connect=[endpoint(port)])
+    with running(["service", "--listen", endpoint(port), "--checkpoint", str(tiny_checkpoint), "--service-id",
+                  "short-lived"]) as proc:
+        with M2DAClient("car-9", config) as c:
+            assert c.wait_for_service(60)
+            assert c.services == {"m2da/@service/short-lived"}
+            proc.terminate()  # SIGTERM: the service undeclares its token and closes its session
+            deadline = time.monotonic() + 20
+            while c.services and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert c.services == set()
