@@ -31,6 +31,7 @@ from .config import PRECISIONS, ServiceConfig
 from .server import Service
 
 log = logging.getLogger("m2da.service")
+SWITCH_INTERVAL_S = 2e-4  # GIL hand-over between Zenoh's callbacks and the model thread (Python's default: 5 ms)
 
 
 def parse_config(argv: list[str] | None = None) -> ServiceConfig:
@@ -85,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = parse_config(argv)
         torch.set_num_threads(cfg.threads)
         cv2.setNumThreads(1)  # sensor parts are cropped in parallel callbacks; no second thread pool
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         pipeline, ckpt = load_pipeline(cfg)
         zenoh_config = cfg.zenoh.config()
     except (ConfigError, CheckpointError, ValueError) as exc:

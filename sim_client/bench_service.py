@@ -139,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=2, help="the service's torch threads")
     parser.add_argument("--echo-server", type=int, metavar="PORT", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    sys.setswitchinterval(2e-4)  # as the service does: quick GIL hand-over from Zenoh's callbacks
     if args.echo_server:
         echo_server(args.echo_server)
         return 0
