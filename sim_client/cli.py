@@ -4,6 +4,7 @@
     m2da-sim run --routes my_routes.json --agent expert
     m2da-sim run --seed 42                      # a random route in the town of seed 42
     m2da-sim run --suite smoke --agent service --connect tcp/127.0.0.1:7447 [--realtime] [--jpeg]
+    m2da-sim collect --towns 101 102 --frames 20000 --out data/train   # expert data for training
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from pathlib import Path
 from client.errors import WireError
 from client.session import ZenohSettings
 
+from .collect import CollectConfig, collect
+from .make_suites import TRAINING_TOWNS
 from .route import RouteError
 from .run import SUITES, ExpertAgent, Recording, load_suite, random_spec, run_suite, summary_table
 
@@ -49,7 +52,19 @@ def main(argv: list[str] | None = None) -> int:
     svc.add_argument("--jpeg", action="store_true", help="send cameras as JPEG CompressedImage instead of RawImage")
     svc.add_argument("--wait-service", type=float, default=60.0, help="seconds to wait for a service to be up")
     ZenohSettings.add_arguments(run)
+    col = sub.add_parser("collect", help="expert driving data for training, in training towns (see collect.py)")
+    col.add_argument("--out", type=Path, required=True, help="folder of shards; a run there resumes")
+    col.add_argument("--towns", type=int, nargs="+", default=list(TRAINING_TOWNS), help="training town seeds")
+    col.add_argument("--frames", type=int, default=1000, help="frames in all (2 Hz)")
+    col.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.command == "collect":
+        try:
+            cfg = CollectConfig(args.out, tuple(args.towns), args.frames, args.seed)
+        except ValueError as exc:
+            parser.error(str(exc))
+        print(json.dumps(collect(cfg), indent=1))
+        return 0
     if args.repetitions < 1:
         parser.error(f"--repetitions={args.repetitions}: expected at least 1")
     if args.time_limit is not None and not args.time_limit > 0:

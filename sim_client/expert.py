@@ -41,6 +41,7 @@ class Expert:
         self.stopped_signs: set[int] = set()  # route indices of the junction entries it has stopped for
         self.light_decision: dict[tuple[int, int], str] = {}  # (junction, road) -> 'stop' or 'go' on yellow
         self.stop_wait_until: float | None = None
+        self.junction_reason = ""
         self.s = world.route.s
         self.path = self._detour(world.route.points.copy())
 
@@ -52,7 +53,9 @@ class Expert:
 
         ahead = np.searchsorted(self.s, here + 8.0)
         target, reason = (JUNCTION_SPEED if route.in_junction[self.index:ahead + 1].any() else CRUISE), "cruise"
-        for limit, why in (self._junction_limit(here), self._hazard_limit(here)):
+        junction = self._junction_limit(here)
+        self.junction_reason = junction[1]  # 'red_light', 'yellow_light', 'stop_sign' or '' (a training label)
+        for limit, why in (junction, self._hazard_limit(here)):
             if limit < target:
                 target, reason = limit, why
 

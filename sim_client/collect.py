@@ -1,0 +1,167 @@
+"""Expert driving data for training: `m2da-sim collect --towns 101 102 --frames 20000 --out DIR`.
+
+Episodes are random routes (200-600 m) in training towns only, each with its own weather,
+daylight, traffic density and scenarios. The expert drives at 20 Hz; every 10th step (2 Hz)
+becomes a frame with every model input and label (see `m2da.data` for the shard layout).
+Now and then the expert's steering is pushed off for 0.5-1 s, so the data shows recoveries;
+frames during a push, and frames whose 5 s waypoint label would include one, are left out.
+One shard per episode, written atomically, and a manifest: a stopped run resumes where it
+stopped (only the episode in progress is lost). A summary (frames, towns, label statistics)
+is written at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from m2da.data import COMMANDS, summarize, write_shard
+
+from .attention_target import attention_target
+from .expert import Expert
+from .make_suites import LONG10_TOWN, LONGEST36_TOWNS, SMOKE_TOWN, TRAINING_TOWNS
+from .route import random_route
+from .run import make_episode
+from .scoring import RouteScorer
+from .sensors import Sensors, future_waypoints, truth
+from .town import Town, TownParams
+from .weather import DAYLIGHTS, WEATHERS
+from .world import SCENARIOS
+
+EVALUATION_TOWNS = (LONG10_TOWN, *LONGEST36_TOWNS, SMOKE_TOWN)
+LABEL_STEPS = 100  # 10 waypoints x 0.5 s at 20 Hz
+MAX_EMPTY_EPISODES = 5
+DENSITY_CHOICES = ("empty", "light", "normal", "normal", "dense")
+
+
+@dataclass
+class CollectConfig:
+    """towns: town seeds (training towns only); frames: how many to collect in all; every:
+    simulation steps between frames (10 = 2 Hz); max_episode_s: an episode's longest drive;
+    perturb_*: the pushes (seconds between, seconds long, steering offset)."""
+
+    out: Path
+    towns: tuple[int, ...] = TRAINING_TOWNS
+    frames: int = 1000
+    seed: int = 0
+    every: int = 10
+    max_episode_s: float = 150.0
+    perturb_every_s: tuple[float, float] = (6.0, 12.0)
+    perturb_length_s: tuple[float, float] = (0.5, 1.0)
+    perturb_steer: tuple[float, float] = (0.2, 0.5)
+
+    def __post_init__(self):
+        bad = [t for t in self.towns if t in EVALUATION_TOWNS]
+        if bad:
+            raise ValueError(f"towns {bad} are evaluation towns (long10 {LONG10_TOWN}, longest36 {LONGEST36_TOWNS}, "
+                             f"smoke {SMOKE_TOWN}); collect in training towns such as {TRAINING_TOWNS}")
+        if not self.towns or self.frames < 1 or self.every < 1:
+            raise ValueError(f"towns={self.towns}, frames={self.frames}, every={self.every}: expected at least one "
+                             "town, frames >= 1, every >= 1")
+
+
+def episode_spec(town_seed: int, index: int, rng: np.random.Generator) -> dict:
+    params = TownParams()
+    route = random_route(Town.generate(town_seed, params), rng, 200.0, 600.0, f"train_{town_seed}_{index}")
+    scenarios = [s for s in SCENARIOS if rng.random() < 0.3]
+    return {"route_id": route.route_id, "town": {"seed": town_seed, "params": dataclasses.asdict(params)},
+            "lanes": route.lane_ids, "weather": str(rng.choice(WEATHERS)), "daylight": str(rng.choice(DAYLIGHTS)),
+            "density": str(rng.choice(DENSITY_CHOICES)), "scenarios": scenarios, "seed": int(rng.integers(1 << 30))}
+
+
+def drive_episode(spec: dict, cfg: CollectConfig, rng: np.random.Generator) -> list[dict]:
+    """The frames of one expert drive, labelled."""
+    world = make_episode(spec).world
+    expert, sensors = Expert(world), Sensors(world)
+    scorer = RouteScorer(world.route.points, spec["route_id"])
+    poses, pending, pushes = [], [], []  # pushes: (first step, last step)
+    next_push = rng.uniform(*cfg.perturb_every_s)
+    push_until, push = -1.0, 0.0
+    for step in range(int(cfg.max_episode_s / 0.05)):
+        t = world.time
+        control = expert.act()
+        if t >= next_push:
+            length = rng.uniform(*cfg.perturb_length_s)
+            push_until, push = t + length, rng.choice([-1, 1]) * rng.uniform(*cfg.perturb_steer)
+            pushes.append((step, step + int(length / 0.05)))
+            next_push = push_until + rng.uniform(*cfg.perturb_every_s)
+        pushing = t < push_until
+        if step % cfg.every == 0 and not pushing:
+            pending.append((step, frame_sample(world, expert, sensors)))
+        poses.append((world.ego.x, world.ego.y, world.ego.yaw))
+        steer = float(np.clip(control.steer + (push if pushing else 0.0), -1, 1))
+        if scorer.step(world.step(steer, control.throttle, control.brake)):
+            break
+    poses = np.array(poses)
+    frames = []
+    for step, sample in pending:
+        if step + LABEL_STEPS >= len(poses) or any(step < start <= step + LABEL_STEPS for start, _ in pushes):
+            continue
+        sample["waypoints"] = future_waypoints(poses, step)
+        frames.append(sample)
+    return frames
+
+
+def frame_sample(world, expert: Expert, sensors: Sensors) -> dict:
+    frame = sensors.read()
+    labels = truth(world)
+    half = {name: cv2.resize(img, (400, 300), interpolation=cv2.INTER_AREA) for name, img in frame.images.items()}
+    return {**half, "lidar": frame.lidar, "stamp": frame.stamp, "speed": frame.speed,
+            "target_point": frame.target_point, "command": COMMANDS.index(frame.command),
+            "pose": np.array([world.ego.x, world.ego.y, world.ego.yaw]), "object_map": labels["object_map"],
+            "traffic": np.array([expert.junction_reason in ("red_light", "yellow_light"),
+                                 expert.junction_reason == "stop_sign", labels["junction"]]),
+            "attention": (attention_target(world, sensors.index) * 255).round().astype(np.uint8)}
+
+
+def collect(cfg: CollectConfig, progress: bool = True) -> dict:
+    """Collect until cfg.frames frames are on disk (resuming a run in cfg.out); the summary."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {"episodes": []}
+    done = sum(e["frames"] for e in manifest["episodes"])
+    bar = tqdm(total=cfg.frames, initial=min(done, cfg.frames), desc="frames", unit="frame", disable=not progress)
+    index = len(manifest["episodes"])
+    empty = 0
+    while done < cfg.frames:
+        if empty >= MAX_EMPTY_EPISODES:
+            raise RuntimeError(f"{empty} episodes in a row gave no frames: episodes of {cfg.max_episode_s} s leave "
+                               f"no frame with a {LABEL_STEPS * 0.05:g} s label clear of the pushes every "
+                               f"{cfg.perturb_every_s} s; lengthen the episodes or space the pushes")
+        town = cfg.towns[index % len(cfg.towns)]
+        rng = np.random.default_rng([cfg.seed, index])
+        spec = episode_spec(town, index, rng)
+        frames = drive_episode(spec, cfg, rng)
+        if frames:
+            shard = f"shard_{index:05d}.npz"
+            write_shard(out / shard, frames, {"town": town, "route_id": spec["route_id"], "weather": spec["weather"],
+                                              "daylight": spec["daylight"], "density": spec["density"],
+                                              "scenarios": spec["scenarios"], "seed": spec["seed"]})
+            manifest["episodes"].append({"shard": shard, "town": town, "frames": len(frames)})
+        else:
+            manifest["episodes"].append({"shard": None, "town": town, "frames": 0})
+        _write_json(manifest_path, manifest)
+        done += len(frames)
+        empty = 0 if frames else empty + 1
+        bar.update(min(len(frames), max(cfg.frames - bar.n, 0)))
+        index += 1
+    bar.close()
+    summary = summarize([out / e["shard"] for e in manifest["episodes"] if e["shard"]])
+    _write_json(out / "summary.json", summary)
+    return summary
+
+
+def _write_json(path: Path, value) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(value, indent=1))
+    os.replace(tmp, path)
+
+
