@@ -1,0 +1,128 @@
+"""Training samples from driving shards (`m2da.data`): model inputs and targets, with the
+paper's augmentation (random scale 0.9-1.1 of the crops, colour jitter).
+
+    ds = ShardDataset(paths, cfg, augment=True)
+    loader = DataLoader(ds, batch_sampler=ShardBatches(ds, batch_size=8, seed=epoch))
+
+Shards are read whole and kept in a small cache, so batches are drawn shard group by
+shard group (ShardBatches) rather than uniformly over the whole set.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from .config import M2DAConfig
+from .data import lidar_of, read_shard
+from .preprocess import center_crop, lidar_bev
+
+CACHE_SHARDS = 3
+GROUP_SHARDS = 2  # shards mixed in one stretch of batches
+
+
+class ShardDataset(torch.utils.data.Dataset):
+    """Item -> (inputs, targets), both dicts of tensors without a batch axis:
+    inputs 'left', 'front', 'right' (3, s, s) float in [0, 1], 'lidar' (2, rows, cols),
+    'target_point' (2,); targets 'waypoints' (W, 2), 'objects' (G, G, 7), 'traffic' (3,),
+    'attention' (1, h, w) at the DA input size (when the model has DA)."""
+
+    def __init__(self, paths: list[str | Path], cfg: M2DAConfig, augment: bool = False, seed: int = 0):
+        self.paths = [Path(p) for p in paths]
+        self.cfg, self.augment = cfg, augment
+        self.rng = np.random.default_rng(seed)
+        self.index: list[tuple[int, int]] = []
+        for s, path in enumerate(self.paths):
+            with np.load(path, allow_pickle=False) as z:
+                n = len(z["stamp"])
+            self.index += [(s, i) for i in range(n)]
+        self._cache: OrderedDict[int, dict] = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def shard(self, s: int) -> dict:
+        if s not in self._cache:
+            self._cache[s] = read_shard(self.paths[s])
+            while len(self._cache) > CACHE_SHARDS:
+                self._cache.popitem(last=False)
+        self._cache.move_to_end(s)
+        return self._cache[s]
+
+    def __getitem__(self, k: int) -> tuple[dict, dict]:
+        s, i = self.index[k]
+        shard, cam = self.shard(s), self.cfg.camera
+        scale = self.rng.uniform(0.9, 1.1) if self.augment else 1.0
+        inputs = {}
+        views = (("left", cam.side_resize, cam.side_crop), ("front", cam.front_resize, cam.front_crop),
+                 ("right", cam.side_resize, cam.side_crop))
+        for name, resize, crop in views:
+            image = center_crop(shard[name][i], resize * scale, crop)
+            if self.augment:
+                image = self._jitter(image)
+            inputs[name] = torch.from_numpy(image).permute(2, 0, 1).float().div_(255)
+        inputs["lidar"] = torch.from_numpy(lidar_bev(lidar_of(shard, i), self.cfg.lidar))
+        inputs["target_point"] = torch.from_numpy(shard["target_point"][i].astype(np.float32))
+        targets = {"waypoints": torch.from_numpy(shard["waypoints"][i].astype(np.float32)),
+                   "objects": torch.from_numpy(shard["object_map"][i].astype(np.float32)),
+                   "traffic": torch.from_numpy(shard["traffic"][i].astype(np.float32))}
+        if self.cfg.attention is not None:
+            targets["attention"] = torch.from_numpy(self.attention_target(shard["attention"][i], scale))[None]
+        return inputs, targets
+
+    def attention_target(self, full: np.ndarray, scale: float = 1.0) -> np.ndarray:
+        """The full-front-image target (150, 200) uint8 -> the DA input's view, float32."""
+        cam = self.cfg.camera
+        h, w = full.shape
+        side = min(h, w) * cam.front_crop / (cam.front_resize * scale)
+        top, left = (h - side) / 2, (w - side) / 2
+        region = full[int(round(top)):int(round(top + side)), int(round(left)):int(round(left + side))]
+        size = tuple(self.cfg.attention.input_size)
+        return cv2.resize(region.astype(np.float32) / 255, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+
+    def _jitter(self, image: np.ndarray) -> np.ndarray:
+        """Brightness, contrast and saturation each scaled by 0.8-1.2."""
+        b, c, s = self.rng.uniform(0.8, 1.2, 3)
+        x = image.astype(np.float32) * b
+        x = (x - x.mean()) * c + x.mean()
+        grey = x.mean(axis=2, keepdims=True)
+        x = (x - grey) * s + grey
+        return np.clip(x, 0, 255).astype(np.uint8)
+
+
+class ShardBatches(torch.utils.data.Sampler):
+    """Batches of indices drawn from GROUP_SHARDS shards at a time, shards and frames in a
+    seeded random order; `rank` / `world` give a process its share of the shards (DDP)."""
+
+    def __init__(self, dataset: ShardDataset, batch_size: int, seed: int = 0, rank: int = 0, world: int = 1,
+                 drop_last: bool = True):
+        self.dataset, self.batch_size, self.seed = dataset, batch_size, seed
+        self.rank, self.world, self.drop_last = rank, world, drop_last
+
+    def __iter__(self):
+        rng = np.random.default_rng(self.seed)
+        shards = rng.permutation(len(self.dataset.paths))[self.rank::self.world]
+        by_shard: dict[int, list[int]] = {}
+        for k, (s, _) in enumerate(self.dataset.index):
+            by_shard.setdefault(s, []).append(k)
+        for g in range(0, len(shards), GROUP_SHARDS):
+            pool = np.concatenate([by_shard.get(int(s), []) for s in shards[g:g + GROUP_SHARDS]]).astype(int)
+            pool = rng.permutation(pool)
+            stop = len(pool) - len(pool) % self.batch_size if self.drop_last else len(pool)
+            for b in range(0, stop, self.batch_size):
+                yield pool[b:b + self.batch_size].tolist()
+
+    def __len__(self) -> int:
+        shards = np.random.default_rng(self.seed).permutation(len(self.dataset.paths))[self.rank::self.world]
+        counts = {}
+        for s, _ in self.dataset.index:
+            counts[s] = counts.get(s, 0) + 1
+        total = 0
+        for g in range(0, len(shards), GROUP_SHARDS):
+            n = sum(counts.get(int(s), 0) for s in shards[g:g + GROUP_SHARDS])
+            total += n // self.batch_size if self.drop_last else -(-n // self.batch_size)
+        return total

@@ -1,0 +1,347 @@
+"""`m2da-train`: train the DA predictor, then the driving model, on expert shards.
+
+    m2da-train attention --data data/train --preset lite --out runs/da
+    m2da-train drive --data data/train --preset lite --da runs/da/last.safetensors --out runs/drive
+    torchrun --nproc_per_node 2 -m m2da.training drive ...        # DDP (gloo on CPU, nccl on GPU)
+
+attention: SGD (lr 0.02, momentum 0.9, weight decay 1e-4), learning rate x0.8 per epoch,
+loss 0.9 KLD - 0.1 CC - 0.1 SIM; only the DA predictor learns. drive: AdamW (5e-4
+transformer, 2e-4 backbones), cosine schedule, the paper's loss weights, augmentation; with
+--da the trained DA predictor is loaded and frozen; --init imports every tensor of another
+checkpoint whose name and shape fit (and --freeze PREFIX keeps those parts fixed).
+
+Both validate each epoch on the shards of the held-out towns (--val-towns; by default the
+last town in the data), keep `last.safetensors` (weights) and `last.state.pt` (optimizer,
+schedule, epoch, history) in --out, resume from them with --resume, and draw `curves.png`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from . import checkpoint, saliency
+from .config import PRESETS, preset
+from .dataset import ShardBatches, ShardDataset
+from .losses import attention_loss, attention_terms, m2da_loss
+from .model import M2DA, build
+from .train import build_optimizer, build_scheduler
+
+KINDS = ("attention", "drive")
+
+
+@dataclass
+class TrainConfig:
+    """One training run. data: folder of shards (with manifest.json); val_towns: towns held
+    out for validation (default: the data's last town); max_steps: stop each epoch early
+    (tests, smoke runs)."""
+
+    kind: str
+    data: Path
+    out: Path
+    preset: str = "lite"
+    epochs: int = 10
+    batch_size: int = 8
+    lr: float | None = None
+    val_towns: tuple[int, ...] = ()
+    resume: bool = False
+    init: Path | None = None
+    freeze: tuple[str, ...] = ()
+    da: Path | None = None
+    seed: int = 0
+    threads: int = 0
+    max_steps: int = 0
+    domain: str = "sim"
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"kind={self.kind!r}: expected one of {KINDS}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset={self.preset!r}: expected one of {PRESETS}")
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f"epochs={self.epochs}, batch_size={self.batch_size}: expected >= 1")
+
+
+def split_shards(data: Path, val_towns: tuple[int, ...]) -> tuple[list[Path], list[Path], tuple[int, ...]]:
+    """Training and validation shards of a collect folder, by town."""
+    manifest = Path(data) / "manifest.json"
+    if not manifest.exists():
+        raise ValueError(f"data folder {str(data)!r} has no manifest.json (make it with m2da-sim collect)")
+    episodes = [e for e in json.loads(manifest.read_text())["episodes"] if e["shard"]]
+    towns = sorted({e["town"] for e in episodes})
+    if not towns:
+        raise ValueError(f"data folder {str(data)!r} holds no frames")
+    val = tuple(val_towns) or (towns[-1],)
+    train = [Path(data) / e["shard"] for e in episodes if e["town"] not in val]
+    held = [Path(data) / e["shard"] for e in episodes if e["town"] in val]
+    if not train or not held:
+        raise ValueError(f"towns {towns} with validation towns {list(val)}: need shards on both sides")
+    return train, held, val
+
+
+def import_compatible(model: M2DA, path: Path, prefix: str = "") -> list[str]:
+    """Copy every tensor of checkpoint `path` whose name (starting with prefix) and shape fit."""
+    other, _ = checkpoint.load(path)
+    theirs, mine = other.state_dict(), model.state_dict()
+    taken = [k for k, v in theirs.items() if k.startswith(prefix) and k in mine and mine[k].shape == v.shape]
+    model.load_state_dict({**mine, **{k: theirs[k] for k in taken}})
+    return taken
+
+
+class Run:
+    def __init__(self, cfg: TrainConfig):
+        self.cfg = cfg
+        self.rank, self.world = int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+        if self.world > 1 and not dist.is_initialized():
+            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        self.device = torch.device(f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}" if torch.cuda.is_available()
+                                   else "cpu")
+        self.out = Path(cfg.out)
+        self.train_paths, self.val_paths, self.val_towns = split_shards(cfg.data, cfg.val_towns)
+        torch.manual_seed(cfg.seed)
+        self.model = build(preset(cfg.preset))
+        if cfg.kind == "attention" and self.model.attention is None:
+            raise ValueError(f"preset {cfg.preset!r} has no DA predictor to train")
+        self.notes = []
+        if cfg.init:
+            self.notes.append(f"imported {len(import_compatible(self.model, cfg.init))} tensors from {cfg.init}")
+        if cfg.da:
+            taken = import_compatible(self.model, cfg.da, "attention.")
+            self.notes.append(f"DA predictor from {cfg.da} ({len(taken)} tensors), frozen")
+        frozen = (*cfg.freeze, "attention.") if cfg.da else cfg.freeze
+        for name, p in self.model.named_parameters():
+            if cfg.kind == "attention":
+                p.requires_grad_(name.startswith("attention."))
+            elif name.startswith(frozen):
+                p.requires_grad_(False)
+        self.model.to(self.device)
+        self.train_set = ShardDataset(self.train_paths, self.model.cfg, augment=cfg.kind == "drive", seed=cfg.seed)
+        self.val_set = ShardDataset(self.val_paths, self.model.cfg)
+        self.steps_per_epoch = self._steps(0)
+        if self.steps_per_epoch == 0:
+            raise ValueError(f"{len(self.train_set)} training frames make no batch of {cfg.batch_size} "
+                             f"in each of {self.world} process(es)")
+        self.optimizer, self.scheduler = self._optimizer()
+        # find_unused_parameters: the mask token only takes part when a token is masked
+        self.net = torch.nn.parallel.DistributedDataParallel(self.model, find_unused_parameters=True) \
+            if self.world > 1 else self.model
+        self.epoch, self.history = 0, []
+        if cfg.resume and (self.out / "last.state.pt").exists():
+            self._resume()
+
+    def _steps(self, epoch: int) -> int:
+        """Steps of an epoch: the fewest batches any process has (DDP steps in lockstep)."""
+        steps = len(ShardBatches(self.train_set, self.cfg.batch_size, self.cfg.seed + epoch, self.rank, self.world))
+        if self.world > 1:
+            t = torch.tensor([steps])
+            dist.all_reduce(t, op=dist.ReduceOp.MIN)
+            steps = int(t)
+        return min(steps, self.cfg.max_steps) if self.cfg.max_steps else steps
+
+    def _optimizer(self):
+        cfg, model = self.cfg, self.model
+        if cfg.kind == "attention":
+            opt = torch.optim.SGD([p for p in model.attention.parameters() if p.requires_grad], lr=cfg.lr or 0.02,
+                                  momentum=0.9, weight_decay=1e-4)
+            return opt, torch.optim.lr_scheduler.ExponentialLR(opt, 0.8)  # stepped per epoch
+        ocfg = model.cfg.optim
+        if cfg.lr:
+            ocfg = type(ocfg)(**{**vars(ocfg), "lr": cfg.lr, "backbone_lr": cfg.lr * ocfg.backbone_lr / ocfg.lr})
+        ocfg = type(ocfg)(**{**vars(ocfg), "epochs": cfg.epochs})
+        opt = build_optimizer(model, ocfg)
+        for group in opt.param_groups:
+            group["params"] = [p for p in group["params"] if p.requires_grad]
+        opt.param_groups = [g for g in opt.param_groups if g["params"]]
+        return opt, build_scheduler(opt, ocfg, self.steps_per_epoch)  # stepped per batch
+
+    def _resume(self) -> None:
+        state = torch.load(self.out / "last.state.pt", weights_only=True)
+        model, _ = checkpoint.load(self.out / "last.safetensors", expect=self.model.cfg)
+        self.model.load_state_dict(model.state_dict())
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.epoch, self.history = int(state["epoch"]), json.loads(state["history"])
+        self.notes.append(f"resumed after epoch {self.epoch}")
+
+    def loss(self, inputs: dict, targets: dict, net: torch.nn.Module) -> dict[str, torch.Tensor]:
+        """net: the DDP wrapper in training, the bare model in validation (which only rank 0
+        runs: a DDP forward there would wait for the others to broadcast buffers)."""
+        if self.cfg.kind == "drive":
+            return m2da_loss(net(inputs, domain=self.cfg.domain), targets, self.model.cfg.loss)
+        m = self.model
+        size = tuple(m.cfg.attention.input_size)
+        front = torch.nn.functional.interpolate(inputs["front"], size=size, mode="bilinear", antialias=True)
+        log_prob, _ = m.attention(m.normalize(front), None, self.cfg.domain)
+        terms = attention_terms(log_prob, targets["attention"])
+        terms["total"] = attention_loss(terms, m.cfg.loss)
+        terms["log_prob"] = log_prob
+        return terms
+
+    def train_epoch(self) -> dict[str, float]:
+        self.net.train()
+        if self.cfg.da:  # frozen: its batch-norm statistics stay as trained too
+            self.model.attention.eval()
+        sums: dict[str, float] = {}
+        batches = ShardBatches(self.train_set, self.cfg.batch_size, self.cfg.seed + self.epoch, self.rank,
+                               self.world)
+        loader = torch.utils.data.DataLoader(self.train_set, batch_sampler=batches, num_workers=0)
+        steps = self._steps(self.epoch)
+        bar = tqdm(loader, total=steps, desc=f"{self.cfg.kind} epoch {self.epoch + 1}", disable=self.rank != 0,
+                   leave=False)
+        n = 0
+        for inputs, targets in bar:
+            inputs = {k: v.to(self.device) for k, v in inputs.items()}
+            targets = {k: v.to(self.device) for k, v in targets.items()}
+            terms = self.loss(inputs, targets, self.net)
+            self.optimizer.zero_grad(set_to_none=True)
+            terms["total"].backward()
+            torch.nn.utils.clip_grad_norm_([p for p in self.model.parameters() if p.requires_grad],
+                                           self.model.cfg.optim.grad_clip)
+            self.optimizer.step()
+            if self.cfg.kind == "drive":
+                self.scheduler.step()
+            for k, v in terms.items():
+                if k != "log_prob":
+                    sums[k] = sums.get(k, 0.0) + float(v.detach())
+            n += 1
+            bar.set_postfix(loss=f"{float(terms['total'].detach()):.3f}")
+            if n >= steps:
+                break
+        if self.cfg.kind == "attention":
+            self.scheduler.step()
+        return {f"train_{k}": v / n for k, v in sums.items()}
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        self.model.eval()
+        sums, n, metrics = {}, 0, {"kld": [], "cc": [], "sim": [], "nss": []}
+        batches = ShardBatches(self.val_set, self.cfg.batch_size, 0, drop_last=False)
+        for inputs, targets in torch.utils.data.DataLoader(self.val_set, batch_sampler=batches):
+            inputs = {k: v.to(self.device) for k, v in inputs.items()}
+            targets = {k: v.to(self.device) for k, v in targets.items()}
+            terms = self.loss(inputs, targets, self.model)
+            for k, v in terms.items():
+                if k != "log_prob":
+                    sums[k] = sums.get(k, 0.0) + float(v) * len(targets["traffic"])
+            n += len(targets["traffic"])
+            if "log_prob" in terms:
+                for pred, gt in zip(terms["log_prob"].exp().cpu().numpy()[:, 0],
+                                    targets["attention"].cpu().numpy()[:, 0]):
+                    metrics["kld"].append(saliency.kld(pred, gt))
+                    metrics["cc"].append(saliency.cc(pred, gt))
+                    metrics["sim"].append(saliency.sim(pred, gt))
+                    metrics["nss"].append(saliency.nss(pred, gt >= 0.5 * gt.max()))
+        out = {f"val_{k}": v / max(n, 1) for k, v in sums.items()}
+        out.update({f"val_{k.upper()}": float(np.mean(v)) for k, v in metrics.items() if v})
+        return out
+
+    def save(self, row: dict) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        meta = {"trained": "true", "kind": self.cfg.kind, "epoch": str(self.epoch), "preset": self.cfg.preset,
+                "data": str(self.cfg.data), "frames": str(len(self.train_set)),
+                "val_towns": json.dumps(list(self.val_towns)), "validation": json.dumps(row)}
+        checkpoint.save(self.out / "last.safetensors", self.model, meta)
+        torch.save({"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+                    "epoch": self.epoch, "history": json.dumps(self.history)}, self.out / "last.state.pt")
+        (self.out / "history.json").write_text(json.dumps(self.history, indent=1))
+        plot_curves(self.history, self.out / "curves.png", f"m2da-train {self.cfg.kind} ({self.cfg.preset})")
+
+    def run(self) -> list[dict]:
+        for note in self.notes:
+            self.log(note)
+        self.log(f"{len(self.train_set)} training frames, {len(self.val_set)} validation frames (towns "
+                 f"{list(self.val_towns)}), {self.steps_per_epoch} steps an epoch, {self.world} process(es)")
+        while self.epoch < self.cfg.epochs:
+            t0 = time.time()
+            row = {"epoch": self.epoch + 1, **self.train_epoch()}
+            if self.rank == 0:
+                row.update(self.validate())
+            row["seconds"] = time.time() - t0
+            self.epoch += 1
+            self.history.append(row)
+            if self.rank == 0:
+                self.save(row)
+                self.log(" ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()))
+        if self.world > 1:
+            dist.barrier()
+        return self.history
+
+    def log(self, text: str) -> None:
+        if self.rank == 0:
+            print(f"m2da-train: {text}", flush=True)
+
+
+def plot_curves(history: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted({k.removeprefix("train_").removeprefix("val_") for row in history for k in row
+                   if k.startswith(("train_", "val_"))})
+    cols = min(4, len(keys))
+    rows = math.ceil(len(keys) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.4 * rows), squeeze=False)
+    epochs = [r["epoch"] for r in history]
+    for ax, key in zip(axes.flat, keys):
+        for split in ("train", "val"):
+            values = [r.get(f"{split}_{key}", math.nan) for r in history]
+            if not all(math.isnan(v) for v in values):
+                ax.plot(epochs, values, marker="o", label=split)
+        ax.set_title(key, fontsize=9)
+        ax.legend(fontsize=7)
+    for ax in axes.flat[len(keys):]:
+        ax.axis("off")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="m2da-train", description=__doc__.splitlines()[0])
+    parser.add_argument("kind", choices=KINDS)
+    parser.add_argument("--data", type=Path, required=True, help="a folder made by m2da-sim collect")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--preset", choices=PRESETS, default="lite")
+    parser.add_argument("--epochs", type=int, default=10)
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--lr", type=float, help="base learning rate (default: the paper's)")
+    parser.add_argument("--val-towns", type=int, nargs="+", default=[])
+    parser.add_argument("--resume", action="store_true", help="continue from --out's last checkpoint")
+    parser.add_argument("--init", type=Path, help="import compatible weights from this checkpoint")
+    parser.add_argument("--freeze", nargs="+", default=[], metavar="PREFIX",
+                        help="parameter name prefixes to keep fixed, e.g. camera_encoder.")
+    parser.add_argument("--da", type=Path, help="drive: a trained DA predictor checkpoint, loaded and frozen")
+    parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--max-steps", type=int, default=0, help="at most this many steps an epoch (0: all)")
+    args = parser.parse_args(argv)
+    try:
+        cfg = TrainConfig(args.kind, args.data, args.out, args.preset, args.epochs, args.batch_size, args.lr,
+                          tuple(args.val_towns), args.resume, args.init, tuple(args.freeze), args.da,
+                          threads=args.threads, max_steps=args.max_steps)
+        Run(cfg).run()
+    except (ValueError, checkpoint.CheckpointError) as exc:
+        print(f"m2da-train: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

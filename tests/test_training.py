@@ -1,0 +1,78 @@
+"""m2da-train on tiny data it collects itself: both commands for two steps, resume, the
+frozen DA predictor, and DDP with two CPU processes (gloo)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+from zenoh_helpers import free_port
+
+from m2da import checkpoint
+from m2da.training import TrainConfig, main, split_shards
+from sim_client.collect import CollectConfig, collect
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train_data")
+    collect(CollectConfig(out, towns=(101, 102), frames=14, max_episode_s=14.0, perturb_every_s=(6.0, 7.0)),
+            progress=False)
+    return out
+
+
+def run(*args) -> int:
+    return main([*map(str, args), "--preset", "tiny", "--batch-size", "2", "--max-steps", "2", "--threads", "2"])
+
+
+def test_validation_towns_are_held_out(data):
+    train, val, towns = split_shards(data, ())
+    assert towns == (102,) and train and val and not set(train) & set(val)
+    with pytest.raises(ValueError, match="both sides"):
+        split_shards(data, (101, 102))
+
+
+def test_attention_trains_resumes_and_draws_its_curves(data, tmp_path):
+    out = tmp_path / "da"
+    assert run("attention", "--data", data, "--out", out, "--epochs", "1") == 0
+    first = json.loads((out / "history.json").read_text())
+    assert len(first) == 1 and {"val_KLD", "val_CC", "val_SIM", "val_NSS"} <= set(first[0])
+    assert (out / "curves.png").stat().st_size > 1000
+    assert checkpoint.read_metadata(out / "last.safetensors")["trained"] == "true"
+    assert run("attention", "--data", data, "--out", out, "--epochs", "2", "--resume") == 0
+    history = json.loads((out / "history.json").read_text())
+    assert [r["epoch"] for r in history] == [1, 2] and history[0] == first[0]
+
+
+def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
+    da = tmp_path / "da"
+    assert run("attention", "--data", data, "--out", da, "--epochs", "1") == 0
+    assert run("drive", "--data", data, "--out", tmp_path / "drive", "--epochs", "1", "--da",
+               da / "last.safetensors") == 0
+    before, _ = checkpoint.load(da / "last.safetensors")
+    after, _ = checkpoint.load(tmp_path / "drive" / "last.safetensors")
+    a, b = before.state_dict(), after.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("decoder."))
+    assert json.loads((tmp_path / "drive" / "history.json").read_text())[0]["val_waypoints"] > 0
+
+
+def test_bad_arguments_are_named(data, tmp_path, capsys):
+    assert main(["drive", "--data", str(tmp_path), "--out", str(tmp_path / "x")]) == 2
+    assert "manifest.json" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="kind='fly'"):
+        TrainConfig("fly", data, tmp_path)
+
+
+def test_ddp_with_two_cpu_processes(data, tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+               str(free_port()), "-m", "m2da.training", "drive", "--data", str(data), "--out", str(out),
+               "--preset", "tiny", "--batch-size", "2", "--max-steps", "2", "--epochs", "1", "--threads", "1"]
+    run_ = subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
+    assert run_.returncode == 0, run_.stderr[-3000:]
+    assert "2 process(es)" in run_.stdout
+    assert (out / "last.safetensors").exists()
