@@ -33,15 +33,15 @@ FIELDS = ("left", "front", "right", "lidar_points", "lidar_offsets", "stamp", "s
           "pose", "waypoints", "object_map", "traffic", "attention", "meta")
 
 
-class ShardError(ValueError):
-    """A shard is missing, corrupt or not in this format; the message says which and why."""
+class DataError(ValueError):
+    """A data file (shard, video, image) is missing, corrupt or not in its layout; the message says which."""
 
 
 def write_shard(path: str | Path, frames: list[dict], meta: dict) -> Path:
     """Write frames (dicts with the per-frame fields above; 'lidar' as (N, 4) points) to
     `path` atomically (a partial file never has the final name)."""
     if not frames:
-        raise ShardError(f"shard {str(path)!r}: no frames to write")
+        raise DataError(f"shard {str(path)!r}: no frames to write")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     counts = [len(f["lidar"]) for f in frames]
@@ -51,7 +51,7 @@ def write_shard(path: str | Path, frames: list[dict], meta: dict) -> Path:
     for name, shape in (("left", IMAGE_SHAPE), ("front", IMAGE_SHAPE), ("right", IMAGE_SHAPE),
                         ("attention", ATTENTION_SHAPE)):
         if arrays[name].shape[1:] != shape:
-            raise ShardError(f"shard {str(path)!r}: {name} of shape {arrays[name].shape[1:]}, expected {shape}")
+            raise DataError(f"shard {str(path)!r}: {name} of shape {arrays[name].shape[1:]}, expected {shape}")
     arrays.update(
         left=arrays["left"].astype(np.uint8), front=arrays["front"].astype(np.uint8),
         right=arrays["right"].astype(np.uint8), stamp=arrays["stamp"].astype(np.int64),
@@ -76,17 +76,17 @@ def read_shard(path: str | Path) -> dict:
         with np.load(path, allow_pickle=False) as z:
             arrays = {name: z[name] for name in z.files}
     except FileNotFoundError:
-        raise ShardError(f"shard {str(path)!r} does not exist") from None
+        raise DataError(f"shard {str(path)!r} does not exist") from None
     except (OSError, ValueError, EOFError) as exc:
-        raise ShardError(f"shard {str(path)!r} is not a readable .npz ({exc})") from None
+        raise DataError(f"shard {str(path)!r} is not a readable .npz ({exc})") from None
     missing = [f for f in FIELDS if f not in arrays]
     if missing:
-        raise ShardError(f"shard {str(path)!r}: fields {missing} missing")
+        raise DataError(f"shard {str(path)!r}: fields {missing} missing")
     n = len(arrays["stamp"])
     wrong = [name for name in FIELDS if name not in ("lidar_points", "lidar_offsets", "meta")
              and len(arrays[name]) != n]
     if wrong or len(arrays["lidar_offsets"]) != n + 1 or arrays["lidar_offsets"][-1] != len(arrays["lidar_points"]):
-        raise ShardError(f"shard {str(path)!r}: {n} frames but fields {wrong or ['lidar_offsets']} disagree")
+        raise DataError(f"shard {str(path)!r}: {n} frames but fields {wrong or ['lidar_offsets']} disagree")
     arrays["meta"] = json.loads(str(arrays["meta"]))
     return arrays
 

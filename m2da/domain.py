@@ -11,6 +11,8 @@ import math
 import torch
 from torch import nn
 
+SIGMA_MIN, SIGMA_MAX = 0.02, 2.0  # prior widths as fractions of the image (keeps training finite)
+
 
 class DomainAdaptive(nn.Module):
     """Base for layers that keep one copy of their parameters per domain."""
@@ -63,7 +65,8 @@ class DomainGaussianPriors(DomainAdaptive):
             {d: nn.Parameter(torch.full((n, 2), math.log(0.25))) for d in self.domains})
 
     def forward(self, batch: int, height: int, width: int) -> torch.Tensor:
-        mu, sigma = self.mu[self.domain], self.log_sigma[self.domain].exp()
+        mu = self.mu[self.domain]
+        sigma = self.log_sigma[self.domain].clamp(math.log(SIGMA_MIN), math.log(SIGMA_MAX)).exp()
         ys = torch.linspace(0, 1, height, device=mu.device)
         xs = torch.linspace(0, 1, width, device=mu.device)
         gy = ((ys[None, :] - mu[:, :1]) / sigma[:, :1]) ** 2  # (n, height)

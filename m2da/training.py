@@ -39,6 +39,7 @@ from .model import M2DA, build
 from .train import build_optimizer, build_scheduler
 
 KINDS = ("attention", "drive")
+MAX_SKIPPED = 20  # batches with non-finite gradients an epoch may skip
 
 
 @dataclass
@@ -201,15 +202,21 @@ class Run:
         steps = self._steps(self.epoch)
         bar = tqdm(loader, total=steps, desc=f"{self.cfg.kind} epoch {self.epoch + 1}", disable=self.rank != 0,
                    leave=False)
-        n = 0
+        n = skipped = 0
         for inputs, targets in bar:
             inputs = {k: v.to(self.device) for k, v in inputs.items()}
             targets = {k: v.to(self.device) for k, v in targets.items()}
             terms = self.loss(inputs, targets, self.net)
             self.optimizer.zero_grad(set_to_none=True)
             terms["total"].backward()
-            torch.nn.utils.clip_grad_norm_([p for p in self.model.parameters() if p.requires_grad],
-                                           self.model.cfg.optim.grad_clip)
+            norm = torch.nn.utils.clip_grad_norm_([p for p in self.model.parameters() if p.requires_grad],
+                                                  self.model.cfg.optim.grad_clip)
+            if not torch.isfinite(norm):  # a bad batch must not poison the weights: skip it, say so
+                skipped += 1
+                self.optimizer.zero_grad(set_to_none=True)
+                if skipped > MAX_SKIPPED:
+                    raise FloatingPointError(f"epoch {self.epoch + 1}: {skipped} batches gave non-finite gradients")
+                continue
             self.optimizer.step()
             if self.cfg.kind == "drive":
                 self.scheduler.step()
@@ -222,7 +229,7 @@ class Run:
                 break
         if self.cfg.kind == "attention":
             self.scheduler.step()
-        return {f"train_{k}": v / n for k, v in sums.items()}
+        return {**{f"train_{k}": v / max(n, 1) for k, v in sums.items()}, "skipped_batches": skipped}
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:

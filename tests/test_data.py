@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from m2da.data import ShardError, lidar_of, read_shard, summarize, write_shard
+from m2da.data import DataError, lidar_of, read_shard, summarize, write_shard
 from sim_client.attention_target import attention_target
 from sim_client.collect import CollectConfig, collect
 from sim_client.run import load_suite, make_episode
@@ -38,15 +38,15 @@ def test_shard_round_trip(tmp_path):
 
 
 def test_bad_shards_are_named(tmp_path):
-    with pytest.raises(ShardError, match="does not exist"):
+    with pytest.raises(DataError, match="does not exist"):
         read_shard(tmp_path / "none.npz")
     (tmp_path / "junk.npz").write_bytes(b"junk")
-    with pytest.raises(ShardError, match="not a readable"):
+    with pytest.raises(DataError, match="not a readable"):
         read_shard(tmp_path / "junk.npz")
     np.savez(tmp_path / "partial.npz", stamp=np.zeros(2))
-    with pytest.raises(ShardError, match="missing"):
+    with pytest.raises(DataError, match="missing"):
         read_shard(tmp_path / "partial.npz")
-    with pytest.raises(ShardError, match="front of shape"):
+    with pytest.raises(DataError, match="front of shape"):
         frame = fake_frame(0, np.random.default_rng(1))
         frame["front"] = frame["front"][:10]
         write_shard(tmp_path / "bad.npz", [frame], {})
