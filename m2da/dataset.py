@@ -76,13 +76,7 @@ class ShardDataset(torch.utils.data.Dataset):
 
     def attention_target(self, full: np.ndarray, scale: float = 1.0) -> np.ndarray:
         """The full-front-image target (150, 200) uint8 -> the DA input's view, float32."""
-        cam = self.cfg.camera
-        h, w = full.shape
-        side = min(h, w) * cam.front_crop / (cam.front_resize * scale)
-        top, left = (h - side) / 2, (w - side) / 2
-        region = full[int(round(top)):int(round(top + side)), int(round(left)):int(round(left + side))]
-        size = tuple(self.cfg.attention.input_size)
-        return cv2.resize(region.astype(np.float32) / 255, (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+        return crop_attention(full.astype(np.float32) / 255, self.cfg, scale)
 
     def _jitter(self, image: np.ndarray) -> np.ndarray:
         """Brightness, contrast and saturation each scaled by 0.8-1.2."""
@@ -92,6 +86,37 @@ class ShardDataset(torch.utils.data.Dataset):
         grey = x.mean(axis=2, keepdims=True)
         x = (x - grey) * s + grey
         return np.clip(x, 0, 255).astype(np.uint8)
+
+
+def crop_attention(full: np.ndarray, cfg: M2DAConfig, scale: float = 1.0) -> np.ndarray:
+    """A map (H, W) over the whole front image -> the region the front crop sees, resized to
+    the DA input size (h, w) float32 (the same region `center_crop` takes of the image)."""
+    cam = cfg.camera
+    h, w = full.shape
+    side = min(h, w) * cam.front_crop / (cam.front_resize * scale)
+    top, left = (h - side) / 2, (w - side) / 2
+    region = full[int(round(top)):int(round(top + side)), int(round(left)):int(round(left + side))]
+    size = tuple(cfg.attention.input_size)
+    return cv2.resize(np.ascontiguousarray(region, np.float32), (size[1], size[0]), interpolation=cv2.INTER_LINEAR)
+
+
+class GazeSamples(torch.utils.data.Dataset):
+    """A public DA dataset (m2da.gaze_data) as DA training samples: ({'front': (3, f, f)},
+    {'attention': (1, h, w)}), cropped like the simulator's front camera."""
+
+    def __init__(self, gaze, cfg: M2DAConfig, indices: list[int]):
+        self.gaze, self.cfg, self.indices = gaze, cfg, indices
+        self.domain = gaze.domain
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, k: int) -> tuple[dict, dict]:
+        image, saliency = self.gaze[self.indices[k]]
+        cam = self.cfg.camera
+        front = center_crop(image, cam.front_resize, cam.front_crop)
+        return ({"front": torch.from_numpy(front).permute(2, 0, 1).float().div_(255)},
+                {"attention": torch.from_numpy(crop_attention(saliency, self.cfg))[None]})
 
 
 class ShardBatches(torch.utils.data.Sampler):

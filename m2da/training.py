@@ -33,7 +33,8 @@ from tqdm import tqdm
 
 from . import checkpoint, saliency
 from .config import PRESETS, preset
-from .dataset import ShardBatches, ShardDataset
+from .dataset import GazeSamples, ShardBatches, ShardDataset
+from .gaze_data import DATASETS
 from .losses import attention_loss, attention_terms, m2da_loss
 from .model import M2DA, build
 from .train import build_optimizer, build_scheduler
@@ -64,6 +65,7 @@ class TrainConfig:
     threads: int = 0
     max_steps: int = 0
     domain: str = "sim"
+    gaze: tuple[tuple[str, Path], ...] = ()  # attention: (dataset name, root) of public DA datasets
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -72,6 +74,10 @@ class TrainConfig:
             raise ValueError(f"preset={self.preset!r}: expected one of {PRESETS}")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"epochs={self.epochs}, batch_size={self.batch_size}: expected >= 1")
+        bad = [name for name, _ in self.gaze if name not in DATASETS]
+        if bad or (self.gaze and self.kind != "attention"):
+            raise ValueError(f"gaze datasets {bad or [n for n, _ in self.gaze]}: expected names among "
+                             f"{sorted(DATASETS)}, for the attention command only")
 
 
 def split_shards(data: Path, val_towns: tuple[int, ...]) -> tuple[list[Path], list[Path], tuple[int, ...]]:
@@ -131,6 +137,13 @@ class Run:
         self.model.to(self.device)
         self.train_set = ShardDataset(self.train_paths, self.model.cfg, augment=cfg.kind == "drive", seed=cfg.seed)
         self.val_set = ShardDataset(self.val_paths, self.model.cfg)
+        self.gaze = {}  # domain -> (train, validation) samples; the last tenth of each is held out
+        for name, root in cfg.gaze:
+            data = DATASETS[name](root)
+            cut = max(1, len(data) // 10)
+            self.gaze[name] = (GazeSamples(data, self.model.cfg, list(range(len(data) - cut))),
+                               GazeSamples(data, self.model.cfg, list(range(len(data) - cut, len(data)))))
+            self.notes.append(f"{name}: {len(data) - cut} training and {cut} validation frames from {root}")
         self.steps_per_epoch = self._steps(0)
         if self.steps_per_epoch == 0:
             raise ValueError(f"{len(self.train_set)} training frames make no batch of {cfg.batch_size} "
@@ -177,15 +190,16 @@ class Run:
         self.epoch, self.history = int(state["epoch"]), json.loads(state["history"])
         self.notes.append(f"resumed after epoch {self.epoch}")
 
-    def loss(self, inputs: dict, targets: dict, net: torch.nn.Module) -> dict[str, torch.Tensor]:
+    def loss(self, inputs: dict, targets: dict, net: torch.nn.Module, domain: str | None = None) -> dict:
         """net: the DDP wrapper in training, the bare model in validation (which only rank 0
         runs: a DDP forward there would wait for the others to broadcast buffers)."""
+        domain = domain or self.cfg.domain
         if self.cfg.kind == "drive":
-            return m2da_loss(net(inputs, domain=self.cfg.domain), targets, self.model.cfg.loss)
+            return m2da_loss(net(inputs, domain=domain), targets, self.model.cfg.loss)
         m = self.model
         size = tuple(m.cfg.attention.input_size)
         front = torch.nn.functional.interpolate(inputs["front"], size=size, mode="bilinear", antialias=True)
-        log_prob, _ = m.attention(m.normalize(front), None, self.cfg.domain)
+        log_prob, _ = m.attention(m.normalize(front), None, domain)
         terms = attention_terms(log_prob, targets["attention"])
         terms["total"] = attention_loss(terms, m.cfg.loss)
         terms["log_prob"] = log_prob
@@ -203,10 +217,13 @@ class Run:
         bar = tqdm(loader, total=steps, desc=f"{self.cfg.kind} epoch {self.epoch + 1}", disable=self.rank != 0,
                    leave=False)
         n = skipped = 0
-        for inputs, targets in bar:
+        gaze = {name: _cycle(torch.utils.data.DataLoader(train, self.cfg.batch_size, shuffle=True))
+                for name, (train, _) in self.gaze.items()}
+        for batch in _interleave(bar, gaze, self.cfg.domain):
+            domain, inputs, targets = batch
             inputs = {k: v.to(self.device) for k, v in inputs.items()}
             targets = {k: v.to(self.device) for k, v in targets.items()}
-            terms = self.loss(inputs, targets, self.net)
+            terms = self.loss(inputs, targets, self.net, domain)
             self.optimizer.zero_grad(set_to_none=True)
             terms["total"].backward()
             norm = torch.nn.utils.clip_grad_norm_([p for p in self.model.parameters() if p.requires_grad],
@@ -220,6 +237,8 @@ class Run:
             self.optimizer.step()
             if self.cfg.kind == "drive":
                 self.scheduler.step()
+            if domain != self.cfg.domain:
+                continue  # counted per domain in validation; an epoch is counted in simulator batches
             for k, v in terms.items():
                 if k != "log_prob":
                     sums[k] = sums.get(k, 0.0) + float(v.detach())
@@ -234,7 +253,7 @@ class Run:
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
         self.model.eval()
-        sums, n, metrics = {}, 0, {"kld": [], "cc": [], "sim": [], "nss": []}
+        sums, n, metrics = {}, 0, {"KLD": [], "CC": [], "SIM": [], "NSS": []}
         batches = ShardBatches(self.val_set, self.cfg.batch_size, 0, drop_last=False)
         for inputs, targets in torch.utils.data.DataLoader(self.val_set, batch_sampler=batches):
             inputs = {k: v.to(self.device) for k, v in inputs.items()}
@@ -245,15 +264,21 @@ class Run:
                     sums[k] = sums.get(k, 0.0) + float(v) * len(targets["traffic"])
             n += len(targets["traffic"])
             if "log_prob" in terms:
-                for pred, gt in zip(terms["log_prob"].exp().cpu().numpy()[:, 0],
-                                    targets["attention"].cpu().numpy()[:, 0]):
-                    metrics["kld"].append(saliency.kld(pred, gt))
-                    metrics["cc"].append(saliency.cc(pred, gt))
-                    metrics["sim"].append(saliency.sim(pred, gt))
-                    metrics["nss"].append(saliency.nss(pred, gt >= 0.5 * gt.max()))
+                _add_saliency(metrics, terms["log_prob"], targets["attention"])
         out = {f"val_{k}": v / max(n, 1) for k, v in sums.items()}
-        out.update({f"val_{k.upper()}": float(np.mean(v)) for k, v in metrics.items() if v})
+        out.update({f"val_{k}": float(np.mean(v)) for k, v in metrics.items() if v})
+        for name, (_, val) in self.gaze.items():
+            out.update({f"val_{name}_{k}": v for k, v in self.saliency_metrics(val, name).items()})
         return out
+
+    def saliency_metrics(self, samples, domain: str) -> dict[str, float]:
+        """KLD, CC, SIM, NSS of the DA predictor over a dataset of (front, attention) samples."""
+        metrics = {"KLD": [], "CC": [], "SIM": [], "NSS": []}
+        for inputs, targets in torch.utils.data.DataLoader(samples, self.cfg.batch_size):
+            terms = self.loss({k: v.to(self.device) for k, v in inputs.items()},
+                              {k: v.to(self.device) for k, v in targets.items()}, self.model, domain)
+            _add_saliency(metrics, terms["log_prob"], targets["attention"])
+        return {k: float(np.mean(v)) for k, v in metrics.items()}
 
     def save(self, row: dict) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -289,6 +314,28 @@ class Run:
     def log(self, text: str) -> None:
         if self.rank == 0:
             print(f"m2da-train: {text}", flush=True)
+
+
+def _add_saliency(metrics: dict[str, list], log_prob: torch.Tensor, target: torch.Tensor) -> None:
+    """Append each sample's KLD, CC, SIM and NSS (fixations: the target's top half)."""
+    for pred, gt in zip(log_prob.exp().cpu().numpy()[:, 0], target.cpu().numpy()[:, 0]):
+        metrics["KLD"].append(saliency.kld(pred, gt))
+        metrics["CC"].append(saliency.cc(pred, gt))
+        metrics["SIM"].append(saliency.sim(pred, gt))
+        metrics["NSS"].append(saliency.nss(pred, gt >= 0.5 * gt.max()))
+
+
+def _cycle(loader):
+    while True:
+        yield from loader
+
+
+def _interleave(sim_batches, gaze: dict, sim_domain: str):
+    """(domain, inputs, targets): each simulator batch, then one batch of each gaze dataset."""
+    for inputs, targets in sim_batches:
+        yield sim_domain, inputs, targets
+        for name, batches in gaze.items():
+            yield (name, *next(batches))
 
 
 def plot_curves(history: list[dict], path: Path, title: str) -> None:
@@ -333,13 +380,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--freeze", nargs="+", default=[], metavar="PREFIX",
                         help="parameter name prefixes to keep fixed, e.g. camera_encoder.")
     parser.add_argument("--da", type=Path, help="drive: a trained DA predictor checkpoint, loaded and frozen")
+    parser.add_argument("--gaze", nargs="+", default=[], metavar="NAME=ROOT",
+                        help="attention: public DA datasets too, e.g. dreyeve=/data/DREYEVE (names: dreyeve, bdda, "
+                             "dada), each its own domain")
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--max-steps", type=int, default=0, help="at most this many steps an epoch (0: all)")
     args = parser.parse_args(argv)
+    gaze = []
+    for item in args.gaze:
+        name, sep, root = item.partition("=")
+        if not sep:
+            parser.error(f"--gaze {item!r}: expected NAME=ROOT")
+        gaze.append((name, Path(root)))
     try:
         cfg = TrainConfig(args.kind, args.data, args.out, args.preset, args.epochs, args.batch_size, args.lr,
                           tuple(args.val_towns), args.resume, args.init, tuple(args.freeze), args.da,
-                          threads=args.threads, max_steps=args.max_steps)
+                          threads=args.threads, max_steps=args.max_steps, gaze=tuple(gaze))
         Run(cfg).run()
     except (ValueError, checkpoint.CheckpointError) as exc:
         print(f"m2da-train: {exc}", file=sys.stderr)

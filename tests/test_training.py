@@ -46,6 +46,24 @@ def test_attention_trains_resumes_and_draws_its_curves(data, tmp_path):
     assert [r["epoch"] for r in history] == [1, 2] and history[0] == first[0]
 
 
+def test_attention_learns_from_a_public_dataset_as_its_own_domain(data, tmp_path):
+    import cv2
+    import numpy as np
+
+    clip = tmp_path / "dada" / "1" / "001"
+    (clip / "images").mkdir(parents=True)
+    (clip / "maps").mkdir()
+    for i in range(6):
+        cv2.imwrite(str(clip / "images" / f"{i}.png"), np.full((120, 160, 3), 30 * i, np.uint8))
+        m = np.zeros((120, 160), np.uint8)
+        cv2.circle(m, (40 + 10 * i, 60), 12, 255, -1)
+        cv2.imwrite(str(clip / "maps" / f"{i}.png"), m)
+    out = tmp_path / "da"
+    assert run("attention", "--data", data, "--out", out, "--epochs", "1", "--gaze", f"dada={tmp_path / 'dada'}") == 0
+    row = json.loads((out / "history.json").read_text())[0]
+    assert {"val_dada_KLD", "val_dada_CC", "val_dada_SIM", "val_dada_NSS"} <= set(row)
+
+
 def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     da = tmp_path / "da"
     assert run("attention", "--data", data, "--out", da, "--epochs", "1") == 0
@@ -64,6 +82,8 @@ def test_bad_arguments_are_named(data, tmp_path, capsys):
     assert "manifest.json" in capsys.readouterr().err
     with pytest.raises(ValueError, match="kind='fly'"):
         TrainConfig("fly", data, tmp_path)
+    with pytest.raises(ValueError, match="gaze datasets"):
+        TrainConfig("attention", data, tmp_path, gaze=(("eyes", tmp_path),))
 
 
 def test_ddp_with_two_cpu_processes(data, tmp_path):
