@@ -20,7 +20,7 @@ import zenoh
 
 from client import foxglove
 from client.client import OUTPUT_ENCODINGS
-from client.errors import WireError
+from client.errors import DecodeError, WireError
 from client.keys import CAMERAS, SENSOR_TOPICS, Keys
 from client.messages import Control, Plan, State, Traffic
 from m2da.pipeline import DrivePipeline, Frame, Result
@@ -122,7 +122,7 @@ class Service:
             return foxglove.decode_image(encoding, payload, self.min_side[topic.rsplit("/", 1)[1]])
         expected = foxglove.POINT_CLOUD if topic == "sensor/lidar" else State.encoding()
         if encoding != expected:
-            raise foxglove.DecodeError(f"{topic}: encoding {encoding!r}, expected {expected!r}")
+            raise DecodeError(f"{topic}: encoding {encoding!r}, expected {expected!r}")
         if topic == "sensor/lidar":
             return foxglove.decode_pointcloud(payload)
         state = State.decode(payload)

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import sys
 from collections import defaultdict
@@ -58,6 +59,7 @@ class Drive:
         self.channels: dict[int, Channel] = {}
         self.messages: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
         self.metadata: dict[str, dict[str, str]] = {}
+        self._times: dict[str, list[int]] = {}  # topic -> sorted log times, made on first lookup
         records = scan(path)
         while True:
             try:
@@ -84,11 +86,13 @@ class Drive:
     def at(self, suffix: str, stamp: int) -> bytes | None:
         """The message of a topic with the newest log time <= stamp."""
         topic = self.topic(suffix)
-        best = None
-        for t, data in self.messages.get(topic, []):
-            if t <= stamp and (best is None or t >= best[0]):
-                best = (t, data)
-        return best[1] if best else None
+        if topic is None:
+            return None
+        if topic not in self._times:
+            self.messages[topic].sort(key=lambda m: m[0])
+            self._times[topic] = [t for t, _ in self.messages[topic]]
+        i = bisect.bisect_right(self._times[topic], stamp)
+        return self.messages[topic][i - 1][1] if i else None
 
     def stamps(self) -> list[int]:
         topic = self.topic("state")

@@ -28,7 +28,12 @@ from google.protobuf import descriptor_pb2
 from mcap.writer import CompressionType, Writer
 
 from client import foxglove
+from client.client import OUTPUT_ENCODINGS, encode_frame, sensor_encodings
+from client.keys import Keys
 from client.messages import JSON_MESSAGES, JsonMessage, schema
+
+from .sensors import light_states
+from .service_agent import wire_frame
 
 PROTOBUF_TYPES = {cls.DESCRIPTOR.full_name: cls for cls in (
     foxglove.RawImage, foxglove.CompressedImage, foxglove.PointCloud, SceneUpdate, frame_transform_pb2.FrameTransform)}
@@ -207,8 +212,6 @@ class DriveLog:
 
     def __init__(self, recorder: Recorder, spec: dict, route, namespace: str = "m2da", vehicle: str = "ego",
                  jpeg: bool = False):
-        from client.keys import Keys
-
         self.recorder, self.jpeg = recorder, jpeg
         self.keys, self.vehicle = Keys(namespace), vehicle
         self.infractions: dict[str, int] = {}
@@ -219,11 +222,6 @@ class DriveLog:
 
     def frame(self, world, frame, agent) -> None:
         """After the agent acted on `frame` (the world not yet stepped)."""
-        from client.client import OUTPUT_ENCODINGS, encode_frame, sensor_encodings
-
-        from .sensors import light_states
-        from .service_agent import wire_frame
-
         stamp = frame.stamp
         if getattr(agent, "last_stamp", None) == stamp:  # the bytes the agent sent
             payloads, jpeg = agent.last_payloads, agent.client.jpeg

@@ -120,3 +120,4 @@ def test_liveliness_ends_when_the_service_stops(tiny_checkpoint):
             while c.services and time.monotonic() < deadline:
                 time.sleep(0.1)
             assert c.services == set()
+            assert proc.wait(60) == 0  # a clean exit, not a second signal from the fixture
