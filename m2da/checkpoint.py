@@ -3,6 +3,12 @@
     save("ckpt.safetensors", model, extra={"epoch": "3"})
     model, cfg = load("ckpt.safetensors")                 # rebuilds the model from its config
     model, cfg = load("ckpt.safetensors", expect=my_cfg)  # refuses a checkpoint of another config
+    save("ship.safetensors", model, weights="int8")      # a quarter of the size, for shipping
+
+With weights="int8", every weight matrix and convolution kernel is stored as int8 with one
+fp32 scale per output channel (symmetric, scale = max |w| / 127) and dequantized to fp32 by
+`load`; biases, norms and buffers stay fp32. The bf16 inference path sees a difference of the
+same order as bf16 rounding itself (measured per checkpoint, see the model card).
 """
 
 from __future__ import annotations
@@ -11,6 +17,7 @@ import hashlib
 import json
 from pathlib import Path
 
+import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
@@ -18,26 +25,61 @@ from .config import ConfigError, M2DAConfig
 from .model import M2DA, build
 
 CONFIG_KEY = "m2da_config"
+STORAGE_KEY = "m2da_weights"
+STORAGES = ("fp32", "int8")
+SCALE_SUFFIX = ".int8_scale"
+QUANTIZE_MIN_NUMEL = 4096  # smaller tensors gain nothing from int8
 
 
 class CheckpointError(ValueError):
     """A checkpoint is unreadable or does not fit; the message says why."""
 
 
-def save(path: str | Path, model: M2DA, extra: dict[str, str] | None = None) -> Path:
-    """Write the model's weights and config; `extra` metadata must be str -> str."""
+def save(path: str | Path, model: M2DA, extra: dict[str, str] | None = None, weights: str = "fp32") -> Path:
+    """Write the model's weights and config; `extra` metadata must be str -> str; weights:
+    "fp32" or "int8" (per-channel, see the module docstring)."""
+    if weights not in STORAGES:
+        raise CheckpointError(f"weights={weights!r}: expected one of {STORAGES}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    meta = {CONFIG_KEY: json.dumps(model.cfg.to_dict(), sort_keys=True)}
+    meta = {CONFIG_KEY: json.dumps(model.cfg.to_dict(), sort_keys=True), STORAGE_KEY: weights}
     for key, value in (extra or {}).items():
-        if not isinstance(key, str) or not isinstance(value, str) or key == CONFIG_KEY:
-            raise CheckpointError(f"checkpoint metadata {key!r}={value!r}: expected str -> str, not {CONFIG_KEY!r}")
+        if not isinstance(key, str) or not isinstance(value, str) or key in (CONFIG_KEY, STORAGE_KEY):
+            raise CheckpointError(f"checkpoint metadata {key!r}={value!r}: expected str -> str, not "
+                                  f"{CONFIG_KEY!r} or {STORAGE_KEY!r}")
         meta[key] = value
-    tensors = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    tensors = {k: v.detach().float().contiguous().cpu() if v.is_floating_point() else v.detach().contiguous().cpu()
+               for k, v in model.state_dict().items()}
+    if weights == "int8":
+        tensors = quantize(tensors)
     tmp = path.with_suffix(path.suffix + ".tmp")
     save_file(tensors, str(tmp), metadata=meta)
     tmp.replace(path)
     return path
+
+
+def quantize(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Weight tensors (2+ dims, >= QUANTIZE_MIN_NUMEL) to int8 plus a per-output-channel scale."""
+    out = {}
+    for name, t in tensors.items():
+        if t.is_floating_point() and t.dim() >= 2 and t.numel() >= QUANTIZE_MIN_NUMEL:
+            scale = t.abs().amax(dim=tuple(range(1, t.dim())), keepdim=True).clamp_min(1e-12) / 127.0
+            out[name] = torch.round(t / scale).clamp(-127, 127).to(torch.int8)
+            out[name + SCALE_SUFFIX] = scale.float()
+        else:
+            out[name] = t
+    return out
+
+
+def dequantize(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The inverse of `quantize` (up to rounding): fp32 tensors under their own names."""
+    out = {}
+    for name, t in state.items():
+        if name.endswith(SCALE_SUFFIX):
+            continue
+        scale = state.get(name + SCALE_SUFFIX)
+        out[name] = t.float() * scale if scale is not None else t
+    return out
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
@@ -104,7 +146,15 @@ def load(path: str | Path, expect: M2DAConfig | None = None) -> tuple[M2DA, M2DA
                                   + "; ".join(diffs))
     model = build(cfg.replace(backbone={"camera_weights": None, "lidar_weights": None,
                                         "attention_weights": None}))
-    state = load_file(str(path))
+    storage = read_metadata(path).get(STORAGE_KEY, "fp32")
+    if storage not in STORAGES:
+        raise CheckpointError(f"checkpoint {str(path)!r}: weights stored as {storage!r}, expected one of {STORAGES}")
+    try:
+        state = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r}: unreadable weights ({exc})") from exc
+    if storage == "int8":
+        state = dequantize(state)
     own = model.state_dict()
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))

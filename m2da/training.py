@@ -2,6 +2,7 @@
 
     m2da-train attention --data data/train --preset lite --out runs/da
     m2da-train drive --data data/train --preset lite --da runs/da/last.safetensors --out runs/drive
+    m2da-train drive --data data/a data/b ...                      # several collect folders as one dataset
     torchrun --nproc_per_node 2 -m m2da.training drive ...        # DDP (gloo on CPU, nccl on GPU)
 
 attention: SGD (lr 0.02, momentum 0.9, weight decay 1e-4), learning rate x0.8 per epoch,
@@ -45,12 +46,12 @@ MAX_SKIPPED = 20  # batches with non-finite gradients an epoch may skip
 
 @dataclass
 class TrainConfig:
-    """One training run. data: folder of shards (with manifest.json); val_towns: towns held
-    out for validation (default: the data's last town); max_steps: stop each epoch early
-    (tests, smoke runs)."""
+    """One training run. data: folders of shards (each with its manifest.json); val_towns:
+    towns held out for validation (default: the data's last town); max_steps: stop each
+    epoch early (tests, smoke runs)."""
 
     kind: str
-    data: Path
+    data: tuple[Path, ...]
     out: Path
     preset: str = "lite"
     epochs: int = 10
@@ -68,6 +69,7 @@ class TrainConfig:
     gaze: tuple[tuple[str, Path], ...] = ()  # attention: (dataset name, root) of public DA datasets
 
     def __post_init__(self):
+        self.data = (Path(self.data),) if isinstance(self.data, (str, Path)) else tuple(map(Path, self.data))
         if self.kind not in KINDS:
             raise ValueError(f"kind={self.kind!r}: expected one of {KINDS}")
         if self.preset not in PRESETS:
@@ -80,18 +82,21 @@ class TrainConfig:
                              f"{sorted(DATASETS)}, for the attention command only")
 
 
-def split_shards(data: Path, val_towns: tuple[int, ...]) -> tuple[list[Path], list[Path], tuple[int, ...]]:
-    """Training and validation shards of a collect folder, by town."""
-    manifest = Path(data) / "manifest.json"
-    if not manifest.exists():
-        raise ValueError(f"data folder {str(data)!r} has no manifest.json (make it with m2da-sim collect)")
-    episodes = [e for e in json.loads(manifest.read_text())["episodes"] if e["shard"]]
-    towns = sorted({e["town"] for e in episodes})
+def split_shards(data: tuple[Path, ...], val_towns: tuple[int, ...]) -> tuple[list[Path], list[Path], tuple[int, ...]]:
+    """Training and validation shards of one or more collect folders, by town."""
+    episodes = []
+    for folder in data:
+        manifest = Path(folder) / "manifest.json"
+        if not manifest.exists():
+            raise ValueError(f"data folder {str(folder)!r} has no manifest.json (make it with m2da-sim collect)")
+        episodes += [(Path(folder) / e["shard"], e["town"]) for e in json.loads(manifest.read_text())["episodes"]
+                     if e["shard"]]
+    towns = sorted({town for _, town in episodes})
     if not towns:
-        raise ValueError(f"data folder {str(data)!r} holds no frames")
+        raise ValueError(f"data folders {[str(f) for f in data]} hold no frames")
     val = tuple(val_towns) or (towns[-1],)
-    train = [Path(data) / e["shard"] for e in episodes if e["town"] not in val]
-    held = [Path(data) / e["shard"] for e in episodes if e["town"] in val]
+    train = [path for path, town in episodes if town not in val]
+    held = [path for path, town in episodes if town in val]
     if not train or not held:
         raise ValueError(f"towns {towns} with validation towns {list(val)}: need shards on both sides")
     return train, held, val
@@ -283,7 +288,7 @@ class Run:
     def save(self, row: dict) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         meta = {"trained": "true", "kind": self.cfg.kind, "epoch": str(self.epoch), "preset": self.cfg.preset,
-                "data": str(self.cfg.data), "frames": str(len(self.train_set)),
+                "data": json.dumps([str(f) for f in self.cfg.data]), "frames": str(len(self.train_set)),
                 "val_towns": json.dumps(list(self.val_towns)), "validation": json.dumps(row)}
         checkpoint.save(self.out / "last.safetensors", self.model, meta)
         torch.save({"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
@@ -368,7 +373,7 @@ def plot_curves(history: list[dict], path: Path, title: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="m2da-train", description=__doc__.splitlines()[0])
     parser.add_argument("kind", choices=KINDS)
-    parser.add_argument("--data", type=Path, required=True, help="a folder made by m2da-sim collect")
+    parser.add_argument("--data", type=Path, nargs="+", required=True, help="folders made by m2da-sim collect")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--preset", choices=PRESETS, default="lite")
     parser.add_argument("--epochs", type=int, default=10)
@@ -393,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--gaze {item!r}: expected NAME=ROOT")
         gaze.append((name, Path(root)))
     try:
-        cfg = TrainConfig(args.kind, args.data, args.out, args.preset, args.epochs, args.batch_size, args.lr,
+        cfg = TrainConfig(args.kind, tuple(args.data), args.out, args.preset, args.epochs, args.batch_size, args.lr,
                           tuple(args.val_towns), args.resume, args.init, tuple(args.freeze), args.da,
                           threads=args.threads, max_steps=args.max_steps, gaze=tuple(gaze))
         Run(cfg).run()

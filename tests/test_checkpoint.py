@@ -50,3 +50,29 @@ def test_unreadable_files_are_refused(tmp_path):
     save_file({"w": torch.zeros(1)}, str(plain))
     with pytest.raises(CheckpointError, match="no 'm2da_config'"):
         load(plain)
+
+
+def test_int8_weights_are_a_quarter_of_the_size_and_close(tiny_model, tmp_path):
+    full = save(tmp_path / "fp32.safetensors", tiny_model)
+    small = save(tmp_path / "int8.safetensors", tiny_model, weights="int8")
+    assert small.stat().st_size < 0.3 * full.stat().st_size
+    assert read_metadata(small)["m2da_weights"] == "int8"
+    model, _ = load(small)
+    for name, p in model.state_dict().items():
+        ref = tiny_model.state_dict()[name]
+        assert p.dtype == ref.dtype, name
+        if p.is_floating_point() and p.dim() >= 2 and p.numel() >= 4096:
+            step = ref.abs().amax(dim=tuple(range(1, p.dim())), keepdim=True) / 127
+            assert ((p - ref).abs() <= step / 2 + 1e-7).all(), name  # at most half a step per weight
+        else:
+            assert torch.equal(p, ref), name
+    x = tiny_model.example_inputs(1)
+    tiny_model.eval(), model.eval()
+    with torch.no_grad():
+        a, b = tiny_model(x), model(x)
+    assert (a["waypoints"] - b["waypoints"]).abs().max() < 0.05
+
+
+def test_unknown_weight_storage_is_named(tiny_model, tmp_path):
+    with pytest.raises(CheckpointError, match="weights='fp4'"):
+        save(tmp_path / "x.safetensors", tiny_model, weights="fp4")

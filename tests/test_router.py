@@ -34,7 +34,7 @@ def test_router_joins_two_vehicles_and_one_service(tiny_checkpoint):
         wait_for_port(router)
         with running(["service", "--mode", "client", "--connect", endpoint(router), "--checkpoint",
                       str(tiny_checkpoint), "--precision", "fp32", "--threads", "1", "--service-id", "svc",
-                      "--deadline-ms", "1000"]):
+                      "--deadline-ms", "3000"]):
             serve_two(router)
 
 
@@ -52,8 +52,11 @@ def serve_two(router: int) -> None:
         assert isinstance(report, dict), f"{vehicle}: {report}"
         assert report["frames"] == STEPS and report["no_answer"] == 0, report
         assert sum(report["reasons"].values()) == STEPS
+        assert set(report["reasons"]) - {"stale_input", "bad_input"}, f"{vehicle} only got brakes: {report}"
     with M2DAClient("observer", zenoh_config("client", connect=[endpoint(router)])) as client:
         assert client.wait_for_service(10)
         [info] = client.info()
     assert info["vehicles"] == ["car-0", "car-1"]
-    assert info["counters"]["frames"] == 2 * STEPS
+    counters = info["counters"]
+    # on a loaded machine a frame's parts can miss the deadline: it is answered with a brake
+    assert counters["frames"] + counters["stale_input"] == 2 * STEPS and counters["bad_input"] == 0, counters

@@ -3,6 +3,7 @@ frozen DA predictor, and DDP with two CPU processes (gloo)."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
@@ -28,10 +29,29 @@ def run(*args) -> int:
 
 
 def test_validation_towns_are_held_out(data):
-    train, val, towns = split_shards(data, ())
+    train, val, towns = split_shards((data,), ())
     assert towns == (102,) and train and val and not set(train) & set(val)
     with pytest.raises(ValueError, match="both sides"):
-        split_shards(data, (101, 102))
+        split_shards((data,), (101, 102))
+
+
+def test_several_collect_folders_make_one_dataset(data, tmp_path):
+    manifest = json.loads((data / "manifest.json").read_text())
+    folders = []
+    for town in (101, 102):  # one folder per town, as two collect runs would make them
+        folder = tmp_path / str(town)
+        folder.mkdir()
+        episodes = [e for e in manifest["episodes"] if e["town"] == town]
+        for e in episodes:
+            if e["shard"]:
+                shutil.copy(data / e["shard"], folder / e["shard"])
+        (folder / "manifest.json").write_text(json.dumps({**manifest, "episodes": episodes}))
+        folders.append(folder)
+    train, val, towns = split_shards(tuple(folders), ())
+    assert towns == (102,)
+    assert {p.parent for p in train} == {folders[0]} and {p.parent for p in val} == {folders[1]}
+    with pytest.raises(ValueError, match="no manifest"):
+        split_shards((folders[0], tmp_path), ())
 
 
 def test_attention_trains_resumes_and_draws_its_curves(data, tmp_path):
