@@ -19,6 +19,7 @@ schedule, epoch, history) in --out, resume from them with --resume, and draw `cu
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -41,6 +42,7 @@ from .model import M2DA, build
 from .train import build_optimizer, build_scheduler
 
 KINDS = ("attention", "drive")
+PRECISIONS = ("fp32", "bf16")
 MAX_SKIPPED = 20  # batches with non-finite gradients an epoch may skip
 
 
@@ -66,6 +68,7 @@ class TrainConfig:
     threads: int = 0
     max_steps: int = 0
     domain: str = "sim"
+    precision: str = "fp32"  # "bf16": forward and backward under bf16 autocast (AMX CPUs, recent GPUs)
     gaze: tuple[tuple[str, Path], ...] = ()  # attention: (dataset name, root) of public DA datasets
 
     def __post_init__(self):
@@ -74,6 +77,8 @@ class TrainConfig:
             raise ValueError(f"kind={self.kind!r}: expected one of {KINDS}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset={self.preset!r}: expected one of {PRESETS}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision={self.precision!r}: expected one of {PRECISIONS}")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"epochs={self.epochs}, batch_size={self.batch_size}: expected >= 1")
         bad = [name for name, _ in self.gaze if name not in DATASETS]
@@ -199,12 +204,17 @@ class Run:
         """net: the DDP wrapper in training, the bare model in validation (which only rank 0
         runs: a DDP forward there would wait for the others to broadcast buffers)."""
         domain = domain or self.cfg.domain
+        autocast = torch.autocast(self.device.type, torch.bfloat16, enabled=self.cfg.precision == "bf16")
         if self.cfg.kind == "drive":
-            return m2da_loss(net(inputs, domain=domain), targets, self.model.cfg.loss)
+            with autocast:
+                outputs = net(inputs, domain=domain)  # M2DA.forward returns fp32 outputs
+            return m2da_loss(outputs, targets, self.model.cfg.loss)
         m = self.model
         size = tuple(m.cfg.attention.input_size)
         front = torch.nn.functional.interpolate(inputs["front"], size=size, mode="bilinear", antialias=True)
-        log_prob, _ = m.attention(m.normalize(front), None, domain)
+        with autocast:
+            log_prob, _ = m.attention(m.normalize(front), None, domain)
+        log_prob = log_prob.float()
         terms = attention_terms(log_prob, targets["attention"])
         terms["total"] = attention_loss(terms, m.cfg.loss)
         terms["log_prob"] = log_prob
@@ -289,7 +299,9 @@ class Run:
         self.out.mkdir(parents=True, exist_ok=True)
         meta = {"trained": "true", "kind": self.cfg.kind, "epoch": str(self.epoch), "preset": self.cfg.preset,
                 "data": json.dumps([str(f) for f in self.cfg.data]), "frames": str(len(self.train_set)),
-                "val_towns": json.dumps(list(self.val_towns)), "validation": json.dumps(row)}
+                "val_towns": json.dumps(list(self.val_towns)), "validation": json.dumps(row),
+                "train_config": json.dumps(dataclasses.asdict(self.cfg), default=str),
+                "wall_s": f"{sum(r['seconds'] for r in self.history):.0f}"}
         checkpoint.save(self.out / "last.safetensors", self.model, meta)
         torch.save({"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
                     "epoch": self.epoch, "history": json.dumps(self.history)}, self.out / "last.state.pt")
@@ -389,6 +401,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="attention: public DA datasets too, e.g. dreyeve=/data/DREYEVE (names: dreyeve, bdda, "
                              "dada), each its own domain")
     parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--precision", choices=PRECISIONS, default="fp32",
+                        help="bf16: autocast (about 2x faster on CPUs with AMX; measure yours)")
     parser.add_argument("--max-steps", type=int, default=0, help="at most this many steps an epoch (0: all)")
     args = parser.parse_args(argv)
     gaze = []
@@ -400,7 +414,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = TrainConfig(args.kind, tuple(args.data), args.out, args.preset, args.epochs, args.batch_size, args.lr,
                           tuple(args.val_towns), args.resume, args.init, tuple(args.freeze), args.da,
-                          threads=args.threads, max_steps=args.max_steps, gaze=tuple(gaze))
+                          threads=args.threads, max_steps=args.max_steps, precision=args.precision,
+                          gaze=tuple(gaze))
         Run(cfg).run()
     except (ValueError, checkpoint.CheckpointError) as exc:
         print(f"m2da-train: {exc}", file=sys.stderr)

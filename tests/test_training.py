@@ -2,6 +2,7 @@
 frozen DA predictor, and DDP with two CPU processes (gloo)."""
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -12,6 +13,7 @@ import torch
 from zenoh_helpers import free_port
 
 from m2da import checkpoint
+from m2da.ship import ship
 from m2da.training import TrainConfig, main, split_shards
 from sim_client.collect import CollectConfig, collect
 
@@ -95,6 +97,15 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("decoder."))
     assert json.loads((tmp_path / "drive" / "history.json").read_text())[0]["val_waypoints"] > 0
+    # shipping it: int8 weights, trained, with a model card that states data, commands and accuracy
+    shipped, card = ship(tmp_path / "drive", tmp_path / "ship" / "m2da_tiny.safetensors", da)
+    meta = checkpoint.read_metadata(shipped)
+    assert meta["trained"] == "true" and meta["m2da_weights"] == "int8" and "da_validation" in meta
+    assert shipped.stat().st_size < 0.3 * (tmp_path / "drive" / "last.safetensors").stat().st_size
+    text = card.read_text()
+    assert "m2da-train attention --data" in text and "m2da-train drive --data" in text and "--da " in text
+    assert "| int8 weights, bf16 (the service) |" in text and "not human gaze" in text
+    assert checkpoint.load(shipped)[1] == after.cfg
 
 
 def test_bad_arguments_are_named(data, tmp_path, capsys):
@@ -116,3 +127,12 @@ def test_ddp_with_two_cpu_processes(data, tmp_path):
     assert run_.returncode == 0, run_.stderr[-3000:]
     assert "2 process(es)" in run_.stdout
     assert (out / "last.safetensors").exists()
+
+
+def test_drive_trains_under_bf16_autocast(data, tmp_path):
+    out = tmp_path / "bf16"
+    assert run("drive", "--data", data, "--out", out, "--epochs", "1", "--precision", "bf16") == 0
+    meta = checkpoint.read_metadata(out / "last.safetensors")
+    assert json.loads(meta["train_config"])["precision"] == "bf16" and float(meta["wall_s"]) > 0
+    history = json.loads((out / "history.json").read_text())
+    assert all(map(math.isfinite, (history[0]["train_total"], history[0]["val_total"])))
