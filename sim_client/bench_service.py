@@ -24,7 +24,8 @@ from client.client import Frame, M2DAClient
 from client.messages import State
 from client.session import zenoh_config
 
-from .demo import DEFAULT_CHECKPOINT, free_port
+from .demo import DEFAULT_CHECKPOINT
+from .local_service import free_port
 from .run import load_suite, make_episode
 from .sensors import Sensors
 

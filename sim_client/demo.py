@@ -11,25 +11,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
-import subprocess
 import sys
 from pathlib import Path
 
-from client.client import M2DAClient
-from client.session import zenoh_config
-
 from .cli import service_metadata
+from .local_service import ServiceExited, local_service
 from .run import SUITES, Recording, load_suite, run_suite, summary_table
 from .service_agent import ServiceAgent
 
 DEFAULT_CHECKPOINT = "checkpoints/m2da_lite.safetensors"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,30 +36,19 @@ def main(argv: list[str] | None = None) -> int:
     routes = load_suite(args.suite)
     if args.only:
         routes = [routes[i] for i in args.only]
-    service_port, vehicle_port = free_port(), free_port()
-    service = subprocess.Popen([sys.executable, "-m", "service", "--listen", f"tcp/127.0.0.1:{service_port}",
-                                "--checkpoint", args.checkpoint, "--init-untrained", "lite"])
     try:
-        config = zenoh_config(listen=[f"tcp/127.0.0.1:{vehicle_port}"], connect=[f"tcp/127.0.0.1:{service_port}"])
-        with M2DAClient("ego", config) as client:
-            print("demo: waiting for the service to load its checkpoint ...", flush=True)
-            while not client.wait_for_service(1.0):
-                if service.poll() is not None:
-                    print(f"demo: m2da-service exited with code {service.returncode}", file=sys.stderr)
-                    return 1
-            info = client.info()
-            ckpt = info[0]["checkpoint"] if info else {}
+        with local_service(args.checkpoint, init_untrained="lite") as (client, info):
+            ckpt = info["checkpoint"]
             limit = None if ckpt.get("trained") else args.untrained_limit
             if limit:
                 print(f"demo: the checkpoint is UNTRAINED; each route is cut short after {limit:g} s of driving "
                       "(an untrained model rarely moves, and would take minutes to be declared blocked)")
-            served_by = service_metadata(info[0]) if info else {}
-            recording = Recording(args.record, metadata={"suite": args.suite, **served_by})
+            recording = Recording(args.record, metadata={"suite": args.suite, **service_metadata(info)})
             out = run_suite(routes, lambda: ServiceAgent(client), 1, time_limit_s=limit, recording=recording)
-            out["service"] = info
-    finally:
-        service.terminate()
-        service.wait(30)
+            out["service"] = [info]
+    except ServiceExited as exc:
+        print(f"demo: {exc}", file=sys.stderr)
+        return 1
     print(summary_table(out))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=1))

@@ -19,6 +19,7 @@ def test_numpy_only_modules_do_not_import_torch(module):
     ("sim_client.cli", ("service", "torch")),
     ("sim_client.service_agent", ("service", "torch")),
     ("sim_client.demo", ("service", "torch")),
+    ("sim_client.evaluate", ("service", "torch")),
 ])
 def test_dependency_direction(module, forbidden):
     code = (f"import sys, {module}; bad = [m for m in sys.modules if m.split('.')[0] in {forbidden!r}]; "

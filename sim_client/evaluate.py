@@ -1,0 +1,105 @@
+"""Closed-loop evaluation of checkpoints beside the expert, and the table of the results.
+
+    python -m sim_client.evaluate checkpoints/m2da_lite.safetensors runs/ablation/*.safetensors \\
+        --suite long10 --repetitions 3 --out-dir runs/eval --table docs/eval/long10.md
+
+The expert drives the suite first (`expert_<suite>.json`); then each checkpoint is served by
+its own `m2da-service` on loopback and drives the same routes with the same repetitions
+(`<checkpoint name>_<suite>.json`). The table (`sim_client.results_table`) labels each row by
+its model's inputs and fusion, so the same command makes the paper's ablation tables from
+checkpoints trained with other `fusion.views` / `fusion.lvafusion`. A results file already in
+--out-dir is reused when it was made with the same suite, routes, repetitions and time limit,
+so a stopped evaluation goes on where it stopped. --time-limit cuts every
+route, the expert's too, after that many seconds of driving (for machines too slow to drive
+whole routes); the table then compares the first seconds of each route.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .local_service import ServiceExited, local_service
+from .results_table import ResultsError, table
+from .run import SUITES, ExpertAgent, load_suite, run_suite, summary_table
+from .service_agent import ServiceAgent
+
+
+def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
+             only: list[int] | None = None, deadline_s: float = 2.0) -> list[Path]:
+    """The results files: the expert's first, then one per checkpoint."""
+    routes = load_suite(suite)
+    if only:
+        routes = [routes[i] for i in only]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    setup = {"suite": suite, "routes": [r["route_id"] for r in routes], "repetitions": repetitions,
+             "time_limit_s": time_limit_s}
+    paths = [out_dir / f"expert_{suite}.json"]
+    if not done(paths[0], setup):
+        write(paths[0], run_suite(routes, ExpertAgent, repetitions, time_limit_s=time_limit_s), setup)
+    for ckpt in checkpoints:
+        path = out_dir / f"{Path(ckpt).stem}_{suite}.json"
+        if not done(path, setup):
+            with local_service(ckpt) as (client, info):
+                if not info["checkpoint"].get("trained"):
+                    print(f"evaluate: {ckpt} is UNTRAINED (random weights)", flush=True)
+                out = run_suite(routes, lambda: ServiceAgent(client, deadline_s), repetitions,
+                                time_limit_s=time_limit_s)
+                out["service"] = [info]
+            write(path, out, setup)
+        paths.append(path)
+    return paths
+
+
+def done(path: Path, setup: dict) -> bool:
+    """Whether `path` holds results of this very setup (a file of another is run again)."""
+    try:
+        return json.loads(path.read_text()).get("evaluation") == setup
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return False
+
+
+def write(path: Path, out: dict, setup: dict) -> None:
+    print(summary_table(out), flush=True)
+    out["evaluation"] = setup
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(out, indent=1))
+    tmp.replace(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sim_client.evaluate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoints", nargs="+", help="checkpoints to evaluate, each in its own service")
+    parser.add_argument("--suite", choices=SUITES, default="long10")
+    parser.add_argument("--repetitions", type=int, default=3)
+    parser.add_argument("--only", type=int, nargs="+", help="only these route indices")
+    parser.add_argument("--time-limit", type=float, metavar="SECONDS", help="cut every route after this long")
+    parser.add_argument("--deadline-ms", type=float, default=2000.0,
+                        help="no control within this long counts as a brake (lockstep)")
+    parser.add_argument("--out-dir", type=Path, default=Path("runs/eval"))
+    parser.add_argument("--table", type=Path, help="write the markdown table here too")
+    args = parser.parse_args(argv)
+    missing = [c for c in args.checkpoints if not Path(c).is_file()]
+    if missing or args.repetitions < 1:
+        parser.error(f"checkpoints {missing} do not exist" if missing else f"--repetitions {args.repetitions} < 1")
+    try:
+        paths = evaluate(args.checkpoints, args.suite, args.repetitions, args.out_dir, args.time_limit, args.only,
+                         args.deadline_ms / 1e3)
+        text = table(paths)
+    except (ServiceExited, ResultsError) as exc:
+        print(f"evaluate: {exc}", file=sys.stderr)
+        return 1
+    if args.time_limit:
+        text += f"\n\nEvery route cut after {args.time_limit:g} s of driving, the expert's too."
+    print(text)
+    if args.table:
+        args.table.parent.mkdir(parents=True, exist_ok=True)
+        args.table.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,26 @@
+"""Closed-loop evaluation: the expert and a checkpoint served on loopback drive the same
+routes; results files are reused only for the same setup; the table compares them."""
+
+import json
+
+from sim_client.evaluate import main
+
+
+def test_expert_and_checkpoint_drive_the_same_routes_into_one_table(tiny_checkpoint, tmp_path, capsys):
+    out_dir, table = tmp_path / "eval", tmp_path / "table.md"
+    args = [str(tiny_checkpoint), "--suite", "smoke", "--only", "0", "--repetitions", "1", "--time-limit", "1.5",
+            "--deadline-ms", "60000", "--out-dir", str(out_dir), "--table", str(table)]
+    assert main(args) == 0
+    expert = json.loads((out_dir / "expert_smoke.json").read_text())
+    served = json.loads((out_dir / "tiny_smoke.json").read_text())
+    assert expert["evaluation"] == served["evaluation"] and served["evaluation"]["time_limit_s"] == 1.5
+    assert served["service"][0]["checkpoint"]["trained"] is False
+    [record] = served["_checkpoint"]["records"]
+    assert record["agent"]["frames"] == 30 and record["agent"]["no_answer"] == 0
+    lines = table.read_text().splitlines()
+    assert lines[2].startswith("| expert |") and lines[3].startswith("| tiny: L+F+R+DA+LiDAR, LVAFusion |")
+    assert "cut after 1.5 s of driving" in lines[-1]
+    stamp = (out_dir / "tiny_smoke.json").stat().st_mtime_ns
+    assert main(args) == 0  # same setup: nothing is driven again
+    assert (out_dir / "tiny_smoke.json").stat().st_mtime_ns == stamp
+    assert "UNTRAINED" in capsys.readouterr().out
