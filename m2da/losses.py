@@ -47,7 +47,8 @@ def attention_terms(log_prob: torch.Tensor, target: torch.Tensor) -> dict[str, t
     g = g / (g.sum(1, keepdim=True) + EPS)
     kld = (g * torch.log(EPS + g / (p + EPS))).sum(1)
     pc, gc = p - p.mean(1, keepdim=True), g - g.mean(1, keepdim=True)
-    cc = (pc * gc).sum(1) / ((pc.square().sum(1) * gc.square().sum(1)).sqrt() + EPS)
+    # EPS inside the root: sqrt'(0) is infinite, and a flat map (gc = 0) would make the gradient NaN
+    cc = (pc * gc).sum(1) / (pc.square().sum(1) * gc.square().sum(1) + EPS).sqrt()
 
     def unit_sum(m):
         lo, hi = m.amin(1, keepdim=True), m.amax(1, keepdim=True)

@@ -402,7 +402,7 @@ def main(argv: list[str] | None = None) -> int:
                              "dada), each its own domain")
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32",
-                        help="bf16: autocast (about 2x faster on CPUs with AMX; measure yours)")
+                        help="bf16: autocast, for GPUs (on the 2-core AMX dev CPU a lite step ran 10x slower)")
     parser.add_argument("--max-steps", type=int, default=0, help="at most this many steps an epoch (0: all)")
     args = parser.parse_args(argv)
     gaze = []

@@ -98,3 +98,14 @@ def test_attention_terms_match_the_metrics():
 
 def test_object_channels_are_named_in_order():
     assert ObjectMapConfig.channels == ("probability", "dx", "dy", "yaw", "length", "width", "speed")
+
+
+def test_attention_gradients_stay_finite_for_a_flat_target():
+    # a flat map has no variance: CC's root must not blow its gradient up (a lite DA run
+    # skipped about 5% of its batches for non-finite gradients before this)
+    logits = torch.randn(2, 1, 8, 8, requires_grad=True)
+    log_prob = torch.log_softmax(logits.flatten(1), 1).view_as(logits)
+    target = torch.stack([torch.ones(1, 8, 8), torch.rand(1, 8, 8)])
+    terms = attention_terms(log_prob, target)
+    (terms["attention_kld"] - terms["attention_cc"] - terms["attention_sim"]).backward()
+    assert torch.isfinite(logits.grad).all()
