@@ -1,8 +1,8 @@
 """`make demo`: the embedded default on one machine. Starts `m2da-service` (peer mode on a
-free loopback port, the checkpoint at the default path; an untrained `lite` one is created
-there at first run), drives the smoke suite through it with one simulated vehicle, prints
-the scores and says plainly whether the checkpoint is trained. The service is stopped at
-the end (SIGTERM, so it closes its Zenoh session).
+free loopback port, the trained `lite` checkpoint that ships at the default path; an
+untrained one is created there if that file is missing), drives the smoke suite through it
+with one simulated vehicle, prints the scores and says plainly whether the checkpoint is
+trained. The service is stopped at the end (SIGTERM, so it closes its Zenoh session).
 
     python -m sim_client.demo [--checkpoint PATH] [--suite smoke] [--only 0] [--out results.json]
 """
@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"checkpoint {ckpt.get('path')} (digest {str(ckpt.get('digest'))[:12]}) is TRAINED.")
     else:
         print(f"checkpoint {ckpt.get('path')} is UNTRAINED (random weights): these scores show the stack runs end "
-              f"to end, not that it drives. No trained checkpoint ships yet; put one at {args.checkpoint}.")
+              f"to end, not that it drives. The trained default ships as {DEFAULT_CHECKPOINT} (see its model card "
+              f"beside it).")
     return 0
 
 

@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 from .local_service import ServiceExited, local_service
-from .results_table import ResultsError, table
+from .results_table import ResultsError, publish, table
 from .run import SUITES, ExpertAgent, load_suite, run_suite, summary_table
 from .service_agent import ServiceAgent
 
@@ -94,10 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if args.time_limit:
         text += f"\n\nEvery route cut after {args.time_limit:g} s of driving, the expert's too."
-    print(text)
-    if args.table:
-        args.table.parent.mkdir(parents=True, exist_ok=True)
-        args.table.write_text(text + "\n")
+    publish(text, args.table)
     return 0
 
 

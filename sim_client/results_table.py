@@ -107,11 +107,16 @@ def main(argv: list[str] | None = None) -> int:
     except ResultsError as exc:
         print(f"results_table: {exc}", file=sys.stderr)
         return 2
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text + "\n")
+    publish(text, args.out)
     return 0
+
+
+def publish(text: str, path: Path | None) -> None:
+    """Print the table, and write it to `path` when given."""
+    print(text)
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text + "\n")
 
 
 if __name__ == "__main__":
