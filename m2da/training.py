@@ -68,7 +68,7 @@ class TrainConfig:
     threads: int = 0
     max_steps: int = 0
     domain: str = "sim"
-    precision: str = "fp32"  # "bf16": forward and backward under bf16 autocast (AMX CPUs, recent GPUs)
+    precision: str = "fp32"  # "bf16": forward and backward under bf16 autocast (GPUs; 10x slower on our CPU)
     gaze: tuple[tuple[str, Path], ...] = ()  # attention: (dataset name, root) of public DA datasets
 
     def __post_init__(self):
