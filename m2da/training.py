@@ -34,6 +34,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from . import checkpoint, saliency
+from .ablations import VARIANTS, variant
 from .config import PRESETS, preset
 from .dataset import GazeSamples, ShardBatches, ShardDataset
 from .gaze_data import DATASETS
@@ -68,6 +69,7 @@ class TrainConfig:
     threads: int = 0
     max_steps: int = 0
     domain: str = "sim"
+    variant: str = "m2da"  # m2da.ablations: the model variant (inputs, DA, LVAFusion) of an ablation
     precision: str = "fp32"  # "bf16": forward and backward under bf16 autocast (GPUs; 10x slower on our CPU)
     gaze: tuple[tuple[str, Path], ...] = ()  # attention: (dataset name, root) of public DA datasets
 
@@ -77,6 +79,8 @@ class TrainConfig:
             raise ValueError(f"kind={self.kind!r}: expected one of {KINDS}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset={self.preset!r}: expected one of {PRESETS}")
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant={self.variant!r}: expected one of {sorted(VARIANTS)}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision={self.precision!r}: expected one of {PRECISIONS}")
         if self.epochs < 1 or self.batch_size < 1:
@@ -129,9 +133,10 @@ class Run:
         self.out = Path(cfg.out)
         self.train_paths, self.val_paths, self.val_towns = split_shards(cfg.data, cfg.val_towns)
         torch.manual_seed(cfg.seed)
-        self.model = build(preset(cfg.preset))
-        if cfg.kind == "attention" and self.model.attention is None:
-            raise ValueError(f"preset {cfg.preset!r} has no DA predictor to train")
+        self.model = build(variant(preset(cfg.preset), cfg.variant))
+        if (cfg.kind == "attention" or cfg.da) and self.model.attention is None:
+            raise ValueError(f"preset {cfg.preset!r}, variant {cfg.variant!r} has no DA predictor to "
+                             f"{'train' if cfg.kind == 'attention' else 'load (drop --da)'}")
         self.notes = []
         if cfg.init:
             self.notes.append(f"imported {len(import_compatible(self.model, cfg.init))} tensors from {cfg.init}")
@@ -401,6 +406,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="attention: public DA datasets too, e.g. dreyeve=/data/DREYEVE (names: dreyeve, bdda, "
                              "dada), each its own domain")
     parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--variant", choices=sorted(VARIANTS), default="m2da",
+                        help="an ablation's model: its inputs, DA and LVAFusion (see m2da/ablations.py)")
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32",
                         help="bf16: autocast, for GPUs (on the 2-core AMX dev CPU a lite step ran 10x slower)")
     parser.add_argument("--max-steps", type=int, default=0, help="at most this many steps an epoch (0: all)")
@@ -414,7 +421,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = TrainConfig(args.kind, tuple(args.data), args.out, args.preset, args.epochs, args.batch_size, args.lr,
                           tuple(args.val_towns), args.resume, args.init, tuple(args.freeze), args.da,
-                          threads=args.threads, max_steps=args.max_steps, precision=args.precision,
+                          threads=args.threads, max_steps=args.max_steps, variant=args.variant,
+                          precision=args.precision,
                           gaze=tuple(gaze))
         Run(cfg).run()
     except (ValueError, checkpoint.CheckpointError) as exc:

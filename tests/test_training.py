@@ -136,3 +136,13 @@ def test_drive_trains_under_bf16_autocast(data, tmp_path):
     assert json.loads(meta["train_config"])["precision"] == "bf16" and float(meta["wall_s"]) > 0
     history = json.loads((out / "history.json").read_text())
     assert all(map(math.isfinite, (history[0]["train_total"], history[0]["val_total"])))
+
+
+def test_an_ablation_variant_trains_and_its_checkpoint_says_which(data, tmp_path, capsys):
+    out = tmp_path / "neither"
+    assert run("drive", "--data", data, "--out", out, "--epochs", "1", "--variant", "neither") == 0
+    cfg = checkpoint.read_config(out / "last.safetensors")
+    assert cfg.fusion.views == ("left", "front", "right", "lidar") and not cfg.fusion.lvafusion
+    assert run("drive", "--data", data, "--out", tmp_path / "x", "--variant", "front", "--da",
+               out / "last.safetensors") == 2
+    assert "has no DA predictor to load (drop --da)" in capsys.readouterr().err
