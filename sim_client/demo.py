@@ -30,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("runs/demo/results.json"))
     parser.add_argument("--record", type=Path, default=Path("runs/demo/drive.mcap"),
                         help="MCAP recording (one file per route: drive_<route>_r0.mcap)")
+    parser.add_argument("--time-limit", type=float, default=120.0,
+                        help="seconds of simulated driving per route with a trained checkpoint (0: none); the expert "
+                             "needs 59 and 88 s for the smoke routes, and a stuck model is not kept to its timeout")
     parser.add_argument("--untrained-limit", type=float, default=20.0,
                         help="seconds of simulated driving per route when the checkpoint is untrained (0: none)")
     args = parser.parse_args(argv)
@@ -39,8 +42,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with local_service(args.checkpoint, init_untrained="lite") as (client, info):
             ckpt = info["checkpoint"]
-            limit = None if ckpt.get("trained") else args.untrained_limit
-            if limit:
+            limit = (args.time_limit if ckpt.get("trained") else args.untrained_limit) or None
+            if limit and ckpt.get("trained"):
+                print(f"demo: each route is cut after {limit:g} s of driving (--time-limit 0: no cut)")
+            elif limit:
                 print(f"demo: the checkpoint is UNTRAINED; each route is cut short after {limit:g} s of driving "
                       "(an untrained model rarely moves, and would take minutes to be declared blocked)")
             recording = Recording(args.record, metadata={"suite": args.suite, **service_metadata(info)})
