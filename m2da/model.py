@@ -7,6 +7,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -142,6 +144,26 @@ class M2DA(nn.Module):
 
 
 PRECISIONS = {"fp32": torch.float32, "bf16": torch.bfloat16}
+
+
+def native_bf16(device: str = "cpu") -> bool:
+    """Whether bf16 inference is fast here: a GPU, or a CPU with AVX512-BF16 / AMX. Elsewhere
+    (most laptops, AMD EPYC without AVX512) bf16 convolutions fall to a slow path: lite took
+    950 ms in bf16 against 166 ms in fp32 on such a CPU."""
+    if device != "cpu":
+        return True
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+def resolve_precision(precision: str, device: str = "cpu") -> str:
+    """'auto' -> 'bf16' where `native_bf16`, else 'fp32'; 'fp32' / 'bf16' stay as asked."""
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return precision
 
 
 def for_inference(model: M2DA, precision: str = "fp32") -> M2DA:

@@ -24,7 +24,7 @@ from client.session import ZenohSettings, open_session
 from m2da import checkpoint
 from m2da.checkpoint import CheckpointError
 from m2da.config import PRESETS, preset
-from m2da.model import build
+from m2da.model import build, resolve_precision
 from m2da.pipeline import DrivePipeline
 
 from .config import PRECISIONS, ServiceConfig
@@ -74,6 +74,7 @@ def ensure_checkpoint(cfg: ServiceConfig) -> Path:
 def load_pipeline(cfg: ServiceConfig) -> tuple[DrivePipeline, dict]:
     path = ensure_checkpoint(cfg)
     meta = checkpoint.read_metadata(path)
+    cfg.precision = resolve_precision(cfg.precision, cfg.device)
     pipeline = DrivePipeline.from_checkpoint(str(path), cfg.precision, cfg.device)
     info = {**{k: v for k, v in meta.items() if k != checkpoint.CONFIG_KEY}, "path": str(path),
             "digest": checkpoint.digest(path), "trained": meta.get("trained", "true") == "true"}

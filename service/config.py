@@ -14,7 +14,7 @@ from client.keys import check_name
 from client.session import ZenohSettings
 
 DEFAULT_CHECKPOINT = "checkpoints/m2da_lite.safetensors"
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("auto", "fp32", "bf16")  # auto: bf16 where the CPU (or a GPU) runs it natively
 
 
 @dataclass
@@ -33,7 +33,7 @@ class ServiceConfig:
     checkpoint: str = DEFAULT_CHECKPOINT
     init_untrained: str = ""
     device: str = "cpu"
-    precision: str = "bf16"
+    precision: str = "auto"
     threads: int = 2
     deadline_ms: float = 100.0
     max_batch: int = 8

@@ -77,3 +77,11 @@ def test_from_checkpoint_in_bf16(tiny_model, tmp_path):
     path = save(tmp_path / "tiny.safetensors", tiny_model)
     pipe = DrivePipeline.from_checkpoint(str(path), precision="bf16")
     assert pipe.step({"a": _frame(0)})["a"].waypoints.dtype == np.float64
+
+
+def test_auto_precision_is_bf16_only_where_it_runs_natively():
+    from m2da.model import native_bf16, resolve_precision
+
+    assert resolve_precision("fp32") == "fp32" and resolve_precision("bf16") == "bf16"
+    assert resolve_precision("auto") == ("bf16" if native_bf16() else "fp32")
+    assert resolve_precision("auto", "cuda") == "bf16"

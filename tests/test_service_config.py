@@ -22,7 +22,7 @@ def test_file_then_flags(tmp_path):
 
 def test_the_shipped_service_config_loads():
     cfg = ServiceConfig.from_file("deploy/service.toml")
-    assert cfg.zenoh.mode == "client" and cfg.precision == "bf16"
+    assert cfg.zenoh.mode == "client" and cfg.precision == "auto"
 
 
 @pytest.mark.parametrize("text, match", [
