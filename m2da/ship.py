@@ -22,6 +22,7 @@ import torch
 from . import checkpoint, saliency
 from .dataset import ShardDataset
 from .model import for_inference
+from .training import split_shards
 
 CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
 
@@ -48,8 +49,6 @@ def compare(reference: torch.nn.Module, other: torch.nn.Module, batches: list[tu
 
 def validation_batches(meta: dict, cfg, frames: int) -> list[tuple[dict, dict]]:
     train_cfg = json.loads(meta["train_config"])
-    from .training import split_shards
-
     _, held, _ = split_shards(tuple(Path(p) for p in train_cfg["data"]), tuple(json.loads(meta["val_towns"])))
     data = ShardDataset(held, cfg)
     picks = np.linspace(0, len(data) - 1, min(frames, len(data))).astype(int)
