@@ -70,7 +70,7 @@ class TrainConfig:
     max_steps: int = 0
     domain: str = "sim"
     variant: str = "m2da"  # m2da.ablations: the model variant (inputs, DA, LVAFusion) of an ablation
-    precision: str = "fp32"  # "bf16": forward and backward under bf16 autocast (GPUs; 10x slower on our CPU)
+    precision: str = "fp32"  # "bf16": forward and backward under bf16 autocast (GPUs, AMX CPUs)
     gaze: tuple[tuple[str, Path], ...] = ()  # attention: (dataset name, root) of public DA datasets
 
     def __post_init__(self):
@@ -409,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variant", choices=sorted(VARIANTS), default="m2da",
                         help="an ablation's model: its inputs, DA and LVAFusion (see m2da/ablations.py)")
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32",
-                        help="bf16: autocast, for GPUs (on the 2-core AMX dev CPU a lite step ran 10x slower)")
+                        help="bf16: autocast, for GPUs and AMX CPUs (10x slower on a CPU without AVX512-BF16)")
     parser.add_argument("--max-steps", type=int, default=0, help="at most this many steps an epoch (0: all)")
     args = parser.parse_args(argv)
     gaze = []
