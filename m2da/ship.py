@@ -12,6 +12,7 @@ next to its size.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import sys
 from pathlib import Path
@@ -73,6 +74,8 @@ def command_of(cfg: dict) -> str:
         args.append(f"--lr {cfg['lr']}")
     if cfg.get("da"):
         args.append(f"--da {cfg['da']}")
+    if cfg.get("variant", "m2da") != "m2da":
+        args.append(f"--variant {cfg['variant']}")
     if cfg.get("precision", "fp32") != "fp32":
         args.append(f"--precision {cfg['precision']}")
     if cfg.get("max_steps"):
@@ -99,7 +102,8 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
     lines = [f"# Model card: `{out.name}`", "",
              f"M2DA `{cfg['preset']}` trained here by imitation of the simulator's privileged expert "
              f"(`m2da-sim collect`). {size_mb:.1f} MB, weights stored int8 per output channel "
-             f"(`m2da.checkpoint`), dequantized to fp32 at load; the service runs them in bf16.", "",
+             f"(`m2da.checkpoint`), dequantized to fp32 at load; the service runs them in bf16 where the "
+             f"CPU has native bf16 (AVX512-BF16 / AMX) or on a GPU, else in fp32.", "",
              "## Data", ""]
     for summary in data_summaries:
         lines.append(f"- `{summary['folder']}`: {summary['frames']} frames in towns {summary['towns']}, "
@@ -141,7 +145,7 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     shipped, _ = checkpoint.load(out)
     model.eval(), shipped.eval()
     batches = validation_batches(drive["meta"], cfg, CARD_FRAMES)
-    bf16 = for_inference(checkpoint.load(out)[0], "bf16")
+    bf16 = for_inference(copy.deepcopy(shipped), "bf16")
     errors = {"int8 weights, fp32": compare(model, shipped, batches),
               "int8 weights, bf16 (the service)": compare(model, bf16, batches)}
     summaries = []
