@@ -169,7 +169,14 @@ class TransformerConfig:
     encoder_layers: int = 6
     decoder_layers: int = 6
     dropout: float = 0.1
+    attention_dropout: float = 0.1  # on the attention weights; the Bernoulli masks over them cost a CPU step 20%
     token_mask_prob: float = 0.1
+    # pre-norm layers (LayerNorm before each attention / FFN, and one after the stack). With the
+    # paper's InterFuser-style post-norm, lite trained on a CPU's budget (1,100 steps) collapsed:
+    # its decoder's output varied over an episode's frames by 0.04% of its scale (m2da.probe),
+    # so the waypoints followed the target point alone and the heads saw nothing. Pre-norm (and
+    # no attention dropout), 760 steps: 19%, and validation waypoint L1 1.23 m against 1.43 m.
+    norm_first: bool = False
 
     def __post_init__(self):
         _check(self.d_model % self.heads == 0, "transformer.d_model", self.d_model,
@@ -178,6 +185,8 @@ class TransformerConfig:
         _check(self.encoder_layers >= 1 and self.decoder_layers >= 1, "transformer.layers",
                (self.encoder_layers, self.decoder_layers), "at least one encoder and one decoder layer")
         _check(0.0 <= self.dropout < 1.0, "transformer.dropout", self.dropout, "in [0, 1)")
+        _check(0.0 <= self.attention_dropout < 1.0, "transformer.attention_dropout", self.attention_dropout,
+               "in [0, 1)")
         _check(0.0 <= self.token_mask_prob < 1.0, "transformer.token_mask_prob", self.token_mask_prob,
                "in [0, 1)")
 
@@ -402,7 +411,8 @@ def preset(name: str) -> M2DAConfig:
             attention=AttentionConfig(input_size=(96, 96), width_mult=0.35, n_gaussians=8, bottleneck=96,
                                       gru_hidden=64, decoder_channels=(48, 32, 16), smoothing_kernel=7),
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
-            transformer=TransformerConfig(d_model=256, heads=8, ffn=512, encoder_layers=3, decoder_layers=2),
+            transformer=TransformerConfig(d_model=256, heads=8, ffn=512, encoder_layers=3, decoder_layers=2,
+                                          attention_dropout=0.0, norm_first=True),
         )
     if name == "tiny":
         return M2DAConfig(

@@ -12,15 +12,20 @@ from torch import nn
 
 
 class CrossAttention(nn.Module):
-    """LayerNorm(query + MHA(query, context, context)). query: (B, Nq, d), context: (B, Nc, d)."""
+    """LayerNorm(query + MHA(query, context, context)), or with norm_first
+    query + MHA(LayerNorm(query), context, context). query: (B, Nq, d), context: (B, Nc, d)."""
 
-    def __init__(self, d_model: int, heads: int, dropout: float):
+    def __init__(self, d_model: int, heads: int, dropout: float, norm_first: bool = False):
         super().__init__()
+        self.norm_first = norm_first
         self.attn = nn.MultiheadAttention(d_model, heads, dropout=dropout, batch_first=True)
         self.drop = nn.Dropout(dropout)
         self.norm = nn.LayerNorm(d_model)
 
     def forward(self, query: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        if self.norm_first:
+            out, _ = self.attn(self.norm(query), context, context, need_weights=False)
+            return query + self.drop(out)
         out, _ = self.attn(query, context, context, need_weights=False)
         return self.norm(query + self.drop(out))
 
@@ -28,13 +33,14 @@ class CrossAttention(nn.Module):
 class LVAFusion(nn.Module):
     """forward({view: (B, n_v, d)}) -> (B, sum n_v, d), tokens in the order of `views`."""
 
-    def __init__(self, views: tuple[str, ...], d_model: int, heads: int, ffn: int, dropout: float):
+    def __init__(self, views: tuple[str, ...], d_model: int, heads: int, ffn: int, dropout: float,
+                 norm_first: bool = False):
         super().__init__()
         self.views = views
         self.image_views = tuple(v for v in views if v != "lidar")
-        self.lidar_attention = CrossAttention(d_model, heads, dropout)
-        self.image_attention = CrossAttention(d_model, heads, dropout)
-        self.mix = nn.TransformerEncoderLayer(d_model, heads, ffn, dropout, batch_first=True)
+        self.lidar_attention = CrossAttention(d_model, heads, dropout, norm_first)
+        self.image_attention = CrossAttention(d_model, heads, dropout, norm_first)
+        self.mix = nn.TransformerEncoderLayer(d_model, heads, ffn, dropout, batch_first=True, norm_first=norm_first)
 
     def forward(self, tokens: dict[str, torch.Tensor]) -> torch.Tensor:
         k_concat = torch.cat([tokens[v] for v in self.views], 1)

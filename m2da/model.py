@@ -41,13 +41,23 @@ class M2DA(nn.Module):
         self.lidar_encoder = ResNetEncoder(cfg.backbone.lidar, 2, t.d_model, cfg.backbone.lidar_weights) \
             if "lidar" in views else None
         self.tokenizer = ViewTokenizer({v: self.feature_grid(v) for v in views}, t.d_model)
-        self.fusion = LVAFusion(views, t.d_model, t.heads, t.ffn, t.dropout) if cfg.fusion.lvafusion else None
-        self.encoder = TokenEncoder(t.d_model, t.heads, t.ffn, t.encoder_layers, t.dropout, t.token_mask_prob)
+        self.fusion = LVAFusion(views, t.d_model, t.heads, t.ffn, t.dropout, t.norm_first) \
+            if cfg.fusion.lvafusion else None
+        self.encoder = TokenEncoder(t.d_model, t.heads, t.ffn, t.encoder_layers, t.dropout, t.token_mask_prob,
+                                    t.norm_first)
         self.decoder = QueryDecoder(t.d_model, t.heads, t.ffn, t.decoder_layers, t.dropout,
-                                    cfg.heads.waypoints, cfg.objects.grid)
+                                    cfg.heads.waypoints, cfg.objects.grid, t.norm_first)
         self.waypoint_head = WaypointGRU(t.d_model, cfg.heads.gru_hidden)
         self.object_head = ObjectMapHead(t.d_model, cfg.heads.object_hidden, cfg.objects.grid)
         self.traffic_head = TrafficHead(t.d_model, len(cfg.heads.traffic))
+        for module in self.modules():  # torch's layers take one dropout for all; the weights' own is set here
+            if isinstance(module, nn.MultiheadAttention):
+                module.dropout = t.attention_dropout
+
+    def sensor_inputs(self) -> tuple[str, ...]:
+        """The sensor inputs this model reads, of 'left', 'front', 'right', 'lidar' (DA reads 'front')."""
+        return tuple(v for v in ("left", "front", "right", "lidar")
+                     if v in self.views or (v == "front" and "front_da" in self.views))
 
     def input_shape(self, view: str) -> tuple[int, int, int]:
         """(channels, height, width) the model expects for an input view."""
@@ -124,9 +134,7 @@ class M2DA(nn.Module):
     def example_inputs(self, batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
         """Random inputs of the right shapes and ranges, for tests and benchmarks."""
         g = torch.Generator().manual_seed(seed)
-        inputs = {v: torch.rand(batch, *self.input_shape(v), generator=g)
-                  for v in ("left", "front", "right", "lidar") if v in self.views or
-                  (v == "front" and "front_da" in self.views)}
+        inputs = {v: torch.rand(batch, *self.input_shape(v), generator=g) for v in self.sensor_inputs()}
         inputs["target_point"] = torch.randn(batch, 2, generator=g) * 5 + torch.tensor([10.0, 0.0])
         return inputs
 

@@ -73,6 +73,7 @@ class DrivePipeline:
         self.device = torch.device(device)
         self.model = for_inference(model, precision).to(self.device)
         self.domain = domain
+        self.sensors = model.sensor_inputs()
         self.vehicles: dict[str, _Vehicle] = {}
 
     @classmethod
@@ -103,14 +104,20 @@ class DrivePipeline:
         return lidar_bev(points, self.cfg.lidar)
 
     def prepare(self, vehicle: str, frame: Frame, parts: dict[str, np.ndarray] | None = None) -> dict:
-        """Validate a frame and turn it into model inputs (numpy, one sample). `parts`: camera
-        and lidar inputs made already (by camera_input / lidar_input, e.g. as each sensor
-        message arrived); the frame's own images and points are used for the others."""
+        """Validate a frame and turn it into model inputs (numpy, one sample), only for the
+        sensors the model reads (an ablation variant may take fewer). `parts`: camera and lidar
+        inputs made already (by camera_input / lidar_input, e.g. as each sensor message
+        arrived); the frame's own images and points are used for the others."""
         parts = parts or {}
+        sample = {}
         try:
-            sample = {name: parts[name] if name in parts else self.camera_input(name, getattr(frame, name))
-                      for name in ("left", "front", "right")}
-            sample["lidar"] = parts["lidar"] if "lidar" in parts else self.lidar_input(frame.lidar)
+            for name in self.sensors:
+                if name in parts:
+                    sample[name] = parts[name]
+                elif name == "lidar":
+                    sample[name] = self.lidar_input(frame.lidar)
+                else:
+                    sample[name] = self.camera_input(name, getattr(frame, name))
         except SensorError as exc:
             raise SensorError(f"vehicle {vehicle!r}: {exc}") from None
         target = np.asarray(frame.target_point, dtype=np.float32)

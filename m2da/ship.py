@@ -3,7 +3,9 @@
     python -m m2da.ship runs/lite_drive --da-run runs/lite_da --out checkpoints/m2da_lite.safetensors
 
 Writes the checkpoint (weights int8 per output channel, see `m2da.checkpoint`) and, beside it,
-`<name>.md`: the data, the commands, wall time, the validation figures of both runs, and what
+`<name>.md`: the data, the commands, wall time, the validation figures of both runs (and of
+the runs its --init weights came from), whether the model's outputs depend on its inputs at
+all (`m2da.probe`), and what
 storing int8 and running bf16 cost against the fp32 weights on validation frames (waypoints in
 m, traffic and occupancy probabilities, attention CC), so the accuracy of what ships is stated
 next to its size.
@@ -21,8 +23,8 @@ import numpy as np
 import torch
 
 from . import checkpoint, saliency
-from .dataset import ShardDataset
 from .model import for_inference
+from .probe import COLLAPSED, collapsed, episode_batches, input_sensitivity
 from .training import split_shards
 
 CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
@@ -51,13 +53,7 @@ def compare(reference: torch.nn.Module, other: torch.nn.Module, batches: list[tu
 def validation_batches(meta: dict, cfg, frames: int) -> list[tuple[dict, dict]]:
     train_cfg = json.loads(meta["train_config"])
     _, held, _ = split_shards(tuple(Path(p) for p in train_cfg["data"]), tuple(json.loads(meta["val_towns"])))
-    data = ShardDataset(held, cfg)
-    picks = np.linspace(0, len(data) - 1, min(frames, len(data))).astype(int)
-    batches = []
-    for start in range(0, len(picks), 8):
-        items = [data[int(i)] for i in picks[start:start + 8]]
-        batches.append(tuple({k: torch.stack([it[j][k] for it in items]) for k in items[0][j]} for j in (0, 1)))
-    return batches
+    return episode_batches(held, cfg, episodes=frames // 8)
 
 
 def run_summary(path: Path) -> dict:
@@ -67,6 +63,18 @@ def run_summary(path: Path) -> dict:
     return {"meta": meta, "history": history, "config": json.loads(meta.get("train_config", "{}"))}
 
 
+def lineage(run: dict) -> list[dict]:
+    """The run and the runs its --init weights came from, oldest first (a run folder's
+    `last.safetensors` with its history beside it counts; another file ends the chain)."""
+    chain = [run]
+    while chain[0]["config"].get("init") and len(chain) < 10:
+        folder = Path(chain[0]["config"]["init"]).parent
+        if not (folder / "history.json").exists() or not (folder / "last.safetensors").exists():
+            break
+        chain.insert(0, run_summary(folder))
+    return chain
+
+
 def command_of(cfg: dict) -> str:
     args = [f"m2da-train {cfg['kind']}", "--data " + " ".join(cfg["data"]), f"--out {cfg['out']}",
             f"--preset {cfg['preset']}", f"--epochs {cfg['epochs']}", f"--batch-size {cfg['batch_size']}"]
@@ -74,6 +82,10 @@ def command_of(cfg: dict) -> str:
         args.append(f"--lr {cfg['lr']}")
     if cfg.get("da"):
         args.append(f"--da {cfg['da']}")
+    if cfg.get("init"):
+        args.append(f"--init {cfg['init']}")
+    if cfg.get("freeze"):
+        args.append("--freeze " + " ".join(cfg["freeze"]))
     if cfg.get("variant", "m2da") != "m2da":
         args.append(f"--variant {cfg['variant']}")
     if cfg.get("precision", "fp32") != "fp32":
@@ -97,7 +109,25 @@ DRIVE_KEYS = ["train_total", "val_total", "train_waypoints", "val_waypoints", "v
 DA_KEYS = ["train_total", "val_KLD", "val_CC", "val_SIM", "val_NSS", "skipped_batches"]
 
 
-def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: float, data_summaries: list) -> str:
+def sensitivity_section(sensitivity: dict) -> list[str]:
+    lines = ["## Does it look at its inputs?", "",
+             f"Spread over the frames of one validation episode, median over {sensitivity['episodes']} episodes of "
+             f"{sensitivity['frames'] // sensitivity['episodes']} frames (`m2da.probe`): for features, the standard "
+             "deviation over frames relative to the overall one (about 0.1-0.2 untrained, 0 when a part no longer "
+             "depends on the scene); for outputs, the standard deviation over frames.", "",
+             "| part | spread |", "|---|---|"]
+    for key, value in sensitivity.items():
+        if key not in ("frames", "episodes"):
+            lines.append(f"| {key} | {value:.4f} |")
+    if collapsed(sensitivity):
+        lines += ["", f"**The decoder's outputs barely change with the frame (spread < {COLLAPSED}): the "
+                  "waypoints follow the target point alone, and the object map and traffic heads answer the same "
+                  "for every frame.**"]
+    return lines + [""]
+
+
+def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: float, data_summaries: list,
+               sensitivity: dict) -> str:
     cfg = drive["config"]
     lines = [f"# Model card: `{out.name}`", "",
              f"M2DA `{cfg['preset']}` trained here by imitation of the simulator's privileged expert "
@@ -113,11 +143,17 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
               "- attention target: the simulator's synthetic prior (route look-ahead, lights and signs, agents "
               "by risk), **not human gaze**", "", "## Training", ""]
     runs = [("DA predictor", da, DA_KEYS)] if da else []
-    for title, run, keys in [*runs, ("driving model", drive, DRIVE_KEYS)]:
+    stages = lineage(drive)
+    runs += [(f"driving model, stage {i} of {len(stages)}" if len(stages) > 1 else "driving model", run, DRIVE_KEYS)
+             for i, run in enumerate(stages, start=1)]
+    if len(stages) > 1:
+        lines += [f"The driving model was trained in {len(stages)} stages, each starting from the weights "
+                  "the one before it ended with (`--init`).", ""]
+    for title, run, keys in runs:
         wall = sum(r["seconds"] for r in run["history"])
         lines += [f"### {title}", "", f"`{command_of(run['config'])}`", "",
                   f"Wall time {wall / 60:.1f} min on this machine.", "", *history_table(run["history"], keys), ""]
-    lines += ["## What int8 storage and bf16 inference cost", "",
+    lines += [*sensitivity_section(sensitivity), "## What int8 storage and bf16 inference cost", "",
               f"Largest differences over {CARD_FRAMES} validation frames, against the fp32 weights run in fp32:", "",
               "| run as | waypoints (m) | traffic prob. | occupancy prob. | attention CC (min) |",
               "|---|---|---|---|---|"]
@@ -141,13 +177,15 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     meta.update(trained="true", source_digest=checkpoint.digest(drive_run / "last.safetensors"))
     if da:
         meta["da_validation"] = da["meta"]["validation"]
+    batches = validation_batches(drive["meta"], cfg, CARD_FRAMES)
+    sensitivity = input_sensitivity(model, batches)
+    meta["input_sensitivity"] = json.dumps(sensitivity)
     checkpoint.save(out, model, meta, weights="int8")
     shipped, _ = checkpoint.load(out)
     model.eval(), shipped.eval()
-    batches = validation_batches(drive["meta"], cfg, CARD_FRAMES)
     bf16 = for_inference(copy.deepcopy(shipped), "bf16")
     errors = {"int8 weights, fp32": compare(model, shipped, batches),
-              "int8 weights, bf16 (the service)": compare(model, bf16, batches)}
+              "int8 weights, bf16 (the service, where bf16 is native)": compare(model, bf16, batches)}
     summaries = []
     for folder in json.loads(drive["meta"]["data"]):
         s = json.loads((Path(folder) / "summary.json").read_text()) if (Path(folder) / "summary.json").exists() \
@@ -155,7 +193,7 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
         summaries.append({"folder": folder, "frames": s.get("frames", "?"), "shards": s.get("shards", "?"),
                           "towns": ", ".join(sorted(s.get("frames_by_town", {}))) or "?"})
     card = out.with_suffix(".md")
-    card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries))
+    card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries, sensitivity))
     return out, card
 
 

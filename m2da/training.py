@@ -149,7 +149,7 @@ class Run:
                 p.requires_grad_(name.startswith("attention."))
             elif name.startswith(frozen):
                 p.requires_grad_(False)
-        self.model.to(self.device)
+        self.model.to(self.device, memory_format=torch.channels_last)  # faster convolutions (mkldnn, cuDNN)
         self.train_set = ShardDataset(self.train_paths, self.model.cfg, augment=cfg.kind == "drive", seed=cfg.seed)
         self.val_set = ShardDataset(self.val_paths, self.model.cfg)
         self.gaze = {}  # domain -> (train, validation) samples; the last tenth of each is held out

@@ -12,15 +12,18 @@ class TokenEncoder(nn.Module):
     """forward(tokens (B, N, d)) -> memory (B, N, d).
 
     In training, each token is replaced by a learned mask token with probability
-    `mask_prob`, so the model learns not to lean on any single view or patch.
+    `mask_prob`, so the model learns not to lean on any single view or patch. norm_first:
+    pre-norm layers and a final LayerNorm (see `TransformerConfig.norm_first`).
     """
 
-    def __init__(self, d_model: int, heads: int, ffn: int, layers: int, dropout: float, mask_prob: float):
+    def __init__(self, d_model: int, heads: int, ffn: int, layers: int, dropout: float, mask_prob: float,
+                 norm_first: bool = False):
         super().__init__()
         self.mask_prob = mask_prob
         self.mask_token = nn.Parameter(torch.zeros(d_model))
-        layer = nn.TransformerEncoderLayer(d_model, heads, ffn, dropout, batch_first=True)
-        self.layers = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        layer = nn.TransformerEncoderLayer(d_model, heads, ffn, dropout, batch_first=True, norm_first=norm_first)
+        self.layers = nn.TransformerEncoder(layer, layers, norm=nn.LayerNorm(d_model) if norm_first else None,
+                                            enable_nested_tensor=False)
 
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
         if self.training and self.mask_prob > 0:
@@ -37,15 +40,15 @@ class QueryDecoder(nn.Module):
     """
 
     def __init__(self, d_model: int, heads: int, ffn: int, layers: int, dropout: float,
-                 waypoints: int, grid: int):
+                 waypoints: int, grid: int, norm_first: bool = False):
         super().__init__()
         self.split = (waypoints, grid * grid, 1)
         self.queries = nn.Parameter(torch.randn(sum(self.split), d_model) * 0.02)
         pe = torch.zeros(sum(self.split), d_model)
         pe[waypoints:waypoints + grid * grid] = sine_2d(grid, grid, d_model).flatten(1).t()
         self.register_buffer("query_pe", pe, persistent=False)
-        layer = nn.TransformerDecoderLayer(d_model, heads, ffn, dropout, batch_first=True)
-        self.layers = nn.TransformerDecoder(layer, layers)
+        layer = nn.TransformerDecoderLayer(d_model, heads, ffn, dropout, batch_first=True, norm_first=norm_first)
+        self.layers = nn.TransformerDecoder(layer, layers, norm=nn.LayerNorm(d_model) if norm_first else None)
 
     def forward(self, memory: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         queries = (self.queries + self.query_pe).to(memory.dtype).expand(memory.shape[0], -1, -1)

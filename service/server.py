@@ -95,9 +95,12 @@ class Service:
             self._reject(key, exc)
             return
         t1 = time.perf_counter()
+        sensor = topic.rsplit("/", 1)[-1]  # camera name, "lidar" or "state"
         try:
-            if topic.startswith("sensor/camera/"):
-                value = self.pipeline.camera_input(topic.rsplit("/", 1)[1], value)
+            if sensor not in self.pipeline.sensors:
+                pass  # decoded and checked, but this model (an ablation variant) does not read it
+            elif topic.startswith("sensor/camera/"):
+                value = self.pipeline.camera_input(sensor, value)
             elif topic == "sensor/lidar":
                 value = self.pipeline.lidar_input(value)
         except SensorError as exc:

@@ -42,7 +42,8 @@ def read_results(path: Path) -> dict:
 
 
 def agent_label(out: dict) -> str:
-    """'expert', or the model: preset, views (DA = DA-weighted front), LVAFusion on/off."""
+    """'expert', or the model: preset, views (DA = DA-weighted front), LVAFusion on/off, and
+    'pre-norm' where its transformer is (`TransformerConfig.norm_first`)."""
     service = out.get("service") or []
     if not service:
         return "expert"
@@ -52,7 +53,8 @@ def agent_label(out: dict) -> str:
     names = {"left": "L", "front": "F", "right": "R", "front_da": "DA", "lidar": "LiDAR"}
     inputs = "+".join(names.get(v, v) for v in views)
     lva = "LVAFusion" if fusion.get("lvafusion") else "concat"
-    return f"{model.get('name', '?')}: {inputs}, {lva}"
+    norm = ", pre-norm" if model.get("transformer", {}).get("norm_first") else ""
+    return f"{model.get('name', '?')}: {inputs}, {lva}{norm}"
 
 
 def route_ids(out: dict) -> list[str]:

@@ -72,6 +72,20 @@ def test_bad_frames_are_named(pipeline):
     assert "a" not in pipeline.vehicles  # nothing half-updated
 
 
+def test_a_variant_reads_only_its_own_sensors(tiny_cfg):
+    from m2da.ablations import variant
+    from m2da.model import build
+
+    pipe = DrivePipeline(build(variant(tiny_cfg, "front")))
+    assert pipe.sensors == ("front",)
+    frame = _frame(0)
+    frame.left = frame.right = frame.lidar = None  # absent, and not needed
+    assert pipe.step({"a": frame})["a"].waypoints.shape == (10, 2)
+    frame.front = None
+    with pytest.raises(SensorError, match="camera 'front' is missing"):
+        pipe.step({"a": frame})
+
+
 def test_from_checkpoint_in_bf16(tiny_model, tmp_path):
     from m2da.checkpoint import save
     path = save(tmp_path / "tiny.safetensors", tiny_model)

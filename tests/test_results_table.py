@@ -38,8 +38,9 @@ def test_rows_are_labelled_by_model_and_compared_to_the_expert(tmp_path, capsys)
     assert len(lines) == 5 and lines[0].startswith("| agent | checkpoint | reps | DS |")
     assert "| expert | - | 1 | 100.0 ± 0.0 |" in lines[2]
     # DS per repetition: (80 + 28) / 2 = 54 and (60 + 40) / 2 = 50 -> 52 +- 2, 52% of the expert's
-    assert "| lite: L+F+R+DA+LiDAR, LVAFusion | abcdef01 | 2 | 52.0 ± 2.0 |" in lines[3] and "| 52% |" in lines[3]
-    assert "| lite: L+F+R+LiDAR, concat |" in lines[4] and "| 20% |" in lines[4]
+    assert "| lite: L+F+R+DA+LiDAR, LVAFusion, pre-norm | abcdef01 | 2 | 52.0 ± 2.0 |" in lines[3]
+    assert "| 52% |" in lines[3]
+    assert "| lite: L+F+R+LiDAR, concat, pre-norm |" in lines[4] and "| 20% |" in lines[4]
     # one red light over 2 repetitions x (0.8 + 0.4 and 0.6 + 0.4 km driven) = 2.2 km
     assert "| 0.45 |" in lines[3]
     assert main([str(expert), str(m2da), "--out", str(tmp_path / "t.md")]) == 0

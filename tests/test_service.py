@@ -121,3 +121,25 @@ def test_liveliness_ends_when_the_service_stops(tiny_checkpoint):
                 time.sleep(0.1)
             assert c.services == set()
             assert proc.wait(60) == 0  # a clean exit, not a second signal from the fixture
+
+
+def test_a_realtime_drive_keeps_wall_clock_pace_and_brakes_on_stale_controls(client):
+    from sim_client.run import load_suite, run_route
+    from sim_client.service_agent import ServiceAgent
+    from sim_client.vehicle import DT
+
+    route = load_suite("smoke")[0]
+    agent = ServiceAgent(client, realtime=True)
+    t0 = time.monotonic()
+    run_route(route, agent, time_limit_s=1.0)
+    elapsed, report = time.monotonic() - t0, agent.report()
+    assert report["mode"] == "realtime" and report["frames"] in (20, 21)
+    assert elapsed >= 0.9 * report["frames"] * DT  # paced by the clock, not by the answers
+    applied = sum(report["reasons"].values())
+    assert applied >= 1 and applied + report["no_answer"] == report["frames"]
+    assert report["latency_ms"]["p50"] > 0
+
+    # no answer can be as fresh as the frame just sent: every step brakes, and is counted
+    strict = ServiceAgent(client, realtime=True, max_age_s=1e-9)
+    run_route(route, strict, time_limit_s=0.5)
+    assert strict.report()["no_answer"] == strict.report()["frames"] and not strict.report()["reasons"]

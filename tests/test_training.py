@@ -97,14 +97,21 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     assert all(torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("decoder."))
     assert json.loads((tmp_path / "drive" / "history.json").read_text())[0]["val_waypoints"] > 0
+    # a second stage goes on from the first one's weights
+    assert run("drive", "--data", data, "--out", tmp_path / "drive2", "--epochs", "1", "--da",
+               da / "last.safetensors", "--init", tmp_path / "drive" / "last.safetensors") == 0
+    after, _ = checkpoint.load(tmp_path / "drive2" / "last.safetensors")
     # shipping it: int8 weights, trained, with a model card that states data, commands and accuracy
-    shipped, card = ship(tmp_path / "drive", tmp_path / "ship" / "m2da_tiny.safetensors", da)
+    shipped, card = ship(tmp_path / "drive2", tmp_path / "ship" / "m2da_tiny.safetensors", da)
     meta = checkpoint.read_metadata(shipped)
     assert meta["trained"] == "true" and meta["m2da_weights"] == "int8" and "da_validation" in meta
-    assert shipped.stat().st_size < 0.3 * (tmp_path / "drive" / "last.safetensors").stat().st_size
+    assert json.loads(meta["input_sensitivity"])["frames"] > 1
+    assert shipped.stat().st_size < 0.3 * (tmp_path / "drive2" / "last.safetensors").stat().st_size
     text = card.read_text()
     assert "m2da-train attention --data" in text and "m2da-train drive --data" in text and "--da " in text
-    assert "| int8 weights, bf16 (the service) |" in text and "not human gaze" in text
+    assert "## Does it look at its inputs?" in text and "| decoder_perception_relative_spread |" in text
+    assert "driving model, stage 1 of 2" in text and f"--init {tmp_path / 'drive' / 'last.safetensors'}" in text
+    assert "| int8 weights, bf16 (the service, where bf16 is native) |" in text and "not human gaze" in text
     assert checkpoint.load(shipped)[1] == after.cfg
 
 
