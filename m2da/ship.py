@@ -5,10 +5,9 @@
 Writes the checkpoint (weights int8 per output channel, see `m2da.checkpoint`) and, beside it,
 `<name>.md`: the data, the commands, wall time, the validation figures of both runs (and of
 the runs its --init weights came from), whether the model's outputs depend on its inputs at
-all (`m2da.probe`), and what
-storing int8 and running bf16 cost against the fp32 weights on validation frames (waypoints in
-m, traffic and occupancy probabilities, attention CC), so the accuracy of what ships is stated
-next to its size.
+all (`m2da.probe`), and what storing int8 and running bf16 cost against the fp32 weights on
+validation frames (waypoints in m, traffic and occupancy probabilities, attention CC), so the
+accuracy of what ships is stated next to its size.
 """
 
 from __future__ import annotations
@@ -67,7 +66,7 @@ def lineage(run: dict) -> list[dict]:
     """The run and the runs its --init weights came from, oldest first (a run folder's
     `last.safetensors` with its history beside it counts; another file ends the chain)."""
     chain = [run]
-    while chain[0]["config"].get("init") and len(chain) < 10:
+    while chain[0]["config"].get("init") and len(chain) < 10:  # 10: a cycle of --init folders must end
         folder = Path(chain[0]["config"]["init"]).parent
         if not (folder / "history.json").exists() or not (folder / "last.safetensors").exists():
             break
