@@ -103,6 +103,10 @@ class DrivePipeline:
             raise SensorError(f"lidar of shape {getattr(points, 'shape', None)}: expected (N, 4) points")
         return lidar_bev(points, self.cfg.lidar)
 
+    def sensor_input(self, name: str, value) -> np.ndarray:
+        """One sensor's model input: 'lidar' points -> its BEV, a camera's image -> its crop."""
+        return self.lidar_input(value) if name == "lidar" else self.camera_input(name, value)
+
     def prepare(self, vehicle: str, frame: Frame, parts: dict[str, np.ndarray] | None = None) -> dict:
         """Validate a frame and turn it into model inputs (numpy, one sample), only for the
         sensors the model reads (an ablation variant may take fewer). `parts`: camera and lidar
@@ -112,12 +116,7 @@ class DrivePipeline:
         sample = {}
         try:
             for name in self.sensors:
-                if name in parts:
-                    sample[name] = parts[name]
-                elif name == "lidar":
-                    sample[name] = self.lidar_input(frame.lidar)
-                else:
-                    sample[name] = self.camera_input(name, getattr(frame, name))
+                sample[name] = parts[name] if name in parts else self.sensor_input(name, getattr(frame, name))
         except SensorError as exc:
             raise SensorError(f"vehicle {vehicle!r}: {exc}") from None
         target = np.asarray(frame.target_point, dtype=np.float32)

@@ -97,12 +97,8 @@ class Service:
         t1 = time.perf_counter()
         sensor = topic.rsplit("/", 1)[-1]  # camera name, "lidar" or "state"
         try:
-            if sensor not in self.pipeline.sensors:
-                pass  # decoded and checked, but this model (an ablation variant) does not read it
-            elif topic.startswith("sensor/camera/"):
-                value = self.pipeline.camera_input(sensor, value)
-            elif topic == "sensor/lidar":
-                value = self.pipeline.lidar_input(value)
+            if sensor in self.pipeline.sensors:  # else: the state, or unread by this model
+                value = self.pipeline.sensor_input(sensor, value)
         except SensorError as exc:
             value = SensorError(f"vehicle {vehicle!r}: {exc}")  # its frame gets a bad_input brake
         t2 = time.perf_counter()
