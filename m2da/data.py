@@ -9,7 +9,8 @@ Arrays of a shard with F frames (images at half resolution, 300 x 400, RGB):
     command (F,) int8 (index into COMMANDS); pose (F, 3) float32 world x, y, yaw
     waypoints (F, W, 2) float32: the expert's future positions, 0.5 s apart, ego frame
     object_map (F, G, G, 7) float16: the object-map target (m2da.objects layout)
-    traffic (F, 3) uint8: red light ahead, stop sign ahead, in junction
+    traffic (F, 3) uint8: stopping for a red (or yellow) light, stopping at a stop sign, in a
+                         junction (the expert's own reason to brake now, not "a light is ahead")
     attention (F, 150, 200) uint8: the attention target over the full front image (255 = max)
     meta: a JSON string (town seed, route, weather, daylight, density, scenarios, version)
 
@@ -63,6 +64,25 @@ def write_shard(path: str | Path, frames: list[dict], meta: dict) -> Path:
         .astype(np.float16),
         lidar_offsets=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
         meta=np.array(json.dumps({**meta, "format": FORMAT_VERSION})))
+    return _save(path, arrays)
+
+
+def replace_field(path: str | Path, name: str, values: np.ndarray) -> Path:
+    """Rewrite one per-frame field of a shard (same length and shape, cast to its dtype),
+    atomically; every other array is kept as it is."""
+    path = Path(path)
+    if name not in FIELDS or name in ("lidar_points", "lidar_offsets", "meta"):
+        raise DataError(f"shard {str(path)!r}: {name!r} is not a per-frame field")
+    arrays = read_shard(path)
+    old = arrays[name]
+    if np.shape(values) != old.shape:
+        raise DataError(f"shard {str(path)!r}: {name} has shape {old.shape}, the new values {np.shape(values)}")
+    arrays[name] = np.asarray(values).astype(old.dtype)
+    arrays["meta"] = np.array(json.dumps(arrays["meta"]))
+    return _save(path, arrays)
+
+
+def _save(path: Path, arrays: dict) -> Path:
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez_compressed(tmp, **arrays)
     os.replace(tmp, path)

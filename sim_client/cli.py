@@ -5,6 +5,7 @@
     m2da-sim run --seed 42                      # a random route in the town of seed 42
     m2da-sim run --suite smoke --agent service --connect tcp/127.0.0.1:7447 [--realtime] [--jpeg]
     m2da-sim collect --towns 101 102 --frames 20000 --out data/train   # expert data for training
+    m2da-sim relabel data/train                 # recompute its traffic labels after a label change
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 from client.errors import WireError
 from client.session import ZenohSettings
 
-from .collect import CollectConfig, collect
+from .collect import CollectConfig, collect, relabel
 from .make_suites import TRAINING_TOWNS
 from .route import RouteError
 from .run import SUITES, ExpertAgent, Recording, load_suite, random_spec, run_suite, summary_table
@@ -57,13 +58,27 @@ def main(argv: list[str] | None = None) -> int:
     col.add_argument("--towns", type=int, nargs="+", default=list(TRAINING_TOWNS), help="training town seeds")
     col.add_argument("--frames", type=int, default=1000, help="frames in all (2 Hz)")
     col.add_argument("--seed", type=int, default=0)
+    rel = sub.add_parser("relabel", help="recompute a collect folder's traffic labels by replaying its drives")
+    rel.add_argument("folder", type=Path)
+    rel.add_argument("--seed", type=int, help="the collect run's --seed (only for folders whose manifest lacks it)")
     args = parser.parse_args(argv)
+    if args.command == "relabel":
+        try:
+            print(json.dumps(relabel(args.folder, args.seed), indent=1))
+        except ValueError as exc:  # DataError included
+            print(f"m2da-sim relabel: {exc}", file=sys.stderr)
+            return 2
+        return 0
     if args.command == "collect":
         try:
             cfg = CollectConfig(args.out, tuple(args.towns), args.frames, args.seed)
         except ValueError as exc:
             parser.error(str(exc))
-        print(json.dumps(collect(cfg), indent=1))
+        try:
+            print(json.dumps(collect(cfg), indent=1))
+        except ValueError as exc:  # a resumed folder of other settings, a corrupt manifest or shard
+            print(f"m2da-sim collect: {exc}", file=sys.stderr)
+            return 2
         return 0
     if args.repetitions < 1:
         parser.error(f"--repetitions={args.repetitions}: expected at least 1")

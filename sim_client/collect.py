@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from m2da.data import COMMANDS, summarize, write_shard
+from m2da.data import COMMANDS, DataError, read_shard, replace_field, summarize, write_shard
 
 from .attention_target import attention_target
 from .expert import Expert
@@ -76,8 +76,10 @@ def episode_spec(town_seed: int, index: int, rng: np.random.Generator) -> dict:
             "density": str(rng.choice(DENSITY_CHOICES)), "scenarios": scenarios, "seed": int(rng.integers(1 << 30))}
 
 
-def drive_episode(spec: dict, cfg: CollectConfig, rng: np.random.Generator) -> list[dict]:
-    """The frames of one expert drive, labelled."""
+def drive_episode(spec: dict, cfg: CollectConfig, rng: np.random.Generator, sample=None) -> list[dict]:
+    """The frames of one expert drive, labelled. `sample(world, expert, sensors)` makes a frame's
+    dict (default frame_sample: every input and label); the drive does not depend on it."""
+    sample = sample or frame_sample
     world = make_episode(spec).world
     expert, sensors = Expert(world), Sensors(world)
     scorer = RouteScorer(world.route.points, spec["route_id"])
@@ -94,7 +96,7 @@ def drive_episode(spec: dict, cfg: CollectConfig, rng: np.random.Generator) -> l
             next_push = push_until + rng.uniform(*cfg.perturb_every_s)
         pushing = t < push_until
         if step % cfg.every == 0 and not pushing:
-            pending.append((step, frame_sample(world, expert, sensors)))
+            pending.append((step, sample(world, expert, sensors)))
         poses.append((world.ego.x, world.ego.y, world.ego.yaw))
         steer = float(np.clip(control.steer + (push if pushing else 0.0), -1, 1))
         if scorer.step(world.step(steer, control.throttle, control.brake)):
@@ -115,10 +117,85 @@ def frame_sample(world, expert: Expert, sensors: Sensors) -> dict:
     half = {name: cv2.resize(img, (400, 300), interpolation=cv2.INTER_AREA) for name, img in frame.images.items()}
     return {**half, "lidar": frame.lidar, "stamp": frame.stamp, "speed": frame.speed,
             "target_point": frame.target_point, "command": COMMANDS.index(frame.command),
-            "pose": np.array([world.ego.x, world.ego.y, world.ego.yaw]), "object_map": labels["object_map"],
-            "traffic": np.array([expert.junction_reason in ("red_light", "yellow_light"),
-                                 expert.junction_reason == "stop_sign", labels["junction"]]),
+            "pose": pose_of(world), "object_map": labels["object_map"], "traffic": traffic_label(world, expert),
             "attention": (attention_target(world, sensors.index) * 255).round().astype(np.uint8)}
+
+
+def traffic_label(world, expert: Expert) -> np.ndarray:
+    """(3,) uint8: the expert is stopping for a red or yellow light; stopping at a stop sign; the
+    ego is in a junction. "Stopping" (Expert.stopping_for) is what the controller does with these
+    heads, so the label starts where braking does, not as soon as a light is ahead."""
+    why = expert.stopping_for()
+    return np.array([why in ("red_light", "yellow_light"), why == "stop_sign",
+                     world.town.in_junction(world.ego.position) is not None], np.uint8)
+
+
+def pose_of(world) -> np.ndarray:
+    """(3,) world x, y (m), yaw (rad) of the ego."""
+    return np.array([world.ego.x, world.ego.y, world.ego.yaw])
+
+
+def relabel(folder: Path, seed: int | None = None, progress: bool = True) -> dict:
+    """Recompute the traffic labels of a collected folder in place, by replaying each episode
+    without sensors (the drive is deterministic given the collect config); the new summary.
+    Each replay must reproduce its shard's poses, or the simulator has changed since the
+    collection and the folder must be collected again. `seed`: the collect run's --seed, for
+    folders whose manifest predates the stored config."""
+    folder = Path(folder)
+    manifest = _read_manifest(folder)
+    cfg = _config_of(folder, manifest, seed)
+    shards = [(i, e) for i, e in enumerate(manifest["episodes"]) if e["shard"]]
+    for index, episode in tqdm(shards, desc="relabel", unit="episode", disable=not progress):
+        path = folder / episode["shard"]
+        shard = read_shard(path)
+        rng = np.random.default_rng([cfg.seed, index])
+        spec = episode_spec(episode["town"], index, rng)
+        if spec["seed"] != shard["meta"].get("seed"):
+            raise DataError(f"shard {str(path)!r}: its episode seed {shard['meta'].get('seed')} is not the one collect "
+                            f"seed {cfg.seed} gives ({spec['seed']}); pass the collect run's --seed")
+        frames = drive_episode(spec, cfg, rng, lambda w, x, _: {"pose": pose_of(w), "traffic": traffic_label(w, x)})
+        poses = np.array([f["pose"] for f in frames], np.float32)
+        if poses.shape != shard["pose"].shape or not np.allclose(poses, shard["pose"], atol=1e-3):
+            raise DataError(f"shard {str(path)!r}: the replay gives {len(frames)} frames where the shard has "
+                            f"{len(shard['pose'])}, or other poses; the simulator has changed since this folder "
+                            "was collected, so collect it again")
+        replace_field(path, "traffic", np.array([f["traffic"] for f in frames]))
+    summary = summarize([folder / e["shard"] for _, e in shards])
+    _write_json(folder / "summary.json", summary)
+    return summary
+
+
+def _read_manifest(folder: Path) -> dict:
+    path = folder / "manifest.json"
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(f"{str(folder)!r} has no manifest.json: not a collect folder") from None
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{str(path)!r} is not valid JSON ({exc})") from None
+    if not isinstance(manifest.get("episodes"), list):
+        raise DataError(f"{str(path)!r} has no list of episodes")
+    return manifest
+
+
+def _config_of(folder: Path, manifest: dict, seed: int | None) -> CollectConfig:
+    """The collect config a folder was made with: from its manifest, or the defaults with `seed`."""
+    stored = manifest.get("config")
+    if stored is None:
+        if seed is None:
+            raise DataError(f"{str(folder)!r}: its manifest does not record the collect seed; pass the seed "
+                            "the folder was collected with")
+        towns = tuple(sorted({e["town"] for e in manifest["episodes"]}))
+        return CollectConfig(folder, towns=towns, seed=seed)
+    if seed is not None and seed != stored["seed"]:
+        raise DataError(f"{str(folder)!r} was collected with seed {stored['seed']}, not {seed}")
+    return CollectConfig(folder, **{**stored, "towns": tuple(stored["towns"]), **{
+        k: tuple(stored[k]) for k in ("perturb_every_s", "perturb_length_s", "perturb_steer")}})
+
+
+def _replay_fields(cfg: CollectConfig) -> dict:
+    """The config fields a folder's drives depend on (stored in its manifest)."""
+    return {k: v for k, v in dataclasses.asdict(cfg).items() if k not in ("out", "frames")}
 
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict:
@@ -126,7 +203,12 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / "manifest.json"
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {"episodes": []}
+    manifest = _read_manifest(out) if manifest_path.exists() else {"episodes": []}
+    fields = json.loads(json.dumps(_replay_fields(cfg)))  # tuples as lists, as JSON keeps them
+    if manifest.setdefault("config", fields) != fields:
+        diff = {k: (manifest["config"].get(k), v) for k, v in fields.items() if manifest["config"].get(k) != v}
+        raise ValueError(f"{str(out)!r} was collected with other settings (stored, now): {diff}; resume with the "
+                         "same ones or collect into a new folder")
     done = sum(e["frames"] for e in manifest["episodes"])
     bar = tqdm(total=cfg.frames, initial=min(done, cfg.frames), desc="frames", unit="frame", disable=not progress)
     index = len(manifest["episodes"])

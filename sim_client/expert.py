@@ -22,6 +22,7 @@ from .world import World
 
 CRUISE, JUNCTION_SPEED = 4.0, 3.0
 COMFORT_DECEL = 2.0  # m/s^2 the expert plans its stops with
+STOPPING_MARGIN = 1.5  # m/s: a junction's cap within this of the ego's speed counts as stopping for it
 HORIZON = np.arange(0.0, 3.01, 0.25)  # s
 
 
@@ -41,7 +42,7 @@ class Expert:
         self.stopped_signs: set[int] = set()  # route indices of the junction entries it has stopped for
         self.light_decision: dict[tuple[int, int], str] = {}  # (junction, road) -> 'stop' or 'go' on yellow
         self.stop_wait_until: float | None = None
-        self.junction_reason = ""
+        self.junction_limit, self.junction_reason = math.inf, ""  # the next junction's cap (m/s) and why
         self.s = world.route.s
         self.path = self._detour(world.route.points.copy())
 
@@ -54,7 +55,7 @@ class Expert:
         ahead = np.searchsorted(self.s, here + 8.0)
         target, reason = (JUNCTION_SPEED if route.in_junction[self.index:ahead + 1].any() else CRUISE), "cruise"
         junction = self._junction_limit(here)
-        self.junction_reason = junction[1]  # 'red_light', 'yellow_light', 'stop_sign' or '' (a training label)
+        self.junction_limit, self.junction_reason = junction  # why: 'red_light', 'yellow_light', 'stop_sign' or ''
         for limit, why in (junction, self._hazard_limit(here)):
             if limit < target:
                 target, reason = limit, why
@@ -71,6 +72,15 @@ class Expert:
         throttle = float(np.clip(accel / w.ego_params.max_accel + 0.05, 0.0, 0.75)) if accel > -0.3 else 0.0
         brake = float(np.clip(-accel / w.ego_params.max_brake, 0.0, 1.0)) if accel < -0.5 else 0.0
         return ExpertControl(steer, throttle, brake, target, reason)
+
+    def stopping_for(self) -> str:
+        """'red_light', 'yellow_light' or 'stop_sign' while that junction makes the expert stop now:
+        its cap is below the ego's speed plus STOPPING_MARGIN, so braking has begun or the ego waits
+        at the line (from 4 m/s that is the last 8.6 m before the line; standing, the last 1.6 m).
+        '' farther out, where a light or sign is ahead but not yet a reason to brake."""
+        if self.junction_reason and self.junction_limit < self.world.ego.speed + STOPPING_MARGIN:
+            return self.junction_reason
+        return ""
 
     def _detour(self, path: np.ndarray) -> np.ndarray:
         """The route's points with a lane change around every obstacle that blocks a lane of a

@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from m2da.data import DataError, lidar_of, read_shard, summarize, write_shard
+from m2da.data import DataError, lidar_of, read_shard, replace_field, summarize, write_shard
 from sim_client.attention_target import attention_target
-from sim_client.collect import CollectConfig, collect
+from sim_client.collect import CollectConfig, collect, relabel
 from sim_client.run import load_suite, make_episode
 
 
@@ -73,6 +73,27 @@ def test_collect_labels_frames_and_resumes(tmp_path):
     assert more["frames"] >= first["frames"] + 5
     again = json.loads((tmp_path / "manifest.json").read_text())
     assert again["episodes"][:len(manifest["episodes"])] == manifest["episodes"]  # kept, not redone
+    with pytest.raises(ValueError, match="other settings.*'seed': \\(0, 3\\)"):
+        collect(CollectConfig(tmp_path, towns=(101, 102), frames=100, seed=3, max_episode_s=14.0,
+                              perturb_every_s=(6.0, 7.0)), progress=False)
+
+
+def test_relabel_replays_the_drives_and_refuses_a_changed_simulator(tmp_path):
+    collect(CollectConfig(tmp_path, towns=(101,), frames=4, max_episode_s=14.0, perturb_every_s=(6.0, 7.0)),
+            progress=False)
+    path = tmp_path / json.loads((tmp_path / "manifest.json").read_text())["episodes"][0]["shard"]
+    shard = read_shard(path)
+    replace_field(path, "traffic", 1 - shard["traffic"])
+    assert relabel(tmp_path, progress=False)["frames"] == len(shard["stamp"])
+    again = read_shard(path)
+    assert np.array_equal(again["traffic"], shard["traffic"]) and np.array_equal(again["front"], shard["front"])
+    with pytest.raises(DataError, match="collected with seed 0, not 5"):
+        relabel(tmp_path, seed=5, progress=False)
+    replace_field(path, "pose", shard["pose"] + 1.0)
+    with pytest.raises(DataError, match="simulator has changed"):
+        relabel(tmp_path, progress=False)
+    with pytest.raises(DataError, match="speed has shape"):
+        replace_field(path, "speed", np.zeros(3))
 
 
 def test_collect_stops_when_no_episode_can_give_frames(tmp_path):

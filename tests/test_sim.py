@@ -108,14 +108,20 @@ def test_expert_stops_at_a_red_light():
     jn.groups = ((), ())  # every approach red, for good
     world = _bare_world(town, lanes)
     expert, scorer = Expert(world), RouteScorer(world.route.points, "red")
+    labels = []  # (light ahead, stopping for it, bumper to junction in m)
     for _ in range(int(30 / vehicle.DT)):
         c = expert.act()
+        gap = np.hypot(*(world.ego.position - lane.points[-1])) - world.ego_params.length / 2
+        labels.append((expert.junction_reason == "red_light", expert.stopping_for() == "red_light", gap))
         scorer.step(world.step(c.steer, c.throttle, c.brake))
     assert world.ego.speed < 0.05
     assert town.in_junction(world.ego.position) is None
     gap = np.hypot(*(world.ego.position - lane.points[-1])) - world.ego_params.length / 2
     assert 3.0 < gap < 5.5  # front bumper at the stop line (4 m before the junction), not far back
     assert scorer.infractions["red_light"] == []
+    ahead, stopping, gaps = map(np.array, zip(*labels))
+    assert (ahead & ~stopping).any() and stopping[-1]  # seen first, a reason to stop only near the line
+    assert gaps[stopping].max() < 4.0 + 9.0  # within 8.6 m of the stop line when braking from 4 m/s
 
 
 def test_expert_brakes_for_a_crossing_pedestrian():
