@@ -49,10 +49,10 @@ def compare(reference: torch.nn.Module, other: torch.nn.Module, batches: list[tu
     return worst
 
 
-def validation_batches(meta: dict, cfg, frames: int) -> list[tuple[dict, dict]]:
+def validation_shards(meta: dict) -> list[Path]:
     train_cfg = json.loads(meta["train_config"])
-    _, held, _ = split_shards(tuple(Path(p) for p in train_cfg["data"]), tuple(json.loads(meta["val_towns"])))
-    return episode_batches(held, cfg, episodes=frames // 8)
+    return split_shards(tuple(Path(p) for p in train_cfg["data"]), tuple(json.loads(meta["val_towns"])))[1]
+
 
 
 def run_summary(path: Path) -> dict:
@@ -104,7 +104,16 @@ def history_table(history: list[dict], keys: list[str]) -> list[str]:
 
 
 DRIVE_KEYS = ["train_total", "val_total", "train_waypoints", "val_waypoints", "val_object_probability",
-              "val_red_light", "val_junction", "skipped_batches"]
+              "val_red_light", "val_stop_sign", "val_junction", "skipped_batches"]
+TRAFFIC = ("red_light", "stop_sign", "junction")
+
+
+def label_frequency_bce(shards: list[Path]) -> dict[str, float]:
+    """The traffic heads' BCE when always predicting the label frequency of these shards: the
+    figure a head must beat to have learnt anything."""
+    labels = np.concatenate([np.load(p)["traffic"] for p in shards]).astype(np.float64)
+    p = labels.mean(axis=0).clip(1e-6, 1 - 1e-6)
+    return {name: float(-(f * np.log(f) + (1 - f) * np.log(1 - f))) for name, f in zip(TRAFFIC, p)}
 DA_KEYS = ["train_total", "val_KLD", "val_CC", "val_SIM", "val_NSS", "skipped_batches"]
 
 
@@ -126,7 +135,7 @@ def sensitivity_section(sensitivity: dict) -> list[str]:
 
 
 def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: float, data_summaries: list,
-               sensitivity: dict) -> str:
+               sensitivity: dict, prior: dict[str, float]) -> str:
     cfg = drive["config"]
     lines = [f"# Model card: `{out.name}`", "",
              f"M2DA `{cfg['preset']}` trained here by imitation of the simulator's privileged expert "
@@ -152,6 +161,9 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
         wall = sum(r["seconds"] for r in run["history"])
         lines += [f"### {title}", "", f"`{command_of(run['config'])}`", "",
                   f"Wall time {wall / 60:.1f} min on this machine.", "", *history_table(run["history"], keys), ""]
+    lines += ["Always predicting the validation label frequency gives a BCE of " + ", ".join(
+        f"{prior[name]:.3f} ({name.replace('_', ' ')})" for name in TRAFFIC) + ": a traffic head at or above "
+        "that has not learnt its label.", ""]
     lines += [*sensitivity_section(sensitivity), "## What int8 storage and bf16 inference cost", "",
               f"Largest differences over {CARD_FRAMES} validation frames, against the fp32 weights run in fp32:", "",
               "| run as | waypoints (m) | traffic prob. | occupancy prob. | attention CC (min) |",
@@ -176,7 +188,8 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     meta.update(trained="true", source_digest=checkpoint.digest(drive_run / "last.safetensors"))
     if da:
         meta["da_validation"] = da["meta"]["validation"]
-    batches = validation_batches(drive["meta"], cfg, CARD_FRAMES)
+    held = validation_shards(drive["meta"])
+    batches, prior = episode_batches(held, cfg, episodes=CARD_FRAMES // 8), label_frequency_bce(held)
     sensitivity = input_sensitivity(model, batches)
     meta["input_sensitivity"] = json.dumps(sensitivity)
     checkpoint.save(out, model, meta, weights="int8")
@@ -192,7 +205,7 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
         summaries.append({"folder": folder, "frames": s.get("frames", "?"), "shards": s.get("shards", "?"),
                           "towns": ", ".join(sorted(s.get("frames_by_town", {}))) or "?"})
     card = out.with_suffix(".md")
-    card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries, sensitivity))
+    card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries, sensitivity, prior))
     return out, card
 
 

@@ -8,8 +8,8 @@ its own `m2da-service` on loopback and drives the same routes with the same repe
 (`<checkpoint name>_<suite>.json`). The table (`sim_client.results_table`) labels each row by
 its model's inputs and fusion, so the same command makes the paper's ablation tables from
 checkpoints trained with other `fusion.views` / `fusion.lvafusion`. A results file already in
---out-dir is reused when it was made with the same suite, routes, repetitions and time limit,
-so a stopped evaluation goes on where it stopped. --time-limit cuts every
+--out-dir is reused when it was made with the same suite, routes, repetitions and time limit
+(and, for a checkpoint, the same file digest), so a stopped evaluation goes on where it stopped. --time-limit cuts every
 route, the expert's too, after that many seconds of driving (for machines too slow to drive
 whole routes); the table then compares the first seconds of each route.
 """
@@ -20,6 +20,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from m2da import checkpoint
 
 from .local_service import ServiceExited, local_service
 from .results_table import ResultsError, publish, table
@@ -41,14 +43,15 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
         write(paths[0], run_suite(routes, ExpertAgent, repetitions, time_limit_s=time_limit_s), setup)
     for ckpt in checkpoints:
         path = out_dir / f"{Path(ckpt).stem}_{suite}.json"
-        if not done(path, setup):
+        of_this = {**setup, "checkpoint_digest": checkpoint.digest(ckpt)}  # other weights at that path: run again
+        if not done(path, of_this):
             with local_service(ckpt) as (client, info):
                 if not info["checkpoint"].get("trained"):
                     print(f"evaluate: {ckpt} is UNTRAINED (random weights)", flush=True)
                 out = run_suite(routes, lambda: ServiceAgent(client, deadline_s), repetitions,
                                 time_limit_s=time_limit_s)
                 out["service"] = [info]
-            write(path, out, setup)
+            write(path, out, of_this)
         paths.append(path)
     return paths
 

@@ -1,8 +1,9 @@
 """Closed-loop evaluation: the expert and a checkpoint served on loopback drive the same
-routes; results files are reused only for the same setup; the table compares them."""
+routes; results files are reused only for the same setup and weights; the table compares them."""
 
 import json
 
+from m2da.checkpoint import digest
 from sim_client.evaluate import main
 
 
@@ -13,7 +14,8 @@ def test_expert_and_checkpoint_drive_the_same_routes_into_one_table(tiny_checkpo
     assert main(args) == 0
     expert = json.loads((out_dir / "expert_smoke.json").read_text())
     served = json.loads((out_dir / "tiny_smoke.json").read_text())
-    assert expert["evaluation"] == served["evaluation"] and served["evaluation"]["time_limit_s"] == 1.5
+    assert served["evaluation"] == {**expert["evaluation"], "checkpoint_digest": digest(tiny_checkpoint)}
+    assert served["evaluation"]["time_limit_s"] == 1.5
     assert served["service"][0]["checkpoint"]["trained"] is False
     [record] = served["_checkpoint"]["records"]
     assert record["agent"]["frames"] == 30 and record["agent"]["no_answer"] == 0
@@ -23,4 +25,9 @@ def test_expert_and_checkpoint_drive_the_same_routes_into_one_table(tiny_checkpo
     stamp = (out_dir / "tiny_smoke.json").stat().st_mtime_ns
     assert main(args) == 0  # same setup: nothing is driven again
     assert (out_dir / "tiny_smoke.json").stat().st_mtime_ns == stamp
+    served["evaluation"]["checkpoint_digest"] = "0" * 64  # as if other weights had been at that path
+    (out_dir / "tiny_smoke.json").write_text(json.dumps(served))
+    assert main(args) == 0
+    assert json.loads((out_dir / "tiny_smoke.json").read_text())["evaluation"]["checkpoint_digest"] == \
+        digest(tiny_checkpoint)  # driven again
     assert "UNTRAINED" in capsys.readouterr().out

@@ -4,6 +4,7 @@ frozen DA predictor, and DDP with two CPU processes (gloo)."""
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -112,6 +113,7 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     assert "## Does it look at its inputs?" in text and "| decoder_perception_relative_spread |" in text
     assert "driving model, stage 1 of 2" in text and f"--init {tmp_path / 'drive' / 'last.safetensors'}" in text
     assert "| int8 weights, bf16 (the service, where bf16 is native) |" in text and "not human gaze" in text
+    assert re.search(r"label frequency gives a BCE of 0\.\d{3} \(red light\), 0\.\d{3} \(stop sign\)", text)
     assert checkpoint.load(shipped)[1] == after.cfg
 
 
