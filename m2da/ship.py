@@ -27,6 +27,8 @@ from .probe import COLLAPSED, collapsed, episode_batches, input_sensitivity
 from .training import split_shards
 
 CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
+CALIBRATION_PER_EPISODE = 40  # frames from each validation episode the traffic thresholds are chosen on
+THRESHOLDS = np.round(np.arange(0.3, 0.91, 0.05), 2)
 
 
 def compare(reference: torch.nn.Module, other: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict:
@@ -47,6 +49,51 @@ def compare(reference: torch.nn.Module, other: torch.nn.Module, batches: list[tu
     if cc:
         worst["attention_cc_min"] = float(np.min(cc))
     return worst
+
+
+def detection_scores(prob: np.ndarray, label: np.ndarray, threshold: float) -> dict[str, float]:
+    """Precision, recall and F1 of `prob >= threshold` against boolean labels (0 where undefined)."""
+    hit = prob >= threshold
+    tp = float((hit & label).sum())
+    precision, recall = tp / max(int(hit.sum()), 1), tp / max(int(label.sum()), 1)
+    return {"threshold": float(threshold), "precision": precision, "recall": recall,
+            "f1": 2 * precision * recall / max(precision + recall, 1e-9)}
+
+
+def calibrate_stops(model: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict[str, dict]:
+    """For the two heads the controller stops on (red light, stop sign): the threshold in
+    THRESHOLDS with the best F1 on these frames, and the scores at the config's threshold.
+    A head with no true positive at any threshold keeps the config's ('learnt': False)."""
+    probs, labels = [], []
+    with torch.no_grad():
+        for inputs, targets in batches:
+            probs.append(model(inputs)["traffic"].sigmoid().numpy())
+            labels.append(targets["traffic"].numpy() > 0.5)
+    probs, labels = np.concatenate(probs), np.concatenate(labels)
+    out = {}
+    for k, name in enumerate(TRAFFIC[:2]):
+        current = getattr(model.cfg.controller, f"{name}_threshold")
+        best = max((detection_scores(probs[:, k], labels[:, k], t) for t in THRESHOLDS), key=lambda r: r["f1"])
+        learnt = best["f1"] > 0
+        out[name] = {"chosen": best if learnt else detection_scores(probs[:, k], labels[:, k], current),
+                     "config": detection_scores(probs[:, k], labels[:, k], current), "learnt": learnt,
+                     "frames": len(labels), "positives": int(labels[:, k].sum())}
+    return out
+
+
+def calibration_section(calibration: dict[str, dict]) -> list[str]:
+    lines = ["## Stop thresholds", "",
+             "The controller stops while a head's probability is at least its threshold. Each is chosen here for the "
+             f"best F1 on validation frames (from {THRESHOLDS[0]:g} to {THRESHOLDS[-1]:g}); a head that finds no "
+             "positive at any threshold keeps the default.", "",
+             "| head | frames (positives) | threshold | precision | recall | at the default: threshold | precision "
+             "| recall |", "|---|---|---|---|---|---|---|---|"]
+    for name, c in calibration.items():
+        a, b = c["chosen"], c["config"]
+        lines.append(f"| {name.replace('_', ' ')}{'' if c['learnt'] else ' (not learnt)'} | {c['frames']} "
+                     f"({c['positives']}) | {a['threshold']:.2f} | {a['precision']:.2f} | {a['recall']:.2f} | "
+                     f"{b['threshold']:.2f} | {b['precision']:.2f} | {b['recall']:.2f} |")
+    return lines + [""]
 
 
 def validation_shards(meta: dict) -> list[Path]:
@@ -135,7 +182,7 @@ def sensitivity_section(sensitivity: dict) -> list[str]:
 
 
 def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: float, data_summaries: list,
-               sensitivity: dict, prior: dict[str, float]) -> str:
+               sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict]) -> str:
     cfg = drive["config"]
     lines = [f"# Model card: `{out.name}`", "",
              f"M2DA `{cfg['preset']}` trained here by imitation of the simulator's privileged expert "
@@ -164,7 +211,8 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
     lines += ["Always predicting the validation label frequency gives a BCE of " + ", ".join(
         f"{prior[name]:.3f} ({name.replace('_', ' ')})" for name in TRAFFIC) + ": a traffic head at or above "
         "that has not learnt its label.", ""]
-    lines += [*sensitivity_section(sensitivity), "## What int8 storage and bf16 inference cost", "",
+    lines += [*sensitivity_section(sensitivity), *calibration_section(calibration),
+              "## What int8 storage and bf16 inference cost", "",
               f"Largest differences over {CARD_FRAMES} validation frames, against the fp32 weights run in fp32:", "",
               "| run as | waypoints (m) | traffic prob. | occupancy prob. | attention CC (min) |",
               "|---|---|---|---|---|"]
@@ -183,6 +231,7 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     drive = run_summary(drive_run)
     da = run_summary(da_run) if da_run else None
     model, cfg = checkpoint.load(drive_run / "last.safetensors")
+    model.eval()
     meta = {k: drive["meta"][k] for k in ("kind", "epoch", "preset", "data", "frames", "val_towns", "validation",
                                           "train_config", "wall_s") if k in drive["meta"]}
     meta.update(trained="true", source_digest=checkpoint.digest(drive_run / "last.safetensors"))
@@ -192,9 +241,13 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     batches, prior = episode_batches(held, cfg, episodes=CARD_FRAMES // 8), label_frequency_bce(held)
     sensitivity = input_sensitivity(model, batches)
     meta["input_sensitivity"] = json.dumps(sensitivity)
+    calibration = calibrate_stops(model, episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE))
+    model.cfg = model.cfg.replace(controller={f"{name}_threshold": c["chosen"]["threshold"]
+                                              for name, c in calibration.items()})
+    meta["stop_calibration"] = json.dumps(calibration)
     checkpoint.save(out, model, meta, weights="int8")
     shipped, _ = checkpoint.load(out)
-    model.eval(), shipped.eval()
+    shipped.eval()
     bf16 = for_inference(copy.deepcopy(shipped), "bf16")
     errors = {"int8 weights, fp32": compare(model, shipped, batches),
               "int8 weights, bf16 (the service, where bf16 is native)": compare(model, bf16, batches)}
@@ -205,7 +258,8 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
         summaries.append({"folder": folder, "frames": s.get("frames", "?"), "shards": s.get("shards", "?"),
                           "towns": ", ".join(sorted(s.get("frames_by_town", {}))) or "?"})
     card = out.with_suffix(".md")
-    card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries, sensitivity, prior))
+    card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries, sensitivity, prior,
+                                calibration))
     return out, card
 
 

@@ -9,12 +9,13 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 from zenoh_helpers import free_port
 
 from m2da import checkpoint
-from m2da.ship import ship
+from m2da.ship import detection_scores, ship
 from m2da.training import TrainConfig, main, split_shards
 from sim_client.collect import CollectConfig, collect
 
@@ -114,7 +115,18 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     assert "driving model, stage 1 of 2" in text and f"--init {tmp_path / 'drive' / 'last.safetensors'}" in text
     assert "| int8 weights, bf16 (the service, where bf16 is native) |" in text and "not human gaze" in text
     assert re.search(r"label frequency gives a BCE of 0\.\d{3} \(red light\), 0\.\d{3} \(stop sign\)", text)
-    assert checkpoint.load(shipped)[1] == after.cfg
+    calibration = json.loads(meta["stop_calibration"])
+    shipped_cfg = checkpoint.load(shipped)[1]
+    assert shipped_cfg.controller.red_light_threshold == calibration["red_light"]["chosen"]["threshold"]
+    assert "## Stop thresholds" in text and "| red light" in text
+    assert shipped_cfg.replace(controller=after.cfg.controller) == after.cfg  # all else as trained
+
+
+def test_detection_scores_at_a_threshold():
+    prob, label = np.array([0.9, 0.8, 0.6, 0.2, 0.1]), np.array([True, False, True, True, False])
+    assert detection_scores(prob, label, 0.7) == pytest.approx(
+        {"threshold": 0.7, "precision": 0.5, "recall": 1 / 3, "f1": 0.4})
+    assert detection_scores(prob, label, 0.95)["f1"] == 0.0  # nothing detected: no division by zero
 
 
 def test_bad_arguments_are_named(data, tmp_path, capsys):
