@@ -17,11 +17,10 @@ whole routes); the table then compares the first seconds of each route.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 from pathlib import Path
-
-from m2da import checkpoint
 
 from .local_service import ServiceExited, local_service
 from .results_table import ResultsError, publish, table
@@ -43,7 +42,8 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
         write(paths[0], run_suite(routes, ExpertAgent, repetitions, time_limit_s=time_limit_s), setup)
     for ckpt in checkpoints:
         path = out_dir / f"{Path(ckpt).stem}_{suite}.json"
-        of_this = {**setup, "checkpoint_digest": checkpoint.digest(ckpt)}  # other weights at that path: run again
+        with open(ckpt, "rb") as f:  # sha256, as the service reports it; other weights at that path: run again
+            of_this = {**setup, "checkpoint_digest": hashlib.file_digest(f, "sha256").hexdigest()}
         if not done(path, of_this):
             with local_service(ckpt) as (client, info):
                 if not info["checkpoint"].get("trained"):
