@@ -6,8 +6,10 @@ becomes a frame with every model input and label (see `m2da.data` for the shard 
 Now and then the expert's steering is pushed off for 0.5-1 s, so the data shows recoveries;
 frames during a push, and frames whose 5 s waypoint label would include one, are left out.
 One shard per episode, written atomically, and a manifest: a stopped run resumes where it
-stopped (only the episode in progress is lost). A summary (frames, towns, label statistics)
-is written at the end.
+stopped (only the episode in progress is lost); the manifest keeps the settings, and a
+resume with other ones is refused. A summary (frames, towns, label statistics) is written at
+the end. `m2da-sim relabel DIR` recomputes the traffic labels of a folder by replaying its
+drives without sensors (`relabel`).
 """
 
 from __future__ import annotations
