@@ -5,9 +5,10 @@
 Writes the checkpoint (weights int8 per output channel, see `m2da.checkpoint`) and, beside it,
 `<name>.md`: the data, the commands, wall time, the validation figures of both runs (and of
 the runs its --init weights came from), whether the model's outputs depend on its inputs at
-all (`m2da.probe`), and what storing int8 and running bf16 cost against the fp32 weights on
-validation frames (waypoints in m, traffic and occupancy probabilities, attention CC), so the
-accuracy of what ships is stated next to its size.
+all (`m2da.probe`), the red light / stop sign thresholds chosen on validation frames (written
+into the shipped controller config), and what storing int8 and running bf16 cost against the
+fp32 weights on validation frames (waypoints in m, traffic and occupancy probabilities,
+attention CC), so the accuracy of what ships is stated next to its size.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from .training import split_shards
 CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
 CALIBRATION_PER_EPISODE = 40  # frames from each validation episode the traffic thresholds are chosen on
 THRESHOLDS = np.round(np.arange(0.3, 0.91, 0.05), 2)
+TRAFFIC = ("red_light", "stop_sign", "junction")  # the traffic head's outputs, in order
 
 
 def compare(reference: torch.nn.Module, other: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict:
@@ -58,6 +60,14 @@ def detection_scores(prob: np.ndarray, label: np.ndarray, threshold: float) -> d
     precision, recall = tp / max(int(hit.sum()), 1), tp / max(int(label.sum()), 1)
     return {"threshold": float(threshold), "precision": precision, "recall": recall,
             "f1": 2 * precision * recall / max(precision + recall, 1e-9)}
+
+
+def label_frequency_bce(shards: list[Path]) -> dict[str, float]:
+    """The traffic heads' BCE when always predicting the label frequency of these shards: the
+    figure a head must beat to have learnt anything."""
+    labels = np.concatenate([np.load(p)["traffic"] for p in shards]).astype(np.float64)
+    p = labels.mean(axis=0).clip(1e-6, 1 - 1e-6)
+    return {name: float(-(f * np.log(f) + (1 - f) * np.log(1 - f))) for name, f in zip(TRAFFIC, p)}
 
 
 def calibrate_stops(model: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict[str, dict]:
@@ -99,7 +109,6 @@ def calibration_section(calibration: dict[str, dict]) -> list[str]:
 def validation_shards(meta: dict) -> list[Path]:
     train_cfg = json.loads(meta["train_config"])
     return split_shards(tuple(Path(p) for p in train_cfg["data"]), tuple(json.loads(meta["val_towns"])))[1]
-
 
 
 def run_summary(path: Path) -> dict:
@@ -152,15 +161,6 @@ def history_table(history: list[dict], keys: list[str]) -> list[str]:
 
 DRIVE_KEYS = ["train_total", "val_total", "train_waypoints", "val_waypoints", "val_object_probability",
               "val_red_light", "val_stop_sign", "val_junction", "skipped_batches"]
-TRAFFIC = ("red_light", "stop_sign", "junction")
-
-
-def label_frequency_bce(shards: list[Path]) -> dict[str, float]:
-    """The traffic heads' BCE when always predicting the label frequency of these shards: the
-    figure a head must beat to have learnt anything."""
-    labels = np.concatenate([np.load(p)["traffic"] for p in shards]).astype(np.float64)
-    p = labels.mean(axis=0).clip(1e-6, 1 - 1e-6)
-    return {name: float(-(f * np.log(f) + (1 - f) * np.log(1 - f))) for name, f in zip(TRAFFIC, p)}
 DA_KEYS = ["train_total", "val_KLD", "val_CC", "val_SIM", "val_NSS", "skipped_batches"]
 
 
