@@ -108,11 +108,8 @@ def read_config(path: str | Path) -> M2DAConfig:
 
 def digest(path: str | Path) -> str:
     """sha256 of the file, hex: names the exact weights a service runs."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    with open(path, "rb") as f:  # sim_client.evaluate computes the same without importing torch
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def config_differences(a: dict, b: dict, prefix: str = "") -> list[str]:

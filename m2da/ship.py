@@ -82,11 +82,10 @@ def calibrate_stops(model: torch.nn.Module, batches: list[tuple[dict, dict]]) ->
     probs, labels = np.concatenate(probs), np.concatenate(labels)
     out = {}
     for k, name in enumerate(TRAFFIC[:2]):
-        current = getattr(model.cfg.controller, f"{name}_threshold")
+        at_config = detection_scores(probs[:, k], labels[:, k], getattr(model.cfg.controller, f"{name}_threshold"))
         best = max((detection_scores(probs[:, k], labels[:, k], t) for t in THRESHOLDS), key=lambda r: r["f1"])
         learnt = best["f1"] > 0
-        out[name] = {"chosen": best if learnt else detection_scores(probs[:, k], labels[:, k], current),
-                     "config": detection_scores(probs[:, k], labels[:, k], current), "learnt": learnt,
+        out[name] = {"chosen": best if learnt else at_config, "config": at_config, "learnt": learnt,
                      "frames": len(labels), "positives": int(labels[:, k].sum())}
     return out
 

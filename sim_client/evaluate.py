@@ -9,9 +9,10 @@ its own `m2da-service` on loopback and drives the same routes with the same repe
 its model's inputs and fusion, so the same command makes the paper's ablation tables from
 checkpoints trained with other `fusion.views` / `fusion.lvafusion`. A results file already in
 --out-dir is reused when it was made with the same suite, routes, repetitions and time limit
-(and, for a checkpoint, the same file digest), so a stopped evaluation goes on where it stopped. --time-limit cuts every
-route, the expert's too, after that many seconds of driving (for machines too slow to drive
-whole routes); the table then compares the first seconds of each route.
+(and, for a checkpoint, the same file digest), so a stopped evaluation goes on where it
+stopped. --time-limit cuts every route, the expert's too, after that many seconds of driving
+(for machines too slow to drive whole routes); the table then compares the first seconds of
+each route.
 """
 
 from __future__ import annotations
