@@ -273,7 +273,9 @@ class TrackerConfig:
 class ControllerConfig:
     """PID controllers and the paper's safety heuristic (InterFuser's).
 
-    Steer follows REP-103: +1 turns left (counter-clockwise), -1 right.
+    Steer follows REP-103: +1 turns left (counter-clockwise), -1 right. The turn PID acts
+    on the angle to the plan's point `aim_distance` m along it (continued straight past the
+    last waypoint), divided by 90 degrees.
     """
 
     turn_pid: tuple[float, float, float] = (1.25, 0.75, 0.3)
@@ -283,6 +285,7 @@ class ControllerConfig:
     brake_ratio: float = 1.1
     brake_speed: float = 0.4
     max_speed_delta: float = 0.25
+    aim_distance: float = 4.0
     waypoint_dt: float = 0.5
     safety_dt: float = 0.5
     max_accel: float = 1.0
@@ -296,6 +299,7 @@ class ControllerConfig:
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
+        _check(self.aim_distance > 0, "controller.aim_distance", self.aim_distance, "> 0 metres")
         _check(0 < self.max_throttle <= 1, "controller.max_throttle", self.max_throttle, "in (0, 1]")
         _check(self.safety_dt > 0 and self.max_accel > 0 and self.max_speed > 0, "controller.safety",
                (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")

@@ -1,5 +1,12 @@
 """Control from a plan: PID steering and speed, and the paper's safety heuristic (numpy only).
 
+Steering aims at the point `aim_distance` m along the plan. InterFuser and TransFuser aim at
+the mean of the first two waypoints, 1-3 m ahead at our speeds. The first waypoint of a
+learnt plan carries most of its lateral error (on `long10` route 4 the shipped `lite` put it
+0.2-0.4 m left at 1.4 m ahead while the rest of its plan went straight), and at that range a
+few tenths of a metre are 10-15 degrees of steering: with that aim the car left its lane on
+4 of 5 `long10` cuts, and on none with a 4 m aim (README, "Evaluation").
+
 Safety (InterFuser's, used by M2DA): with t = safety_dt, find the largest next speed v1
 such that some v2 keeps
 
@@ -161,7 +168,7 @@ class Controller:
         if traffic[0] >= cfg.red_light_threshold:
             target, reason = 0.0, "red_light"
 
-        aim = (waypoints[0] + waypoints[1]) / 2
+        aim = path_samples(waypoints, cfg.aim_distance, cfg.aim_distance)[-1, :2]
         angle = math.atan2(aim[1], aim[0]) / (math.pi / 2) if speed > 0.01 or target > cfg.brake_speed else 0.0
         steer = float(np.clip(self.turn.step(angle), -1.0, 1.0))
         brake = target < cfg.brake_speed or speed > cfg.brake_ratio * target

@@ -8,8 +8,9 @@ its own `m2da-service` on loopback and drives the same routes with the same repe
 (`<checkpoint name>_<suite>.json`). The table (`sim_client.results_table`) labels each row by
 its model's inputs and fusion, so the same command makes the paper's ablation tables from
 checkpoints trained with other `fusion.views` / `fusion.lvafusion`. A results file already in
---out-dir is reused when it was made with the same suite, routes, repetitions and time limit
-(and, for a checkpoint, the same file digest), so a stopped evaluation goes on where it
+--out-dir is reused when it was made with the same suite, routes, repetitions, time limit and
+source (`code_version`: a controller or simulator change drives other results from the same
+weights), and for a checkpoint the same file digest, so a stopped evaluation goes on where it
 stopped. --time-limit cuts every route, the expert's too, after that many seconds of driving
 (for machines too slow to drive whole routes); the table then compares the first seconds of
 each route.
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -37,7 +39,7 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
         routes = [routes[i] for i in only]
     out_dir.mkdir(parents=True, exist_ok=True)
     setup = {"suite": suite, "routes": [r["route_id"] for r in routes], "repetitions": repetitions,
-             "time_limit_s": time_limit_s}
+             "time_limit_s": time_limit_s, "code": code_version()}
     paths = [out_dir / f"expert_{suite}.json"]
     if not done(paths[0], setup):
         write(paths[0], run_suite(routes, ExpertAgent, repetitions, time_limit_s=time_limit_s), setup)
@@ -55,6 +57,19 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
             write(path, out, of_this)
         paths.append(path)
     return paths
+
+
+def code_version() -> str:
+    """The source this checkout runs: its git commit, plus a digest of uncommitted changes to
+    tracked files; 'unknown' outside a git checkout (results are then reused on the rest)."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        git = ["git", "-C", str(root)]
+        head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        changes = subprocess.run([*git, "diff", "HEAD"], capture_output=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return f"{head}+{hashlib.sha256(changes).hexdigest()[:12]}" if changes else head
 
 
 def done(path: Path, setup: dict) -> bool:

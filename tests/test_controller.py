@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from m2da.config import ControllerConfig
+from m2da.config import ConfigError, ControllerConfig
 from m2da.controller import Controller, free_distance, path_samples, safe_speed
 from m2da.geometry import box_corners, boxes_overlap
 from m2da.tracking import Tracks
@@ -64,6 +64,17 @@ def test_cruise_and_steer_sign():
     left = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) * 0.8], 1)
     assert Controller(CFG).step(left, 3.0, np.zeros(3), None, 0).steer > 0
     assert Controller(CFG).step(left * [1, -1], 3.0, np.zeros(3), None, 0).steer < 0
+
+
+def test_steering_follows_the_plan_at_the_aim_distance_not_its_first_waypoint():
+    kinked = STRAIGHT.copy()
+    kinked[0] = [1.4, 0.35]  # the first waypoint 14 degrees left, the rest straight ahead
+    assert abs(Controller(CFG).step(kinked, 4.0, np.zeros(3), None, 0).steer) < 0.02
+    x = np.arange(1, 11) * 2.0
+    bend = np.stack([x, -0.05 * x ** 2], 1)  # bending right: 0.8 m off the lane's line at 4 m
+    assert Controller(CFG).step(bend, 4.0, np.zeros(3), None, 0).steer < -0.1
+    with pytest.raises(ConfigError, match="controller.aim_distance=0"):
+        ControllerConfig(aim_distance=0)
 
 
 def test_red_light_brakes():

@@ -4,7 +4,7 @@ routes; results files are reused only for the same setup and weights; the table 
 import json
 
 from m2da.checkpoint import digest
-from sim_client.evaluate import main
+from sim_client.evaluate import code_version, main
 
 
 def test_expert_and_checkpoint_drive_the_same_routes_into_one_table(tiny_checkpoint, tmp_path, capsys):
@@ -30,4 +30,8 @@ def test_expert_and_checkpoint_drive_the_same_routes_into_one_table(tiny_checkpo
     assert main(args) == 0
     assert json.loads((out_dir / "tiny_smoke.json").read_text())["evaluation"]["checkpoint_digest"] == \
         digest(tiny_checkpoint)  # driven again
+    expert["evaluation"]["code"] = "an older commit"  # the same weights, other controller or simulator code
+    (out_dir / "expert_smoke.json").write_text(json.dumps(expert))
+    assert main(args) == 0
+    assert json.loads((out_dir / "expert_smoke.json").read_text())["evaluation"]["code"] == code_version()
     assert "UNTRAINED" in capsys.readouterr().out
