@@ -169,7 +169,10 @@ class Controller:
             target, reason = 0.0, "red_light"
 
         aim = path_samples(waypoints, cfg.aim_distance, cfg.aim_distance)[-1, :2]
-        angle = math.atan2(aim[1], aim[0]) / (math.pi / 2) if speed > 0.01 or target > cfg.brake_speed else 0.0
+        # standing with a stop plan, the plan's direction is noise (its points lie within
+        # centimetres of the car) and so is the measured speed: do not steer
+        moving = speed > cfg.brake_speed or target > cfg.brake_speed
+        angle = math.atan2(aim[1], aim[0]) / (math.pi / 2) if moving else 0.0
         steer = float(np.clip(self.turn.step(angle), -1.0, 1.0))
         brake = target < cfg.brake_speed or speed > cfg.brake_ratio * target
         delta = float(np.clip(target - speed, 0.0, cfg.max_speed_delta))

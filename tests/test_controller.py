@@ -77,6 +77,15 @@ def test_steering_follows_the_plan_at_the_aim_distance_not_its_first_waypoint():
         ControllerConfig(aim_distance=0)
 
 
+def test_standing_at_a_stop_does_not_steer_after_its_plan():
+    ctrl = Controller(CFG)
+    stop_plan = np.array([[-0.09, -0.74]] + [[0.2, 0.4]] * 9) * 0.05  # centimetres, pointing anywhere
+    for k, noisy_speed in enumerate([0.03, 0.08, 0.0, 0.12, 0.05]):
+        c = ctrl.step(stop_plan, noisy_speed, np.array([0.9, 0, 0]), None, k * 50_000_000)
+        assert c.brake == 1.0 and c.steer == 0.0
+    assert ctrl.step(STRAIGHT, 0.05, np.zeros(3), None, 300_000_000).steer == pytest.approx(0.0, abs=1e-9)
+
+
 def test_red_light_brakes():
     c = Controller(CFG).step(STRAIGHT, 3.0, np.array([0.9, 0, 0]), None, 0)
     assert (c.reason, c.brake, c.throttle) == ("red_light", 1.0, 0.0)
