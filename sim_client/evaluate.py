@@ -9,11 +9,11 @@ its own `m2da-service` on loopback and drives the same routes with the same repe
 its model's inputs and fusion, so the same command makes the paper's ablation tables from
 checkpoints trained with other `fusion.views` / `fusion.lvafusion`. A results file already in
 --out-dir is reused when it was made with the same suite, routes, repetitions, time limit and
-source (`code_version`: a controller or simulator change drives other results from the same
-weights), and for a checkpoint the same file digest, so a stopped evaluation goes on where it
-stopped. --time-limit cuts every route, the expert's too, after that many seconds of driving
-(for machines too slow to drive whole routes); the table then compares the first seconds of
-each route.
+source (`code_version`, from the git trees of the four packages: a controller or simulator
+change drives other results from the same weights), and for a checkpoint the same file
+digest, so a stopped evaluation goes on where it stopped. --time-limit cuts every route, the
+expert's too, after that many seconds of driving (for machines too slow to drive whole
+routes); the table then compares the first seconds of each route.
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ from .local_service import ServiceExited, local_service
 from .results_table import ResultsError, publish, table
 from .run import SUITES, ExpertAgent, load_suite, run_suite, summary_table
 from .service_agent import ServiceAgent
+
+SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code a drive runs
 
 
 def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
@@ -60,16 +62,19 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
 
 
 def code_version() -> str:
-    """The source this checkout runs: its git commit, plus a digest of uncommitted changes to
-    tracked files; 'unknown' outside a git checkout (results are then reused on the rest)."""
+    """The source that drives: a digest of the packages' git trees at HEAD (so a commit of docs
+    alone keeps it) plus one of their uncommitted changes; 'unknown' outside a git checkout
+    (results are then reused on the rest of the setup)."""
     root = Path(__file__).resolve().parents[1]
+    git = ["git", "-C", str(root)]
     try:
-        git = ["git", "-C", str(root)]
-        head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        changes = subprocess.run([*git, "diff", "HEAD"], capture_output=True, check=True).stdout
+        trees = subprocess.run([*git, "rev-parse", *(f"HEAD:{p}" for p in SOURCE)], capture_output=True,
+                               check=True).stdout
+        changes = subprocess.run([*git, "diff", "HEAD", "--", *SOURCE], capture_output=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-    return f"{head}+{hashlib.sha256(changes).hexdigest()[:12]}" if changes else head
+    version = hashlib.sha256(trees).hexdigest()[:16]
+    return f"{version}+{hashlib.sha256(changes).hexdigest()[:12]}" if changes else version
 
 
 def done(path: Path, setup: dict) -> bool:
