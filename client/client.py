@@ -116,10 +116,14 @@ def _complete(response: Response) -> bool:
 
 class M2DAClient:
     """One vehicle. `session_or_config`: an open zenoh.Session (not closed by the client) or
-    a zenoh.Config (the client opens and closes its session). jpeg: send CompressedImage."""
+    a zenoh.Config (the client opens and closes its session). jpeg: send CompressedImage.
+    block: when the network queue is full, wait instead of dropping the sensor message
+    (Zenoh's default, right for a car that must not fall behind): for lockstep drives and
+    replays, where a dropped camera or LiDAR message loses the frame's answer and, with it,
+    the DA state the next frames start from."""
 
     def __init__(self, vehicle: str, session_or_config, namespace: str = "m2da", jpeg: bool = False,
-                 jpeg_quality: int = 90):
+                 jpeg_quality: int = 90, block: bool = False):
         self.keys = Keys(namespace)
         self.vehicle = vehicle
         self.keys.vehicle(vehicle, "state")  # validates the id
@@ -136,8 +140,10 @@ class M2DAClient:
         self._callbacks = []
         self._services: set[str] = set()
         self.errors = ClientErrors()
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self._pubs = {topic: self.session.declare_publisher(self.keys.vehicle(vehicle, topic),
-                                                            encoding=zenoh.Encoding(encoding))
+                                                            encoding=zenoh.Encoding(encoding),
+                                                            congestion_control=congestion)
                       for topic, encoding in sensor_encodings(jpeg).items()}
         self._subs = [self.session.declare_subscriber(self.keys.vehicle(vehicle, topic),
                                                       lambda s, t=topic: self._receive(t, s))

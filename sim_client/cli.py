@@ -132,7 +132,8 @@ def run_with_service(args, routes: list[dict], recording: Recording | None) -> d
 
     from .service_agent import ServiceAgent
 
-    with M2DAClient(args.vehicle, ZenohSettings.from_args(args).config(), args.namespace, jpeg=args.jpeg) as client:
+    with M2DAClient(args.vehicle, ZenohSettings.from_args(args).config(), args.namespace, jpeg=args.jpeg,
+                    block=not args.realtime) as client:  # real time drops a late frame; lockstep must not
         if not client.wait_for_service(args.wait_service):
             print(f"m2da-sim: no M2DA service answered on namespace {args.namespace!r} within "
                   f"{args.wait_service:.0f} s (is m2da-service running and reachable?)", file=sys.stderr)

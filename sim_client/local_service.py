@@ -39,7 +39,7 @@ def local_service(checkpoint: str, init_untrained: str | None = None, extra_args
     service = subprocess.Popen(cmd)
     try:
         config = zenoh_config(listen=[f"tcp/127.0.0.1:{vehicle_port}"], connect=[f"tcp/127.0.0.1:{service_port}"])
-        with M2DAClient(vehicle, config) as client:
+        with M2DAClient(vehicle, config, block=True) as client:  # lockstep: every frame gets through
             print(f"waiting for the service to load {checkpoint} ...", flush=True)
             while not client.wait_for_service(1.0):
                 if service.poll() is not None:

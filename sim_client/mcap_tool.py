@@ -282,7 +282,7 @@ def run_replay(args, drive: Drive) -> int:
     from client.client import M2DAClient
     from client.session import ZenohSettings
 
-    with M2DAClient(args.vehicle, ZenohSettings.from_args(args).config(), args.namespace) as client:
+    with M2DAClient(args.vehicle, ZenohSettings.from_args(args).config(), args.namespace, block=True) as client:
         if not client.wait_for_service(30):
             print("m2da-mcap: no M2DA service answered", file=sys.stderr)
             return 3

@@ -125,7 +125,7 @@ def service_drive(tiny_checkpoint, tmp_path_factory):
     with running(["service", "--listen", endpoint(port), "--checkpoint", str(tiny_checkpoint), "--precision", "fp32",
                   "--threads", "1", "--deadline-ms", "10000"]):
         config = zenoh_config(listen=[endpoint(free_port())], connect=[endpoint(port)])
-        with M2DAClient("ego", config) as client:
+        with M2DAClient("ego", config, block=True) as client:
             assert client.wait_for_service(60)
             run_route(load_suite("smoke")[0], ServiceAgent(client, deadline_s=30), time_limit_s=0.5,
                       recording=Recording(path, metadata={"front_crop_fraction": 160 / 192}))

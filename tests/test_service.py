@@ -5,6 +5,7 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 from zenoh_helpers import endpoint, free_port, running, sensor_frame
 
 from client import foxglove
@@ -143,3 +144,9 @@ def test_a_realtime_drive_keeps_wall_clock_pace_and_brakes_on_stale_controls(cli
     strict = ServiceAgent(client, realtime=True, max_age_s=1e-9)
     run_route(route, strict, time_limit_s=0.5)
     assert strict.report()["no_answer"] == strict.report()["frames"] and not strict.report()["reasons"]
+
+
+def test_lockstep_clients_block_on_a_full_queue_instead_of_dropping_sensor_messages():
+    for block, wanted in ((False, zenoh.CongestionControl.DROP), (True, zenoh.CongestionControl.BLOCK)):
+        with M2DAClient("car-3", zenoh_config(listen=[endpoint(free_port())]), block=block) as c:
+            assert all(p.congestion_control == wanted for p in c._pubs.values())
