@@ -5,7 +5,7 @@ the mean of the first two waypoints, 1-3 m ahead at our speeds. The first waypoi
 learnt plan carries most of its lateral error (on `long10` route 4 the shipped `lite` put it
 0.2-0.4 m left at 1.4 m ahead while the rest of its plan went straight), and at that range a
 few tenths of a metre are 10-15 degrees of steering: with that aim the car left its lane on
-4 of 5 `long10` cuts, and on none with a 4 m aim (README, "Evaluation").
+4 of 5 `long10` cuts, and on none with a 4 m aim (README, "Evaluation and ablations").
 
 Safety (InterFuser's, used by M2DA): with t = safety_dt, find the largest next speed v1
 such that some v2 keeps
