@@ -120,8 +120,9 @@ def service_drive(tiny_checkpoint, tmp_path_factory):
     """A short drive through the service, recorded; the service stays up for the replay."""
     port = free_port()
     path = tmp_path_factory.mktemp("rec") / "service.mcap"
-    # a deadline far above any load's delay: every frame must get its whole answer (once, on a busy
-    # 2-core CI run, a frame's parts took over 1 s and it was braked as stale, without a plan)
+    # a deadline far above any load's delay, and a client that does not drop sensor messages: every
+    # frame must get its whole answer (on busy 2-core CI runs a frame was once braked without a plan,
+    # and once never answered at all)
     with running(["service", "--listen", endpoint(port), "--checkpoint", str(tiny_checkpoint), "--precision", "fp32",
                   "--threads", "1", "--deadline-ms", "10000"]):
         config = zenoh_config(listen=[endpoint(free_port())], connect=[endpoint(port)])
