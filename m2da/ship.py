@@ -6,9 +6,10 @@ Writes the checkpoint (weights int8 per output channel, see `m2da.checkpoint`) a
 `<name>.md`: the data, the commands, wall time, the validation figures of both runs (and of
 the runs its --init weights came from), whether the model's outputs depend on its inputs at
 all (`m2da.probe`), the red light / stop sign thresholds chosen on validation frames (written
-into the shipped controller config), and what storing int8 and running bf16 cost against the
-fp32 weights on validation frames (waypoints in m, traffic and occupancy probabilities,
-attention CC), so the accuracy of what ships is stated next to its size.
+into the shipped controller config), how well the object map finds the labelled agents, and
+what storing int8 and running bf16 cost against the fp32 weights on validation frames
+(waypoints in m, traffic and occupancy probabilities, attention CC), so the accuracy of what
+ships is stated next to its size.
 """
 
 from __future__ import annotations
@@ -24,12 +25,14 @@ import torch
 
 from . import checkpoint, saliency
 from .model import for_inference
+from .objects import decode
 from .probe import COLLAPSED, collapsed, episode_batches, input_sensitivity
 from .training import split_shards
 
 CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
 CALIBRATION_PER_EPISODE = 40  # frames from each validation episode the traffic thresholds are chosen on
 THRESHOLDS = np.round(np.arange(0.3, 0.91, 0.05), 2)
+MATCH_M = 2.0  # a detection within this distance of a labelled agent finds it
 TRAFFIC = ("red_light", "stop_sign", "junction")  # the traffic head's outputs, in order
 
 
@@ -88,6 +91,48 @@ def calibrate_stops(model: torch.nn.Module, batches: list[tuple[dict, dict]]) ->
         out[name] = {"chosen": best if learnt else at_config, "config": at_config, "learnt": learnt,
                      "frames": len(labels), "positives": int(labels[:, k].sum())}
     return out
+
+
+def object_map_scores(model: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict:
+    """`detection_match` of the model's object maps on these frames."""
+    preds, labels = [], []
+    with torch.no_grad():
+        for inputs, targets in batches:
+            maps = model(inputs)["objects"].numpy()
+            maps[..., 0] = 1 / (1 + np.exp(-maps[..., 0]))
+            preds.append(maps)
+            labels.append(targets["objects"].numpy())
+    return detection_match(np.concatenate(preds), np.concatenate(labels), model.cfg.objects)
+
+
+def detection_match(preds: np.ndarray, labels: np.ndarray, cfg) -> dict:
+    """Object maps (F, G, G, 7), channel 0 a probability, against label maps of the same shape:
+    detections decoded at cfg.threshold, each (by score, greedily) finding the nearest agent
+    not yet found within MATCH_M; precision, recall, and the mean occupancy probability of
+    cells with and without an agent (equal when the map cannot tell them apart)."""
+    found = detected = agents = 0
+    for pred, label in zip(preds, labels):
+        truth, hits = decode(label, cfg, 0.5)[:, :2], decode(pred, cfg)[:, :2]
+        free = np.ones(len(truth), dtype=bool)
+        for xy in hits:
+            dist = np.where(free, np.hypot(*(truth - xy).T), np.inf)
+            if len(truth) and dist.min() <= MATCH_M:
+                free[dist.argmin()] = False
+        agents, detected, found = agents + len(truth), detected + len(hits), found + int((~free).sum())
+    cell = labels[..., 0] > 0.5
+    return {"frames": len(preds), "agents": agents, "detections": detected, "threshold": cfg.threshold,
+            "precision": found / max(detected, 1), "recall": found / max(agents, 1),
+            "occupied_prob": float(preds[..., 0][cell].mean()) if cell.any() else float("nan"),
+            "empty_prob": float(preds[..., 0][~cell].mean())}
+
+
+def object_map_section(s: dict) -> list[str]:
+    return ["## Object map", "",
+            f"Over {s['frames']} validation frames holding {s['agents']} agents in the map: {s['detections']} "
+            f"detections at the threshold {s['threshold']:.2f}, precision {s['precision']:.2f}, recall "
+            f"{s['recall']:.2f} (a detection within {MATCH_M:g} m of an agent finds it). Mean occupancy "
+            f"probability {s['occupied_prob']:.2f} in cells with an agent, {s['empty_prob']:.2f} in empty ones. "
+            "The tracker and the safety program see only these detections.", ""]
 
 
 def calibration_section(calibration: dict[str, dict]) -> list[str]:
@@ -181,7 +226,7 @@ def sensitivity_section(sensitivity: dict) -> list[str]:
 
 
 def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: float, data_summaries: list,
-               sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict]) -> str:
+               sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict], objects: dict) -> str:
     cfg = drive["config"]
     lines = [f"# Model card: `{out.name}`", "",
              f"M2DA `{cfg['preset']}` trained here by imitation of the simulator's privileged expert "
@@ -210,7 +255,7 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
     lines += ["Always predicting the validation label frequency gives a BCE of " + ", ".join(
         f"{prior[name]:.3f} ({name.replace('_', ' ')})" for name in TRAFFIC) + ": a traffic head at or above "
         "that has not learnt its label.", ""]
-    lines += [*sensitivity_section(sensitivity), *calibration_section(calibration),
+    lines += [*sensitivity_section(sensitivity), *calibration_section(calibration), *object_map_section(objects),
               "## What int8 storage and bf16 inference cost", "",
               f"Largest differences over {CARD_FRAMES} validation frames, against the fp32 weights run in fp32:", "",
               "| run as | waypoints (m) | traffic prob. | occupancy prob. | attention CC (min) |",
@@ -240,10 +285,12 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     batches, prior = episode_batches(held, cfg, episodes=CARD_FRAMES // 8), label_frequency_bce(held)
     sensitivity = input_sensitivity(model, batches)
     meta["input_sensitivity"] = json.dumps(sensitivity)
-    calibration = calibrate_stops(model, episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE))
+    frames = episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE)
+    calibration = calibrate_stops(model, frames)
     model.cfg = model.cfg.replace(controller={f"{name}_threshold": c["chosen"]["threshold"]
                                               for name, c in calibration.items()})
     meta["stop_calibration"] = json.dumps(calibration)
+    meta["object_map"] = json.dumps(object_map_scores(model, frames))
     checkpoint.save(out, model, meta, weights="int8")
     shipped, _ = checkpoint.load(out)
     shipped.eval()
@@ -258,7 +305,7 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
                           "towns": ", ".join(sorted(s.get("frames_by_town", {}))) or "?"})
     card = out.with_suffix(".md")
     card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries, sensitivity, prior,
-                                calibration))
+                                calibration, json.loads(meta["object_map"])))
     return out, card
 
 

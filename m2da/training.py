@@ -120,6 +120,18 @@ def import_compatible(model: M2DA, path: Path, prefix: str = "") -> list[str]:
     return taken
 
 
+def frozen_parts(model: torch.nn.Module) -> list[torch.nn.Module]:
+    """The largest submodules none of whose parameters learn (`--freeze`, `--da`)."""
+    parts = []
+    for child in model.children():
+        params = list(child.parameters())
+        if params and not any(p.requires_grad for p in params):
+            parts.append(child)
+        elif any(not p.requires_grad for p in params):
+            parts += frozen_parts(child)
+    return parts
+
+
 class Run:
     def __init__(self, cfg: TrainConfig):
         self.cfg = cfg
@@ -227,8 +239,8 @@ class Run:
 
     def train_epoch(self) -> dict[str, float]:
         self.net.train()
-        if self.cfg.da:  # frozen: its batch-norm statistics stay as trained too
-            self.model.attention.eval()
+        for part in frozen_parts(self.model):  # batch-norm statistics, dropout and token masks stay as trained
+            part.eval()
         sums: dict[str, float] = {}
         batches = ShardBatches(self.train_set, self.cfg.batch_size, self.cfg.seed + self.epoch, self.rank,
                                self.world)

@@ -15,8 +15,10 @@ import torch
 from zenoh_helpers import free_port
 
 from m2da import checkpoint
-from m2da.ship import detection_scores, ship
-from m2da.training import TrainConfig, main, split_shards
+from m2da.config import ObjectMapConfig
+from m2da.objects import encode
+from m2da.ship import detection_match, detection_scores, ship
+from m2da.training import TrainConfig, frozen_parts, main, split_shards
 from sim_client.collect import CollectConfig, collect
 
 
@@ -119,6 +121,8 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     shipped_cfg = checkpoint.load(shipped)[1]
     assert shipped_cfg.controller.red_light_threshold == calibration["red_light"]["chosen"]["threshold"]
     assert "## Stop thresholds" in text and "| red light" in text
+    objects = json.loads(meta["object_map"])
+    assert objects["frames"] > 0 and f"precision {objects['precision']:.2f}, recall" in text
     assert shipped_cfg.replace(controller=after.cfg.controller) == after.cfg  # all else as trained
 
 
@@ -127,6 +131,24 @@ def test_detection_scores_at_a_threshold():
     assert detection_scores(prob, label, 0.7) == pytest.approx(
         {"threshold": 0.7, "precision": 0.5, "recall": 1 / 3, "f1": 0.4})
     assert detection_scores(prob, label, 0.95)["f1"] == 0.0  # nothing detected: no division by zero
+
+
+def test_object_map_detections_are_matched_to_the_labelled_agents():
+    cfg = ObjectMapConfig()
+    agents = np.array([[10.2, 0.3, 0, 4.5, 2, 3], [5.0, -6.0, 0, 4.5, 2, 0]])
+    label = encode(agents, cfg)
+    pred = np.zeros_like(label)
+    found = encode(agents[:1] + [1.2, 0.5, 0, 0, 0, 0], cfg)  # 1.3 m from the first agent
+    pred[..., 0] = 0.95 * found[..., 0]
+    pred[..., 1:] = found[..., 1:]
+    pred[2, 3, 0] = 0.97  # a detection where there is no agent
+    pred[7, 12, 0] = 0.5  # below the threshold
+    s = detection_match(pred[None], label[None], cfg)
+    assert (s["agents"], s["detections"]) == (2, 2)
+    assert (s["precision"], s["recall"]) == (0.5, 0.5)
+    assert s["occupied_prob"] == pytest.approx(0.0) and s["empty_prob"] > 0
+    none = detection_match(np.zeros_like(label)[None], np.zeros_like(label)[None], cfg)
+    assert (none["precision"], none["recall"], none["detections"]) == (0.0, 0.0, 0)
 
 
 def test_bad_arguments_are_named(data, tmp_path, capsys):
@@ -167,3 +189,23 @@ def test_an_ablation_variant_trains_and_its_checkpoint_says_which(data, tmp_path
     assert run("drive", "--data", data, "--out", tmp_path / "x", "--variant", "front", "--da",
                out / "last.safetensors") == 2
     assert "has no DA predictor to load (drop --da)" in capsys.readouterr().err
+
+
+def test_frozen_parts_keep_their_batch_norm_statistics(data, tmp_path):
+    assert run("drive", "--data", data, "--out", tmp_path / "a", "--epochs", "1") == 0
+    assert run("drive", "--data", data, "--out", tmp_path / "b", "--epochs", "1", "--init",
+               tmp_path / "a" / "last.safetensors", "--freeze", "camera_encoder.", "lidar_encoder.") == 0
+    before, _ = checkpoint.load(tmp_path / "a" / "last.safetensors")
+    after, _ = checkpoint.load(tmp_path / "b" / "last.safetensors")
+    a, b = before.state_dict(), after.state_dict()
+    stats = [k for k in a if k.startswith(("camera_encoder.", "lidar_encoder.")) and "running_" in k]
+    assert stats and all(torch.equal(a[k], b[k]) for k in stats)  # in train mode they would follow the batches
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("decoder."))
+
+
+def test_frozen_parts_are_the_largest_fully_fixed_modules():
+    model = torch.nn.Sequential(torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.BatchNorm1d(2)),
+                                torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.BatchNorm1d(2)))
+    for p in [*model[0].parameters(), *model[1][1].parameters()]:
+        p.requires_grad_(False)
+    assert frozen_parts(model) == [model[0], model[1][1]]
