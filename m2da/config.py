@@ -16,6 +16,7 @@ import typing
 from dataclasses import dataclass, field
 
 PRESETS = ("paper", "lite", "tiny")
+OBJECT_PROBABILITY_LOSSES = ("balanced_bce", "focal")
 VIEWS = ("left", "front", "right", "front_da", "lidar")
 CAMERA_BACKBONES = ("resnet18", "resnet34", "resnet50")
 
@@ -225,20 +226,28 @@ class ObjectMapConfig:
 
 @dataclass(frozen=True)
 class HeadsConfig:
-    """Output heads: waypoint GRU, object-map MLP, traffic linear."""
+    """Output heads: waypoint GRU, object-map MLP, traffic linear.
+
+    object_bev: channels of the object map's LiDAR branch (`m2da.heads.BEVCells`), a small
+    CNN on the BEV histogram pooled to the object grid whose features each cell's MLP reads
+    beside its perception query; 0 (the paper) leaves it out.
+    """
 
     waypoints: int = 10
     gru_hidden: int = 64
     object_hidden: int = 256
+    object_bev: int = 0
     traffic: tuple[str, str, str] = ("red_light", "stop_sign", "junction")
 
     def __post_init__(self):
         _check(self.waypoints >= 2, "heads.waypoints", self.waypoints, "an integer >= 2")
+        _check(self.object_bev >= 0, "heads.object_bev", self.object_bev, "an integer >= 0 (0: no LiDAR branch)")
 
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Loss weights (paper's appendix): total = sum of weight x term."""
+    """Loss weights (paper's appendix): total = sum of weight x term; `object_probability`
+    names the occupancy term's form (`m2da.losses.object_map_loss`)."""
 
     waypoints: float = 0.8
     objects: float = 1.0
@@ -250,6 +259,11 @@ class LossConfig:
     kld: float = 0.9
     cc: float = 0.1
     sim: float = 0.1
+    object_probability: str = "balanced_bce"
+
+    def __post_init__(self):
+        _check(self.object_probability in OBJECT_PROBABILITY_LOSSES, "loss.object_probability",
+               self.object_probability, f"one of {OBJECT_PROBABILITY_LOSSES}")
 
 
 @dataclass(frozen=True)
@@ -417,6 +431,8 @@ def preset(name: str) -> M2DAConfig:
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
             transformer=TransformerConfig(d_model=256, heads=8, ffn=512, encoder_layers=3, decoder_layers=2,
                                           attention_dropout=0.0, norm_first=True),
+            heads=HeadsConfig(object_bev=32),
+            loss=LossConfig(object_probability="focal"),
         )
     if name == "tiny":
         return M2DAConfig(
@@ -427,6 +443,7 @@ def preset(name: str) -> M2DAConfig:
                                       gru_hidden=16, decoder_channels=(16, 16, 8), smoothing_kernel=5),
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
             transformer=TransformerConfig(d_model=32, heads=2, ffn=64, encoder_layers=1, decoder_layers=1),
-            heads=HeadsConfig(object_hidden=32),
+            heads=HeadsConfig(object_hidden=32, object_bev=8),
+            loss=LossConfig(object_probability="focal"),
         )
     raise ConfigError(f"preset={name!r}: expected one of {PRESETS}")

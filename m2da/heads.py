@@ -1,9 +1,12 @@
-"""Output heads: waypoints (GRU), object map (MLP), traffic state (linear)."""
+"""Output heads: waypoints (GRU), object map (MLP, optionally with a LiDAR branch), traffic state (linear)."""
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
+
+from .config import ConfigError, LidarConfig, ObjectMapConfig
 
 
 class WaypointGRU(nn.Module):
@@ -25,19 +28,60 @@ class WaypointGRU(nn.Module):
         return self.increment(out).cumsum(1)
 
 
-class ObjectMapHead(nn.Module):
-    """forward(features (B, G*G, d)) -> object map (B, G, G, 7).
+class BEVCells(nn.Module):
+    """forward(bev (B, 2, rows, cols)) -> (B, G*G, channels): LiDAR features per object cell.
 
-    Channel 0 is the occupancy logit; 1-6 are dx, dy, yaw, length, width, speed as in
-    `m2da.config.ObjectMapConfig`.
+    A small CNN at the BEV's own resolution over the object map's area (with a margin of
+    context), max-pooled to the G x G grid, cell (row, col) as in `ObjectMapConfig`. The
+    encoder's LiDAR tokens (stride 32: 8 m at lite's 0.25 m) are too coarse to place a car
+    in a 1 m cell; this branch is what lets the map find agents.
     """
 
-    def __init__(self, d_model: int, hidden: int, grid: int):
+    def __init__(self, lidar: LidarConfig, objects: ObjectMapConfig, channels: int):
+        super().__init__()
+        self.grid = objects.grid
+        self.rows, self.cols = object_area(lidar, objects)
+        self.net = nn.Sequential(nn.Conv2d(2, channels // 2, 3, padding=1), nn.ReLU(inplace=True),
+                                 nn.Conv2d(channels // 2, channels, 3, padding=2, dilation=2), nn.ReLU(inplace=True),
+                                 nn.Conv2d(channels, channels, 3, padding=2, dilation=2), nn.ReLU(inplace=True))
+
+    def forward(self, bev: torch.Tensor) -> torch.Tensor:
+        area = self.net(bev)[:, :, self.rows[0]:self.rows[1], self.cols[0]:self.cols[1]]
+        return F.adaptive_max_pool2d(area, self.grid).flatten(2).transpose(1, 2)
+
+
+def object_area(lidar: LidarConfig, objects: ObjectMapConfig) -> tuple[tuple[int, int], tuple[int, int]]:
+    """(first, last + 1) BEV rows and columns covering the object map's area exactly."""
+    ratio = objects.cell / lidar.resolution
+    r0, c0 = (lidar.x_max - objects.x_max) / lidar.resolution, (lidar.y_max - objects.y_max) / lidar.resolution
+    side = objects.grid * ratio
+    rows, cols = lidar.grid
+    if not all(abs(v - round(v)) < 1e-6 for v in (ratio, r0, c0)) or r0 < 0 or c0 < 0 \
+            or r0 + side > rows or c0 + side > cols:
+        raise ConfigError(f"heads.object_bev: the object map (x <= {objects.x_max}, y <= {objects.y_max}, "
+                          f"{objects.grid} cells of {objects.cell} m) must lie inside the LiDAR BEV "
+                          f"(x <= {lidar.x_max}, y <= {lidar.y_max}, {rows} x {cols} of {lidar.resolution} m) "
+                          "on whole BEV cells")
+    r0, c0, side = round(r0), round(c0), round(side)
+    return (r0, r0 + side), (c0, c0 + side)
+
+
+class ObjectMapHead(nn.Module):
+    """forward(features (B, G*G, d), cells (B, G*G, c) or None) -> object map (B, G, G, 7).
+
+    Each cell's MLP reads its perception query and, with a LiDAR branch (`BEVCells`), that
+    cell's BEV features. Channel 0 is the occupancy logit; 1-6 are dx, dy, yaw, length,
+    width, speed as in `m2da.config.ObjectMapConfig`.
+    """
+
+    def __init__(self, d_model: int, hidden: int, grid: int, bev_channels: int = 0):
         super().__init__()
         self.grid = grid
-        self.mlp = nn.Sequential(nn.Linear(d_model, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 7))
+        self.mlp = nn.Sequential(nn.Linear(d_model + bev_channels, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 7))
 
-    def forward(self, features: torch.Tensor) -> torch.Tensor:
+    def forward(self, features: torch.Tensor, cells: torch.Tensor | None = None) -> torch.Tensor:
+        if cells is not None:
+            features = torch.cat([features, cells.to(features.dtype)], -1)
         return self.mlp(features).view(features.shape[0], self.grid, self.grid, 7)
 
 

@@ -16,24 +16,54 @@ ATTRIBUTES = ObjectMapConfig.channels[1:]  # dx, dy, yaw, length, width, speed
 EPS = 2.2204e-16
 
 
-def object_map_loss(pred: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
+def object_map_loss(pred: torch.Tensor, target: torch.Tensor, form: str = "balanced_bce") -> dict[str, torch.Tensor]:
     """pred, target: (B, G, G, 7); pred channel 0 a logit, target channel 0 in {0, 1}.
 
-    Probability: binary cross-entropy averaged over positive and over negative cells
-    separately, then the two averaged, so a map of mostly empty cells still learns agents.
+    Probability, by `form` (`LossConfig.object_probability`):
+    - "balanced_bce": binary cross-entropy averaged over positive and over negative cells
+      separately, then the two averaged, so a map of mostly empty cells still learns agents.
+      With 0.3 agents a frame in 400 cells it weighs a positive about 1,000 times a negative,
+      and the probabilities it learns are far from calibrated.
+    - "focal": CenterNet's penalty-reduced focal loss (`focal_occupancy`).
     Attributes: L1 on channel c over the positive cells, one term per channel (the channel
     axis is the last one; a cell index never selects an attribute).
     """
     occupied = target[..., 0] > 0.5
-    bce = F.binary_cross_entropy_with_logits(pred[..., 0], target[..., 0], reduction="none")
     zero = pred.sum() * 0
-    pos = bce[occupied].mean() if occupied.any() else zero
-    neg = bce[~occupied].mean() if (~occupied).any() else zero
-    terms = {"object_probability": 0.5 * (pos + neg)}
+    if form == "focal":
+        terms = {"object_probability": focal_occupancy(pred[..., 0], occupied)}
+    elif form == "balanced_bce":
+        bce = F.binary_cross_entropy_with_logits(pred[..., 0], target[..., 0], reduction="none")
+        pos = bce[occupied].mean() if occupied.any() else zero
+        neg = bce[~occupied].mean() if (~occupied).any() else zero
+        terms = {"object_probability": 0.5 * (pos + neg)}
+    else:
+        raise ValueError(f"object probability loss {form!r}: expected 'balanced_bce' or 'focal'")
     for c, name in enumerate(ATTRIBUTES, start=1):
         terms[f"object_{name}"] = (pred[..., c][occupied] - target[..., c][occupied]).abs().mean() \
             if occupied.any() else zero
     return terms
+
+
+def focal_occupancy(logit: torch.Tensor, occupied: torch.Tensor, alpha: float = 2.0, beta: float = 4.0,
+                    radius: int = 2) -> torch.Tensor:
+    """logit (B, G, G), occupied (B, G, G) bool -> CenterNet's focal loss (Zhou et al. 2019),
+    summed over cells and divided by the batch's positive cells (at least 1).
+
+    positive cells: -(1 - p)^alpha log p; other cells: -(1 - h)^beta p^alpha log(1 - p),
+    h the largest exp(-d^2 / 2) over positive cells within `radius` cells (d in cells), so a
+    near miss costs less than a detection far from any agent.
+    """
+    b, g, _ = logit.shape
+    k = torch.arange(-radius, radius + 1, dtype=logit.dtype, device=logit.device)
+    kernel = torch.exp(-(k[:, None] ** 2 + k[None] ** 2) / 2).flatten()
+    patches = F.unfold(occupied[:, None].to(logit.dtype), 2 * radius + 1, padding=radius)  # (B, K*K, G*G)
+    heat = (patches * kernel[None, :, None]).amax(1).view(b, g, g)
+    log_p, log_not_p = F.logsigmoid(logit), F.logsigmoid(-logit)
+    p = log_p.exp()
+    pos = -((1 - p) ** alpha * log_p)[occupied].sum()
+    neg = -((1 - heat) ** beta * p ** alpha * log_not_p)[~occupied].sum()
+    return (pos + neg) / occupied.sum().clamp(min=1)
 
 
 def attention_terms(log_prob: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -73,7 +103,7 @@ def m2da_loss(outputs: dict[str, torch.Tensor], targets: dict[str, torch.Tensor]
     used only when the model predicted attention.
     """
     terms = {"waypoints": (outputs["waypoints"] - targets["waypoints"]).abs().mean()}
-    terms.update(object_map_loss(outputs["objects"], targets["objects"]))
+    terms.update(object_map_loss(outputs["objects"], targets["objects"], cfg.object_probability))
     bce = F.binary_cross_entropy_with_logits(outputs["traffic"], targets["traffic"].float(), reduction="none")
     terms.update(red_light=bce[:, 0].mean(), stop_sign=bce[:, 1].mean(), junction=bce[:, 2].mean())
     objects = sum(v for k, v in terms.items() if k.startswith("object_"))

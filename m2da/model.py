@@ -18,7 +18,7 @@ from .attention import DAPredictor, saliency_01, weight_front
 from .backbone import ResNetEncoder
 from .config import M2DAConfig
 from .fusion import LVAFusion
-from .heads import ObjectMapHead, TrafficHead, WaypointGRU
+from .heads import BEVCells, ObjectMapHead, TrafficHead, WaypointGRU
 from .tokens import ViewTokenizer
 from .transformer import QueryDecoder, TokenEncoder
 
@@ -48,7 +48,10 @@ class M2DA(nn.Module):
         self.decoder = QueryDecoder(t.d_model, t.heads, t.ffn, t.decoder_layers, t.dropout,
                                     cfg.heads.waypoints, cfg.objects.grid, t.norm_first)
         self.waypoint_head = WaypointGRU(t.d_model, cfg.heads.gru_hidden)
-        self.object_head = ObjectMapHead(t.d_model, cfg.heads.object_hidden, cfg.objects.grid)
+        self.object_cells = BEVCells(cfg.lidar, cfg.objects, cfg.heads.object_bev) \
+            if cfg.heads.object_bev and "lidar" in views else None
+        self.object_head = ObjectMapHead(t.d_model, cfg.heads.object_hidden, cfg.objects.grid,
+                                         cfg.heads.object_bev if self.object_cells is not None else 0)
         self.traffic_head = TrafficHead(t.d_model, len(cfg.heads.traffic))
         for module in self.modules():  # torch's layers take one dropout for all; the weights' own is set here
             if isinstance(module, nn.MultiheadAttention):
@@ -115,7 +118,8 @@ class M2DA(nn.Module):
         fused = self.fusion(tokens) if self.fusion is not None else torch.cat([tokens[v] for v in self.views], 1)
         wp, perception, traffic = self.decoder(self.encoder(fused))
         out["waypoints"] = self.waypoint_head(wp, inputs["target_point"])
-        out["objects"] = self.object_head(perception)
+        cells = self.object_cells(inputs["lidar"]) if self.object_cells is not None else None
+        out["objects"] = self.object_head(perception, cells)
         out["traffic"] = self.traffic_head(traffic)
         return {k: v if k == "da_hidden" else v.float() for k, v in out.items()}
 

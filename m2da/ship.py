@@ -6,16 +6,17 @@ Writes the checkpoint (weights int8 per output channel, see `m2da.checkpoint`) a
 `<name>.md`: the data, the commands, wall time, the validation figures of both runs (and of
 the runs its --init weights came from), whether the model's outputs depend on its inputs at
 all (`m2da.probe`), the red light / stop sign thresholds chosen on validation frames (written
-into the shipped controller config), how well the object map finds the labelled agents, and
-what storing int8 and running bf16 cost against the fp32 weights on validation frames
-(waypoints in m, traffic and occupancy probabilities, attention CC), so the accuracy of what
-ships is stated next to its size.
+into the shipped controller config), the object map's detection threshold chosen the same way
+and how well it then finds the labelled agents, and what storing int8 and running bf16 cost
+against the fp32 weights on validation frames (waypoints in m, traffic and occupancy
+probabilities, attention CC), so the accuracy of what ships is stated next to its size.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -33,6 +34,7 @@ CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
 CALIBRATION_PER_EPISODE = 40  # frames from each validation episode the traffic thresholds are chosen on
 THRESHOLDS = np.round(np.arange(0.3, 0.91, 0.05), 2)
 MATCH_M = 2.0  # a detection within this distance of a labelled agent finds it
+OBJECT_THRESHOLDS = np.round(np.arange(0.1, 0.91, 0.05), 2)
 TRAFFIC = ("red_light", "stop_sign", "junction")  # the traffic head's outputs, in order
 
 
@@ -93,8 +95,10 @@ def calibrate_stops(model: torch.nn.Module, batches: list[tuple[dict, dict]]) ->
     return out
 
 
-def object_map_scores(model: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict:
-    """`detection_match` of the model's object maps on these frames."""
+def calibrate_objects(model: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict:
+    """The detection threshold in OBJECT_THRESHOLDS with the best F1 of `detection_match` on
+    these frames, and the scores at the config's threshold; with no agent found at any
+    threshold the config's stays ('learnt': False)."""
     preds, labels = [], []
     with torch.no_grad():
         for inputs, targets in batches:
@@ -102,7 +106,12 @@ def object_map_scores(model: torch.nn.Module, batches: list[tuple[dict, dict]]) 
             maps[..., 0] = 1 / (1 + np.exp(-maps[..., 0]))
             preds.append(maps)
             labels.append(targets["objects"].numpy())
-    return detection_match(np.concatenate(preds), np.concatenate(labels), model.cfg.objects)
+    preds, labels, cfg = np.concatenate(preds), np.concatenate(labels), model.cfg.objects
+    at_config = detection_match(preds, labels, cfg)
+    best = max((detection_match(preds, labels, dataclasses.replace(cfg, threshold=float(t)))
+                for t in OBJECT_THRESHOLDS), key=lambda r: r["f1"])
+    learnt = best["f1"] > 0
+    return {"chosen": best if learnt else at_config, "config": at_config, "learnt": learnt}
 
 
 def detection_match(preds: np.ndarray, labels: np.ndarray, cfg) -> dict:
@@ -120,19 +129,26 @@ def detection_match(preds: np.ndarray, labels: np.ndarray, cfg) -> dict:
                 free[dist.argmin()] = False
         agents, detected, found = agents + len(truth), detected + len(hits), found + int((~free).sum())
     cell = labels[..., 0] > 0.5
+    precision, recall = found / max(detected, 1), found / max(agents, 1)
     return {"frames": len(preds), "agents": agents, "detections": detected, "threshold": cfg.threshold,
-            "precision": found / max(detected, 1), "recall": found / max(agents, 1),
+            "precision": precision, "recall": recall, "f1": 2 * precision * recall / max(precision + recall, 1e-9),
             "occupied_prob": float(preds[..., 0][cell].mean()) if cell.any() else float("nan"),
             "empty_prob": float(preds[..., 0][~cell].mean())}
 
 
-def object_map_section(s: dict) -> list[str]:
+def object_map_section(c: dict) -> list[str]:
+    a, b = c["chosen"], c["config"]
     return ["## Object map", "",
-            f"Over {s['frames']} validation frames holding {s['agents']} agents in the map: {s['detections']} "
-            f"detections at the threshold {s['threshold']:.2f}, precision {s['precision']:.2f}, recall "
-            f"{s['recall']:.2f} (a detection within {MATCH_M:g} m of an agent finds it). Mean occupancy "
-            f"probability {s['occupied_prob']:.2f} in cells with an agent, {s['empty_prob']:.2f} in empty ones. "
-            "The tracker and the safety program see only these detections.", ""]
+            f"Over {a['frames']} validation frames holding {a['agents']} agents in the map (a detection within "
+            f"{MATCH_M:g} m of an agent finds it). The detection threshold is chosen for the best F1 "
+            f"({OBJECT_THRESHOLDS[0]:g} to {OBJECT_THRESHOLDS[-1]:g}) and stored in the shipped config"
+            f"{'' if c['learnt'] else '; no threshold found any agent, so the default stays (not learnt)'}. "
+            "The tracker and the safety program see only these detections.", "",
+            "| threshold | detections | precision | recall |", "|---|---|---|---|",
+            f"| {a['threshold']:.2f} (chosen) | {a['detections']} | {a['precision']:.2f} | {a['recall']:.2f} |",
+            f"| {b['threshold']:.2f} (default) | {b['detections']} | {b['precision']:.2f} | {b['recall']:.2f} |", "",
+            f"Mean occupancy probability {a['occupied_prob']:.2f} in cells with an agent, {a['empty_prob']:.3f} in "
+            "empty ones.", ""]
 
 
 def calibration_section(calibration: dict[str, dict]) -> list[str]:
@@ -287,10 +303,11 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     meta["input_sensitivity"] = json.dumps(sensitivity)
     frames = episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE)
     calibration = calibrate_stops(model, frames)
+    objects = calibrate_objects(model, frames)
     model.cfg = model.cfg.replace(controller={f"{name}_threshold": c["chosen"]["threshold"]
-                                              for name, c in calibration.items()})
-    meta["stop_calibration"] = json.dumps(calibration)
-    meta["object_map"] = json.dumps(object_map_scores(model, frames))
+                                              for name, c in calibration.items()},
+                                  objects={"threshold": objects["chosen"]["threshold"]})
+    meta["stop_calibration"], meta["object_map"] = json.dumps(calibration), json.dumps(objects)
     checkpoint.save(out, model, meta, weights="int8")
     shipped, _ = checkpoint.load(out)
     shipped.eval()

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from m2da import saliency
-from m2da.config import LossConfig, ObjectMapConfig
+from m2da.config import ConfigError, LossConfig, ObjectMapConfig
 from m2da.losses import ATTRIBUTES, attention_terms, m2da_loss, object_map_loss
 
 
@@ -75,6 +75,43 @@ def test_probability_loss_is_balanced():
     pos = math.log1p(math.exp(-2.0))  # BCE of logit 2, label 1
     neg = math.log1p(math.exp(2.0))   # BCE of logit 2, label 0
     assert float(terms["object_probability"]) == pytest.approx(0.5 * (pos + neg), rel=1e-5)
+
+
+def test_focal_loss_matches_centernet_by_hand():
+    target = torch.zeros(1, 20, 20, 7)
+    target[0, 5, 5, 0] = 1.0
+    pred = torch.zeros(1, 20, 20, 7)  # p = 0.5 everywhere
+    pred[0, 5, 6, 0] = 1.0            # a neighbour of the agent's cell
+    got = float(object_map_loss(pred, target, "focal")["object_probability"])
+    p, q = 0.5, 1 / (1 + math.exp(-1.0))
+    pos = -(1 - p) ** 2 * math.log(p)
+    near = -(1 - math.exp(-0.5)) ** 4 * q ** 2 * math.log(1 - q)  # one cell away: heat exp(-1/2)
+    weights = [(1 - math.exp(-(dr * dr + dc * dc) / 2)) ** 4 if max(abs(dr), abs(dc)) <= 2 else 1.0
+               for dr in range(-5, 15) for dc in range(-5, 15) if (dr, dc) not in ((0, 0), (0, 1))]
+    far = sum(w * -(p ** 2) * math.log(1 - p) for w in weights)
+    assert got == pytest.approx(pos + near + far, rel=1e-5)  # one positive: the sum is not divided
+
+
+def test_focal_loss_rewards_separation_and_counts_an_empty_map():
+    target = torch.zeros(2, 20, 20, 7)
+    target[0, 3, 4, 0] = 1.0
+    flat, sharp = torch.zeros(2, 20, 20, 7), torch.full((2, 20, 20, 7), -4.0)
+    sharp[0, 3, 4, 0] = 4.0
+    assert float(object_map_loss(sharp, target, "focal")["object_probability"]) \
+        < 0.01 * float(object_map_loss(flat, target, "focal")["object_probability"])
+    empty = object_map_loss(torch.zeros(1, 20, 20, 7), torch.zeros(1, 20, 20, 7), "focal")["object_probability"]
+    assert float(empty) > 0  # with no agent, every cell still learns "empty"
+
+
+def test_the_config_picks_the_occupancy_loss():
+    outputs, targets = _case()
+    terms = {form: float(m2da_loss(outputs, targets, LossConfig(object_probability=form))["object_probability"])
+             for form in ("balanced_bce", "focal")}
+    assert terms["focal"] == pytest.approx(float(object_map_loss(outputs["objects"], targets["objects"], "focal")
+                                                 ["object_probability"]))
+    assert terms["focal"] != terms["balanced_bce"]
+    with pytest.raises(ConfigError, match="loss.object_probability='dice'"):
+        LossConfig(object_probability="dice")
 
 
 def test_total_uses_the_paper_weights():

@@ -1,12 +1,17 @@
 import copy
+import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
 from m2da.attention import saliency_01, weight_front
-from m2da.config import PRESETS, preset
+from m2da.config import PRESETS, ConfigError, HeadsConfig, preset
+from m2da.heads import BEVCells, object_area
 from m2da.losses import m2da_loss
 from m2da.model import build, for_inference
+from m2da.objects import encode
+from m2da.preprocess import lidar_bev
 from m2da.train import example_targets
 
 # (views' feature grids) -> tokens: paper = left 4x4, front 7x7, right 4x4, front_da 7x7, lidar 8x8, +1 each
@@ -132,3 +137,31 @@ def test_bf16_inference_is_close_to_fp32(tiny_model):
     assert (fast["waypoints"] - ref["waypoints"]).abs().max() < 0.25
     with pytest.raises(ValueError, match="precision='fp16'"):
         for_inference(tiny_model, "fp16")
+
+
+@pytest.mark.parametrize("name", ["lite", "tiny"])
+def test_the_object_maps_lidar_branch_reads_the_bev_under_each_cell(name):
+    cfg = preset(name)
+    agents = np.array([[12.3, -4.6, 0, 4.5, 2, 0], [0.4, 9.7, 0, 4.5, 2, 0]])
+    cells = encode(agents, cfg.objects)[..., 0] > 0.5
+    (r0, r1), (c0, c1) = object_area(cfg.lidar, cfg.objects)
+    bev = lidar_bev(np.array([[x, y, 1.0, 0.0] for x, y in agents[:, :2]]), cfg.lidar)[1]
+    ratio = (r1 - r0) // cfg.objects.grid
+    pooled = bev[r0:r1, c0:c1].reshape(cfg.objects.grid, ratio, cfg.objects.grid, ratio).max((1, 3)) > 0
+    assert (pooled == cells).all()  # the BEV pixels of a cell's area are that cell's, edge cells too
+    branch = BEVCells(cfg.lidar, cfg.objects, 8)
+    assert branch(torch.from_numpy(np.stack([bev * 0, bev]))[None]).shape == (1, cfg.objects.grid ** 2, 8)
+
+
+def test_an_object_map_outside_the_lidar_area_is_refused():
+    cfg = preset("lite")
+    with pytest.raises(ConfigError, match="object map .* must lie inside the LiDAR BEV"):
+        BEVCells(cfg.lidar, dataclasses.replace(cfg.objects, x_max=40.0), 8)
+    with pytest.raises(ConfigError, match="heads.object_bev=-1"):
+        dataclasses.replace(cfg.heads, object_bev=-1)
+
+
+def test_the_paper_has_no_lidar_branch_and_old_checkpoints_keep_theirs():
+    assert build(preset("paper")).object_cells is None
+    assert preset("lite").heads.object_bev > 0 and build(preset("lite")).object_cells is not None
+    assert HeadsConfig().object_bev == 0  # a stored config without the field builds the model it was trained as

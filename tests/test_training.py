@@ -122,8 +122,9 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     assert shipped_cfg.controller.red_light_threshold == calibration["red_light"]["chosen"]["threshold"]
     assert "## Stop thresholds" in text and "| red light" in text
     objects = json.loads(meta["object_map"])
-    assert objects["frames"] > 0 and f"precision {objects['precision']:.2f}, recall" in text
-    assert shipped_cfg.replace(controller=after.cfg.controller) == after.cfg  # all else as trained
+    assert objects["chosen"]["frames"] > 0 and "## Object map" in text
+    assert shipped_cfg.objects.threshold == objects["chosen"]["threshold"]
+    assert shipped_cfg.replace(controller=after.cfg.controller, objects=after.cfg.objects) == after.cfg  # all else
 
 
 def test_detection_scores_at_a_threshold():
