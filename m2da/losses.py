@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .config import LossConfig, ObjectMapConfig
+from .config import OBJECT_PROBABILITY_LOSSES, LossConfig, ObjectMapConfig
 
 ATTRIBUTES = ObjectMapConfig.channels[1:]  # dx, dy, yaw, length, width, speed
 EPS = 2.2204e-16
@@ -38,7 +38,7 @@ def object_map_loss(pred: torch.Tensor, target: torch.Tensor, form: str = "balan
         neg = bce[~occupied].mean() if (~occupied).any() else zero
         terms = {"object_probability": 0.5 * (pos + neg)}
     else:
-        raise ValueError(f"object probability loss {form!r}: expected 'balanced_bce' or 'focal'")
+        raise ValueError(f"object probability loss {form!r}: expected one of {OBJECT_PROBABILITY_LOSSES}")
     for c, name in enumerate(ATTRIBUTES, start=1):
         terms[f"object_{name}"] = (pred[..., c][occupied] - target[..., c][occupied]).abs().mean() \
             if occupied.any() else zero

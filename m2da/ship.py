@@ -63,8 +63,11 @@ def detection_scores(prob: np.ndarray, label: np.ndarray, threshold: float) -> d
     hit = prob >= threshold
     tp = float((hit & label).sum())
     precision, recall = tp / max(int(hit.sum()), 1), tp / max(int(label.sum()), 1)
-    return {"threshold": float(threshold), "precision": precision, "recall": recall,
-            "f1": 2 * precision * recall / max(precision + recall, 1e-9)}
+    return {"threshold": float(threshold), "precision": precision, "recall": recall, "f1": f1(precision, recall)}
+
+
+def f1(precision: float, recall: float) -> float:
+    return 2 * precision * recall / max(precision + recall, 1e-9)
 
 
 def label_frequency_bce(shards: list[Path]) -> dict[str, float]:
@@ -75,19 +78,31 @@ def label_frequency_bce(shards: list[Path]) -> dict[str, float]:
     return {name: float(-(f * np.log(f) + (1 - f) * np.log(1 - f))) for name, f in zip(TRAFFIC, p)}
 
 
-def calibrate_stops(model: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict[str, dict]:
-    """For the two heads the controller stops on (red light, stop sign): the threshold in
-    THRESHOLDS with the best F1 on these frames, and the scores at the config's threshold.
-    A head with no true positive at any threshold keeps the config's ('learnt': False)."""
-    probs, labels = [], []
+def validation_outputs(model: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict[str, np.ndarray]:
+    """One pass of the model over these frames: 'traffic' (F, 3) and the object maps 'objects'
+    (F, G, G, 7) with channel 0 as probabilities, beside their labels 'traffic_label' (bool)
+    and 'objects_label'."""
+    out = {"traffic": [], "traffic_label": [], "objects": [], "objects_label": []}
     with torch.no_grad():
         for inputs, targets in batches:
-            probs.append(model(inputs)["traffic"].sigmoid().numpy())
-            labels.append(targets["traffic"].numpy() > 0.5)
-    probs, labels = np.concatenate(probs), np.concatenate(labels)
+            pred = model(inputs)
+            maps = pred["objects"].numpy()
+            maps[..., 0] = 1 / (1 + np.exp(-maps[..., 0]))
+            out["traffic"].append(pred["traffic"].sigmoid().numpy())
+            out["traffic_label"].append(targets["traffic"].numpy() > 0.5)
+            out["objects"].append(maps)
+            out["objects_label"].append(targets["objects"].numpy())
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def calibrate_stops(outputs: dict[str, np.ndarray], cfg) -> dict[str, dict]:
+    """For the two heads the controller stops on (red light, stop sign): the threshold in
+    THRESHOLDS with the best F1 on these `validation_outputs`, and the scores at the config's
+    threshold. A head with no true positive at any threshold keeps the config's ('learnt': False)."""
+    probs, labels = outputs["traffic"], outputs["traffic_label"]
     out = {}
     for k, name in enumerate(TRAFFIC[:2]):
-        at_config = detection_scores(probs[:, k], labels[:, k], getattr(model.cfg.controller, f"{name}_threshold"))
+        at_config = detection_scores(probs[:, k], labels[:, k], getattr(cfg.controller, f"{name}_threshold"))
         best = max((detection_scores(probs[:, k], labels[:, k], t) for t in THRESHOLDS), key=lambda r: r["f1"])
         learnt = best["f1"] > 0
         out[name] = {"chosen": best if learnt else at_config, "config": at_config, "learnt": learnt,
@@ -95,20 +110,13 @@ def calibrate_stops(model: torch.nn.Module, batches: list[tuple[dict, dict]]) ->
     return out
 
 
-def calibrate_objects(model: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict:
+def calibrate_objects(outputs: dict[str, np.ndarray], cfg) -> dict:
     """The detection threshold in OBJECT_THRESHOLDS with the best F1 of `detection_match` on
-    these frames, and the scores at the config's threshold; with no agent found at any
-    threshold the config's stays ('learnt': False)."""
-    preds, labels = [], []
-    with torch.no_grad():
-        for inputs, targets in batches:
-            maps = model(inputs)["objects"].numpy()
-            maps[..., 0] = 1 / (1 + np.exp(-maps[..., 0]))
-            preds.append(maps)
-            labels.append(targets["objects"].numpy())
-    preds, labels, cfg = np.concatenate(preds), np.concatenate(labels), model.cfg.objects
-    at_config = detection_match(preds, labels, cfg)
-    best = max((detection_match(preds, labels, dataclasses.replace(cfg, threshold=float(t)))
+    these `validation_outputs`, and the scores at the config's threshold; with no agent found
+    at any threshold the config's stays ('learnt': False)."""
+    preds, labels = outputs["objects"], outputs["objects_label"]
+    at_config = detection_match(preds, labels, cfg.objects)
+    best = max((detection_match(preds, labels, dataclasses.replace(cfg.objects, threshold=float(t)))
                 for t in OBJECT_THRESHOLDS), key=lambda r: r["f1"])
     learnt = best["f1"] > 0
     return {"chosen": best if learnt else at_config, "config": at_config, "learnt": learnt}
@@ -131,7 +139,7 @@ def detection_match(preds: np.ndarray, labels: np.ndarray, cfg) -> dict:
     cell = labels[..., 0] > 0.5
     precision, recall = found / max(detected, 1), found / max(agents, 1)
     return {"frames": len(preds), "agents": agents, "detections": detected, "threshold": cfg.threshold,
-            "precision": precision, "recall": recall, "f1": 2 * precision * recall / max(precision + recall, 1e-9),
+            "precision": precision, "recall": recall, "f1": f1(precision, recall),
             "occupied_prob": float(preds[..., 0][cell].mean()) if cell.any() else float("nan"),
             "empty_prob": float(preds[..., 0][~cell].mean())}
 
@@ -301,9 +309,8 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     batches, prior = episode_batches(held, cfg, episodes=CARD_FRAMES // 8), label_frequency_bce(held)
     sensitivity = input_sensitivity(model, batches)
     meta["input_sensitivity"] = json.dumps(sensitivity)
-    frames = episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE)
-    calibration = calibrate_stops(model, frames)
-    objects = calibrate_objects(model, frames)
+    outputs = validation_outputs(model, episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE))
+    calibration, objects = calibrate_stops(outputs, model.cfg), calibrate_objects(outputs, model.cfg)
     model.cfg = model.cfg.replace(controller={f"{name}_threshold": c["chosen"]["threshold"]
                                               for name, c in calibration.items()},
                                   objects={"threshold": objects["chosen"]["threshold"]})
