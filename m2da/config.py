@@ -10,6 +10,7 @@ checkpoint's config. Units are SI (metres, seconds, radians) unless a field says
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 import typing
@@ -32,12 +33,21 @@ def _check(ok: bool, name: str, value, want: str) -> None:
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """Camera crops fed to the model: resize the short side, then centre-crop a square (pixels)."""
+    """Camera crops fed to the model: resize the short side, then centre-crop a square (pixels).
+
+    signal_region (top, bottom, left, right), fractions of the whole front image, and
+    signal_size (rows, cols): the band above the road where traffic lights and stop signs
+    stand, resized to signal_size for the traffic head's signal branch
+    (`heads.traffic_signals`). The default is 120 x 320 pixels of a 400 x 300 image, where a
+    light 30 m ahead is about 3 x 8 pixels; in the 160-pixel lite crop its lamp is one pixel.
+    """
 
     front_resize: int = 256
     front_crop: int = 224
     side_resize: int = 160
     side_crop: int = 128
+    signal_region: tuple[float, float, float, float] = (0.2, 0.6, 0.1, 0.9)
+    signal_size: tuple[int, int] = (120, 320)
     mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
     std: tuple[float, float, float] = (0.229, 0.224, 0.225)
 
@@ -47,6 +57,10 @@ class CameraConfig:
             _check(crop >= 32, f"camera.{name}_crop", crop, "an integer >= 32")
             _check(resize >= crop, f"camera.{name}_resize", resize, f">= {name}_crop ({crop})")
         _check(all(s > 0 for s in self.std), "camera.std", self.std, "three positive numbers")
+        top, bottom, left, right = self.signal_region
+        _check(0 <= top < bottom <= 1 and 0 <= left < right <= 1, "camera.signal_region", self.signal_region,
+               "(top, bottom, left, right) fractions with top < bottom and left < right")
+        _check(all(n >= 16 for n in self.signal_size), "camera.signal_size", self.signal_size, "(rows, cols) >= 16")
 
 
 @dataclass(frozen=True)
@@ -231,17 +245,23 @@ class HeadsConfig:
     object_bev: channels of the object map's LiDAR branch (`m2da.heads.BEVCells`), a small
     CNN on the BEV histogram pooled to the object grid whose features each cell's MLP reads
     beside its perception query; 0 (the paper) leaves it out.
+    traffic_signals: channels of the traffic head's signal branch (`m2da.heads.SignalFeatures`),
+    a small CNN on the front camera's signal band (`camera.signal_region`) whose pooled
+    features the traffic head reads beside its query; 0 (the paper) leaves it out.
     """
 
     waypoints: int = 10
     gru_hidden: int = 64
     object_hidden: int = 256
     object_bev: int = 0
+    traffic_signals: int = 0
     traffic: tuple[str, str, str] = ("red_light", "stop_sign", "junction")
 
     def __post_init__(self):
         _check(self.waypoints >= 2, "heads.waypoints", self.waypoints, "an integer >= 2")
         _check(self.object_bev >= 0, "heads.object_bev", self.object_bev, "an integer >= 0 (0: no LiDAR branch)")
+        _check(self.traffic_signals == 0 or self.traffic_signals >= 8, "heads.traffic_signals", self.traffic_signals,
+               "0 (no signal branch) or an integer >= 8")
 
 
 @dataclass(frozen=True)
@@ -368,6 +388,23 @@ class M2DAConfig:
         return dataclasses.replace(self, **changes)
 
 
+def override(cfg: M2DAConfig, setting: str) -> M2DAConfig:
+    """A copy with one field set from text: 'heads.object_bev=0', 'camera.signal_size=[96, 256]'.
+    The value is read as JSON (a bare word as a string) and checked like a stored config."""
+    path, sep, text = setting.partition("=")
+    section, dot, name = path.strip().partition(".")
+    data = cfg.to_dict()
+    if not sep or not dot or not isinstance(data.get(section), dict) or name not in data[section]:
+        raise ConfigError(f"setting {setting!r}: expected SECTION.FIELD=VALUE with a field of "
+                          f"{sorted(k for k, v in data.items() if isinstance(v, dict))}")
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        value = text.strip()
+    data[section][name] = value
+    return M2DAConfig.from_dict(data)
+
+
 def _from_dict(cls, data, path: str):
     if not isinstance(data, dict):
         raise ConfigError(f"{path}={data!r}: expected a mapping of fields")
@@ -431,19 +468,19 @@ def preset(name: str) -> M2DAConfig:
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
             transformer=TransformerConfig(d_model=256, heads=8, ffn=512, encoder_layers=3, decoder_layers=2,
                                           attention_dropout=0.0, norm_first=True),
-            heads=HeadsConfig(object_bev=32),
+            heads=HeadsConfig(object_bev=32, traffic_signals=64),
             loss=LossConfig(object_probability="focal"),
         )
     if name == "tiny":
         return M2DAConfig(
             name="tiny",
-            camera=CameraConfig(front_resize=72, front_crop=64, side_resize=40, side_crop=32),
+            camera=CameraConfig(front_resize=72, front_crop=64, side_resize=40, side_crop=32, signal_size=(32, 96)),
             lidar=LidarConfig(resolution=0.5),
             attention=AttentionConfig(input_size=(64, 64), width_mult=0.25, n_gaussians=4, bottleneck=32,
                                       gru_hidden=16, decoder_channels=(16, 16, 8), smoothing_kernel=5),
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
             transformer=TransformerConfig(d_model=32, heads=2, ffn=64, encoder_layers=1, decoder_layers=1),
-            heads=HeadsConfig(object_hidden=32, object_bev=8),
+            heads=HeadsConfig(object_hidden=32, object_bev=8, traffic_signals=8),
             loss=LossConfig(object_probability="focal"),
         )
     raise ConfigError(f"preset={name!r}: expected one of {PRESETS}")

@@ -19,7 +19,7 @@ import torch
 
 from .config import M2DAConfig
 from .data import lidar_of, read_shard
-from .preprocess import center_crop, lidar_bev
+from .preprocess import center_crop, lidar_bev, signal_band
 
 CACHE_SHARDS = 3
 GROUP_SHARDS = 2  # shards mixed in one stretch of batches
@@ -28,7 +28,8 @@ GROUP_SHARDS = 2  # shards mixed in one stretch of batches
 class ShardDataset(torch.utils.data.Dataset):
     """Item -> (inputs, targets), both dicts of tensors without a batch axis:
     inputs 'left', 'front', 'right' (3, s, s) float in [0, 1], 'lidar' (2, rows, cols),
-    'target_point' (2,); targets 'waypoints' (W, 2), 'objects' (G, G, 7), 'traffic' (3,),
+    'target_point' (2,), and 'front_signals' (3, rows, cols) with a signal branch; targets
+    'waypoints' (W, 2), 'objects' (G, G, 7), 'traffic' (3,),
     'attention' (1, h, w) at the DA input size (when the model has DA)."""
 
     def __init__(self, paths: list[str | Path], cfg: M2DAConfig, augment: bool = False, seed: int = 0):
@@ -65,6 +66,10 @@ class ShardDataset(torch.utils.data.Dataset):
             if self.augment:
                 image = self._jitter(image)
             inputs[name] = torch.from_numpy(image).permute(2, 0, 1).float().div_(255)
+        if self.cfg.heads.traffic_signals:
+            band = signal_band(shard["front"][i], cam)
+            inputs["front_signals"] = torch.from_numpy(self._jitter(band) if self.augment else band) \
+                .permute(2, 0, 1).float().div_(255)
         inputs["lidar"] = torch.from_numpy(lidar_bev(lidar_of(shard, i), self.cfg.lidar))
         inputs["target_point"] = torch.from_numpy(shard["target_point"][i].astype(np.float32))
         targets = {"waypoints": torch.from_numpy(shard["waypoints"][i].astype(np.float32)),

@@ -1,4 +1,5 @@
-"""Output heads: waypoints (GRU), object map (MLP, optionally with a LiDAR branch), traffic state (linear)."""
+"""Output heads: waypoints (GRU), object map (MLP, optionally with a LiDAR branch), traffic state
+(linear, optionally with a camera branch for the signals)."""
 
 from __future__ import annotations
 
@@ -85,12 +86,47 @@ class ObjectMapHead(nn.Module):
         return self.mlp(features).view(features.shape[0], self.grid, self.grid, 7)
 
 
-class TrafficHead(nn.Module):
-    """forward(feature (B, 1, d)) -> logits (B, 3): red light, stop sign, junction."""
+class SignalFeatures(nn.Module):
+    """forward(band (B, 3, rows, cols) ImageNet-normalised) -> (B, 2 * channels).
 
-    def __init__(self, d_model: int, outputs: int = 3):
+    A small CNN on the front camera's signal band (`m2da.preprocess.signal_band`) at close
+    to the camera's resolution, max- and mean-pooled over the band. The encoder sees the
+    front camera at stride 32 of a 160-pixel crop (lite), where a traffic light's lamp is
+    about one pixel: the traffic head then learnt where the car stands (at a stop line)
+    rather than what the light shows. This branch is what lets it read the colour.
+    """
+
+    def __init__(self, channels: int):
         super().__init__()
-        self.linear = nn.Linear(d_model, outputs)
+        widths = (channels // 4, channels // 2, channels, channels)
+        layers, cin = [], 3
+        for i, width in enumerate(widths):
+            layers += [nn.Conv2d(cin, width, 3, 1 if i == 0 else 2, 1, bias=False), nn.BatchNorm2d(width),
+                       nn.ReLU(inplace=True)]
+            if i == 0:
+                layers.append(nn.MaxPool2d(2))
+            cin = width
+        self.net = nn.Sequential(*layers)
+        self.out_features = 2 * channels
 
-    def forward(self, feature: torch.Tensor) -> torch.Tensor:
-        return self.linear(feature[:, 0])
+    def forward(self, band: torch.Tensor) -> torch.Tensor:
+        h = self.net(band)
+        return torch.cat([h.amax((2, 3)), h.mean((2, 3))], 1)
+
+
+class TrafficHead(nn.Module):
+    """forward(feature (B, 1, d), signals (B, s) or None) -> logits (B, 3): red light, stop
+    sign, junction. `signals`: the signal branch's features (`SignalFeatures`), when built
+    with signal_features = s > 0."""
+
+    def __init__(self, d_model: int, outputs: int = 3, signal_features: int = 0):
+        super().__init__()
+        self.signal_features = signal_features
+        self.linear = nn.Linear(d_model + signal_features, outputs)
+
+    def forward(self, feature: torch.Tensor, signals: torch.Tensor | None = None) -> torch.Tensor:
+        if (signals is None) != (self.signal_features == 0):
+            raise ValueError(f"traffic head built for {self.signal_features} signal features, "
+                             f"given {None if signals is None else tuple(signals.shape)}")
+        x = feature[:, 0] if signals is None else torch.cat([feature[:, 0], signals.to(feature.dtype)], 1)
+        return self.linear(x)

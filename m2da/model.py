@@ -18,7 +18,7 @@ from .attention import DAPredictor, saliency_01, weight_front
 from .backbone import ResNetEncoder
 from .config import M2DAConfig
 from .fusion import LVAFusion
-from .heads import BEVCells, ObjectMapHead, TrafficHead, WaypointGRU
+from .heads import BEVCells, ObjectMapHead, SignalFeatures, TrafficHead, WaypointGRU
 from .tokens import ViewTokenizer
 from .transformer import QueryDecoder, TokenEncoder
 
@@ -52,21 +52,27 @@ class M2DA(nn.Module):
             if cfg.heads.object_bev and "lidar" in views else None
         self.object_head = ObjectMapHead(t.d_model, cfg.heads.object_hidden, cfg.objects.grid,
                                          cfg.heads.object_bev if self.object_cells is not None else 0)
-        self.traffic_head = TrafficHead(t.d_model, len(cfg.heads.traffic))
+        self.signals = SignalFeatures(cfg.heads.traffic_signals) if cfg.heads.traffic_signals else None
+        self.traffic_head = TrafficHead(t.d_model, len(cfg.heads.traffic),
+                                        self.signals.out_features if self.signals is not None else 0)
         for module in self.modules():  # torch's layers take one dropout for all; the weights' own is set here
             if isinstance(module, nn.MultiheadAttention):
                 module.dropout = t.attention_dropout
 
     def sensor_inputs(self) -> tuple[str, ...]:
-        """The sensor inputs this model reads, of 'left', 'front', 'right', 'lidar' (DA reads 'front')."""
-        return tuple(v for v in ("left", "front", "right", "lidar")
-                     if v in self.views or (v == "front" and "front_da" in self.views))
+        """The sensor inputs this model reads, of 'left', 'front', 'right', 'lidar' (DA reads
+        'front') and 'front_signals' (the front camera's signal band, with a signal branch)."""
+        reads = tuple(v for v in ("left", "front", "right", "lidar")
+                      if v in self.views or (v == "front" and "front_da" in self.views))
+        return reads + (("front_signals",) if self.signals is not None else ())
 
     def input_shape(self, view: str) -> tuple[int, int, int]:
         """(channels, height, width) the model expects for an input view."""
         cam = self.cfg.camera
         if view == "lidar":
             return (2, *self.cfg.lidar.grid)
+        if view == "front_signals":
+            return (3, *cam.signal_size)
         size = cam.side_crop if view in ("left", "right") else cam.front_crop
         return (3, size, size)
 
@@ -86,8 +92,9 @@ class M2DA(nn.Module):
     def forward(self, inputs: dict[str, torch.Tensor], da_hidden: torch.Tensor | None = None,
                 domain: str = "sim") -> dict[str, torch.Tensor]:
         """inputs: 'left', 'right' (B, 3, s, s), 'front' (B, 3, f, f) floats in [0, 1];
-        'lidar' (B, 2, rows, cols) BEV histogram; 'target_point' (B, 2) metres, ego frame.
-        Only the views in `cfg.fusion.views` are needed. da_hidden: the DA ConvGRU state
+        'lidar' (B, 2, rows, cols) BEV histogram; 'target_point' (B, 2) metres, ego frame;
+        with a signal branch, 'front_signals' (B, 3, rows, cols) in [0, 1], the front camera's
+        signal band. Only the inputs in `sensor_inputs()` are needed. da_hidden: the DA ConvGRU state
         returned by the previous frame of the same vehicle, or None.
 
         Returns 'waypoints' (B, W, 2) m; 'objects' (B, G, G, 7) with channel 0 a logit;
@@ -120,7 +127,8 @@ class M2DA(nn.Module):
         out["waypoints"] = self.waypoint_head(wp, inputs["target_point"])
         cells = self.object_cells(inputs["lidar"]) if self.object_cells is not None else None
         out["objects"] = self.object_head(perception, cells)
-        out["traffic"] = self.traffic_head(traffic)
+        signals = self.signals(self.normalize(inputs["front_signals"])) if self.signals is not None else None
+        out["traffic"] = self.traffic_head(traffic, signals)
         return {k: v if k == "da_hidden" else v.float() for k, v in out.items()}
 
     def encode_cameras(self, images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -22,7 +22,7 @@ from . import objects
 from .checkpoint import load
 from .controller import Control, Controller
 from .model import M2DA, for_inference
-from .preprocess import SensorError, center_crop, lidar_bev
+from .preprocess import SensorError, center_crop, lidar_bev, signal_band
 from .tracking import AgentTracker, Tracks
 
 
@@ -73,7 +73,8 @@ class DrivePipeline:
         self.device = torch.device(device)
         self.model = for_inference(model, precision).to(self.device)
         self.domain = domain
-        self.sensors = model.sensor_inputs()
+        self.inputs = model.sensor_inputs()
+        self.sensors = tuple(dict.fromkeys("front" if i == "front_signals" else i for i in self.inputs))
         self.vehicles: dict[str, _Vehicle] = {}
 
     @classmethod
@@ -103,20 +104,26 @@ class DrivePipeline:
             raise SensorError(f"lidar of shape {getattr(points, 'shape', None)}: expected (N, 4) points")
         return lidar_bev(points, self.cfg.lidar)
 
-    def sensor_input(self, name: str, value) -> np.ndarray:
-        """One sensor's model input: 'lidar' points -> its BEV, a camera's image -> its crop."""
-        return self.lidar_input(value) if name == "lidar" else self.camera_input(name, value)
+    def sensor_inputs(self, name: str, value) -> dict[str, np.ndarray]:
+        """One sensor's model inputs by input name: 'lidar' points -> its BEV, a camera's
+        image -> its crop, and the front camera's also its signal band when the model reads it."""
+        if name == "lidar":
+            return {"lidar": self.lidar_input(value)}
+        inputs = {name: self.camera_input(name, value)}
+        if name == "front" and "front_signals" in self.inputs:
+            inputs["front_signals"] = signal_band(value, self.cfg.camera)
+        return inputs
 
-    def prepare(self, vehicle: str, frame: Frame, parts: dict[str, np.ndarray] | None = None) -> dict:
+    def prepare(self, vehicle: str, frame: Frame, parts: dict[str, dict] | None = None) -> dict:
         """Validate a frame and turn it into model inputs (numpy, one sample), only for the
-        sensors the model reads (an ablation variant may take fewer). `parts`: camera and lidar
-        inputs made already (by camera_input / lidar_input, e.g. as each sensor message
-        arrived); the frame's own images and points are used for the others."""
+        sensors the model reads (an ablation variant may take fewer). `parts`: per sensor, its
+        inputs made already (by `sensor_inputs`, e.g. as each sensor message arrived); the
+        frame's own images and points are used for the others."""
         parts = parts or {}
         sample = {}
         try:
             for name in self.sensors:
-                sample[name] = parts[name] if name in parts else self.sensor_input(name, getattr(frame, name))
+                sample.update(parts[name] if name in parts else self.sensor_inputs(name, getattr(frame, name)))
         except SensorError as exc:
             raise SensorError(f"vehicle {vehicle!r}: {exc}") from None
         target = np.asarray(frame.target_point, dtype=np.float32)

@@ -42,6 +42,24 @@ def center_crop(image: np.ndarray, resize: int, crop: int) -> np.ndarray:
     return out
 
 
+def signal_band(image: np.ndarray, cfg: CameraConfig) -> np.ndarray:
+    """The front image's band where traffic lights and stop signs stand (`cfg.signal_region`),
+    resized to `cfg.signal_size`: HxWx3 uint8 -> rows x cols x 3 uint8 (area averaging when
+    it shrinks, so a lamp of a few pixels keeps its colour)."""
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise SensorError(f"image of shape {image.shape} and dtype {image.dtype}: expected HxWx3 uint8")
+    h, w = image.shape[:2]
+    top, bottom, left, right = cfg.signal_region
+    band = image[int(round(top * h)):int(round(bottom * h)), int(round(left * w)):int(round(right * w))]
+    rows, cols = cfg.signal_size
+    if band.shape[0] < 1 or band.shape[1] < 1:
+        raise SensorError(f"image of shape {image.shape} is too small for the signal band {cfg.signal_region}")
+    if band.shape[:2] == (rows, cols):
+        return np.ascontiguousarray(band)
+    shrink = band.shape[0] >= rows and band.shape[1] >= cols
+    return cv2.resize(band, (cols, rows), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
 def jpeg_reduction(height: int, width: int, resize: int) -> int:
     """The largest JPEG decode reduction (1, 2, 4 or 8) that keeps an image's short side
     at or above `resize`, so decoding at that scale loses nothing the crop keeps."""

@@ -215,6 +215,8 @@ def command_of(cfg: dict) -> str:
         args.append(f"--precision {cfg['precision']}")
     if cfg.get("max_steps"):
         args.append(f"--max-steps {cfg['max_steps']}")
+    if cfg.get("settings"):
+        args.append("--set " + " ".join(cfg["settings"]))
     return " ".join(args)
 
 

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from . import checkpoint, saliency
 from .ablations import VARIANTS, variant
-from .config import PRESETS, preset
+from .config import PRESETS, override, preset
 from .dataset import GazeSamples, ShardBatches, ShardDataset
 from .gaze_data import DATASETS
 from .losses import attention_loss, attention_terms, m2da_loss
@@ -72,6 +72,7 @@ class TrainConfig:
     variant: str = "m2da"  # m2da.ablations: the model variant (inputs, DA, LVAFusion) of an ablation
     precision: str = "fp32"  # "bf16": forward and backward under bf16 autocast (GPUs, AMX CPUs)
     gaze: tuple[tuple[str, Path], ...] = ()  # attention: (dataset name, root) of public DA datasets
+    settings: tuple[str, ...] = ()  # 'SECTION.FIELD=VALUE' changes to the preset (m2da.config.override)
 
     def __post_init__(self):
         self.data = (Path(self.data),) if isinstance(self.data, (str, Path)) else tuple(map(Path, self.data))
@@ -145,7 +146,10 @@ class Run:
         self.out = Path(cfg.out)
         self.train_paths, self.val_paths, self.val_towns = split_shards(cfg.data, cfg.val_towns)
         torch.manual_seed(cfg.seed)
-        self.model = build(variant(preset(cfg.preset), cfg.variant))
+        model_cfg = preset(cfg.preset)
+        for setting in cfg.settings:
+            model_cfg = override(model_cfg, setting)
+        self.model = build(variant(model_cfg, cfg.variant))
         if (cfg.kind == "attention" or cfg.da) and self.model.attention is None:
             raise ValueError(f"preset {cfg.preset!r}, variant {cfg.variant!r} has no DA predictor to "
                              f"{'train' if cfg.kind == 'attention' else 'load (drop --da)'}")
@@ -423,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32",
                         help="bf16: autocast, for GPUs and AMX CPUs (10x slower on a CPU without AVX512-BF16)")
     parser.add_argument("--max-steps", type=int, default=0, help="at most this many steps an epoch (0: all)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="SECTION.FIELD=VALUE", dest="settings",
+                        help="change the preset's config, e.g. heads.object_bev=0 (value read as JSON)")
     args = parser.parse_args(argv)
     gaze = []
     for item in args.gaze:
@@ -435,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
                           tuple(args.val_towns), args.resume, args.init, tuple(args.freeze), args.da,
                           threads=args.threads, max_steps=args.max_steps, variant=args.variant,
                           precision=args.precision,
-                          gaze=tuple(gaze))
+                          gaze=tuple(gaze), settings=tuple(args.settings))
         Run(cfg).run()
     except (ValueError, checkpoint.CheckpointError) as exc:
         print(f"m2da-train: {exc}", file=sys.stderr)

@@ -98,7 +98,7 @@ class Service:
         sensor = topic.rsplit("/", 1)[-1]  # camera name, "lidar" or "state"
         try:
             if sensor in self.pipeline.sensors:  # else: the state, or unread by this model
-                value = self.pipeline.sensor_input(sensor, value)
+                value = self.pipeline.sensor_inputs(sensor, value)
         except SensorError as exc:
             value = SensorError(f"vehicle {vehicle!r}: {exc}")  # its frame gets a bad_input brake
         t2 = time.perf_counter()

@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from m2da.config import PRESETS, ConfigError, M2DAConfig, preset
+from m2da.config import PRESETS, ConfigError, M2DAConfig, override, preset
 
 
 @pytest.mark.parametrize("name", PRESETS)
@@ -55,3 +55,18 @@ def test_bad_values_are_named(section, change, message):
 def test_unknown_preset():
     with pytest.raises(ConfigError, match="preset='huge'"):
         preset("huge")
+
+
+def test_an_override_sets_one_field_checked_like_a_stored_config():
+    cfg = override(preset("lite"), "heads.object_bev=0")
+    assert cfg.heads.object_bev == 0 and cfg.heads.traffic_signals == preset("lite").heads.traffic_signals
+    assert override(cfg, "camera.signal_size=[96, 256]").camera.signal_size == (96, 256)
+    assert override(cfg, "loss.object_probability=balanced_bce").loss.object_probability == "balanced_bce"
+    with pytest.raises(ConfigError, match=r"config\.heads\.object_bev='many': expected an integer"):
+        override(cfg, "heads.object_bev=many")
+    with pytest.raises(ConfigError, match=r"setting 'heads\.depth=3': expected SECTION\.FIELD=VALUE"):
+        override(cfg, "heads.depth=3")
+    with pytest.raises(ConfigError, match="heads.traffic_signals=4"):
+        override(cfg, "heads.traffic_signals=4")
+    with pytest.raises(ConfigError, match="camera.signal_region"):
+        override(cfg, "camera.signal_region=[0.6, 0.2, 0.1, 0.9]")

@@ -7,7 +7,7 @@ import torch
 
 from m2da.attention import saliency_01, weight_front
 from m2da.config import PRESETS, ConfigError, HeadsConfig, preset
-from m2da.heads import BEVCells, object_area
+from m2da.heads import BEVCells, TrafficHead, object_area
 from m2da.losses import m2da_loss
 from m2da.model import build, for_inference
 from m2da.objects import encode
@@ -165,3 +165,23 @@ def test_the_paper_has_no_lidar_branch_and_old_checkpoints_keep_theirs():
     assert build(preset("paper")).object_cells is None
     assert preset("lite").heads.object_bev > 0 and build(preset("lite")).object_cells is not None
     assert HeadsConfig().object_bev == 0  # a stored config without the field builds the model it was trained as
+
+
+def test_the_traffic_head_reads_the_signal_band_and_nothing_else_does(tiny_model):
+    tiny_model.eval()
+    inputs = tiny_model.example_inputs(2)
+    assert inputs["front_signals"].shape == (2, 3, *tiny_model.cfg.camera.signal_size)
+    other = dict(inputs, front_signals=torch.rand_like(inputs["front_signals"]))
+    with torch.no_grad():
+        a, b = tiny_model(inputs), tiny_model(other)
+    assert not torch.allclose(a["traffic"], b["traffic"])
+    assert torch.equal(a["waypoints"], b["waypoints"]) and torch.equal(a["objects"], b["objects"])
+
+
+def test_the_paper_has_no_signal_branch_and_old_checkpoints_keep_theirs():
+    paper = build(preset("paper"))
+    assert paper.signals is None and "front_signals" not in paper.sensor_inputs()
+    assert HeadsConfig().traffic_signals == 0  # a stored config without the field builds the model it was trained as
+    head = TrafficHead(32, 3, signal_features=16)
+    with pytest.raises(ValueError, match="built for 16 signal features, given None"):
+        head(torch.zeros(1, 1, 32))

@@ -1,3 +1,5 @@
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -99,3 +101,17 @@ def test_auto_precision_is_bf16_only_where_it_runs_natively():
     assert resolve_precision("fp32") == "fp32" and resolve_precision("bf16") == "bf16"
     assert resolve_precision("auto") == ("bf16" if native_bf16() else "fp32")
     assert resolve_precision("auto", "cuda") == "bf16"
+
+
+def test_the_front_camera_gives_the_model_its_crop_and_its_signal_band(tiny_model):
+    pipeline = DrivePipeline(copy.deepcopy(tiny_model))
+    assert pipeline.sensors == ("left", "front", "right", "lidar")
+    frame = _frame(0)
+    inputs = pipeline.sensor_inputs("front", frame.front)
+    assert set(inputs) == {"front", "front_signals"}
+    assert inputs["front_signals"].shape == (*pipeline.cfg.camera.signal_size, 3)
+    parts = {name: pipeline.sensor_inputs(name, getattr(frame, name)) for name in pipeline.sensors}
+    ready = pipeline.step({"a": Frame(0, None, None, None, None, 3.0, frame.target_point, frame.pose)}, {"a": parts})
+    fresh = DrivePipeline(tiny_model).step({"a": frame})
+    assert np.allclose(ready["a"].waypoints, fresh["a"].waypoints)
+    assert ready["a"].traffic == pytest.approx(fresh["a"].traffic)

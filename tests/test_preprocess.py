@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from m2da.config import CameraConfig, LidarConfig
-from m2da.preprocess import SensorError, bev_cell_center, camera_views, center_crop, lidar_bev
+from m2da.preprocess import SensorError, bev_cell_center, camera_views, center_crop, lidar_bev, signal_band
 
 
 def test_camera_views_shapes_and_centre():
@@ -55,3 +55,17 @@ def test_lidar_counts_clip():
 def test_lidar_bad_shape():
     with pytest.raises(SensorError, match=r"shape \(10, 2\)"):
         lidar_bev(np.zeros((10, 2), np.float32), LidarConfig())
+
+
+def test_signal_band_is_the_configured_region_at_any_camera_resolution():
+    cfg = CameraConfig()  # region rows 0.2-0.6, cols 0.1-0.9 -> 120 x 320
+    half = np.random.default_rng(0).integers(0, 255, (300, 400, 3), dtype=np.uint8)
+    assert (signal_band(half, cfg) == half[60:180, 40:360]).all()  # the shards' 400 x 300: no resampling
+    full = np.repeat(np.repeat(half, 2, 0), 2, 1)  # the same scene at 800 x 600
+    assert np.abs(signal_band(full, cfg).astype(int) - half[60:180, 40:360]).max() <= 1
+    lamp = np.zeros((600, 800, 3), np.uint8)
+    lamp[200:204, 400:402, 0] = 255  # a red lamp of 4 x 2 pixels keeps its colour when halved
+    band = signal_band(lamp, cfg)
+    assert band[..., 0].max() == 255 and band[..., 1].max() == 0
+    with pytest.raises(SensorError, match=r"shape \(600, 800\)"):
+        signal_band(np.zeros((600, 800), np.uint8), cfg)

@@ -210,3 +210,21 @@ def test_frozen_parts_are_the_largest_fully_fixed_modules():
     for p in [*model[0].parameters(), *model[1][1].parameters()]:
         p.requires_grad_(False)
     assert frozen_parts(model) == [model[0], model[1][1]]
+
+
+def test_a_stage_adds_the_signal_branch_to_a_model_trained_without_it(data, tmp_path):
+    assert run("drive", "--data", data, "--out", tmp_path / "a", "--epochs", "1",
+               "--set", "heads.traffic_signals=0", "heads.object_bev=0") == 0
+    assert checkpoint.read_config(tmp_path / "a" / "last.safetensors").heads.traffic_signals == 0
+    frozen = ("attention.", "camera_encoder.", "lidar_encoder.", "tokenizer.", "fusion.", "encoder.", "decoder.",
+              "waypoint_head.", "object_head.")
+    assert run("drive", "--data", data, "--out", tmp_path / "b", "--epochs", "1", "--set", "heads.object_bev=0",
+               "--init", tmp_path / "a" / "last.safetensors", "--freeze", *frozen) == 0
+    before, _ = checkpoint.load(tmp_path / "a" / "last.safetensors")
+    after, cfg = checkpoint.load(tmp_path / "b" / "last.safetensors")
+    assert cfg.heads.traffic_signals > 0 and cfg.heads.object_bev == 0
+    a, b = before.state_dict(), after.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a if k.startswith(frozen))
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("traffic_head."))
+    assert any(k.startswith("signals.") for k in b) and not any(k.startswith("signals.") for k in a)
+    assert run("drive", "--data", data, "--out", tmp_path / "c", "--set", "heads.bogus=1") == 2
