@@ -5,8 +5,11 @@ leaderboard's rules and ends the route when they say so:
 
 - route completion: 1 m route points passed in order (a point is passed once the ego is
   ahead of it along the route's direction; only the next `window + 1` points are tried);
-- collisions with pedestrians (x0.50), vehicles (x0.60) and static objects (x0.65), the
-  same actor counted once per 5 s; red light (x0.70, entering a junction on red); stop
+- collisions with pedestrians (x0.50), vehicles (x0.60) and static objects (x0.65), as the
+  leaderboard's CollisionTest counts them: not the actor of the last one counted within 5 s
+  of it, and none while the ego is within 3 m of where one was counted (a place is
+  forgotten once the ego is 5 m from it), so a car standing against a prop counts once;
+  red light (x0.70, entering a junction on red); stop
   sign (x0.80, leaving a stop zone without having gone below 0.1 m/s in it); outside route
   lanes (x(1 - p/100), p the percentage of driven distance outside the route's lanes);
 - blocked (below 0.1 m/s for 180 s), timeout (0.8 s/m x length + 5 s) and route deviation
@@ -45,6 +48,8 @@ class ScoringRules:
 
     window: int = 2
     collision_repeat_s: float = 5.0
+    collision_ignore_m: float = 3.0
+    collision_forget_m: float = 5.0
     blocked_speed: float = 0.1
     blocked_s: float = 180.0
     seconds_per_meter: float = 0.8
@@ -95,7 +100,9 @@ class RouteScorer:
         self.time = 0.0
         self.driven = 0.0
         self.outside = 0.0
-        self._last_hit: dict[int, float] = {}
+        self._hit_places: list[np.ndarray] = []  # where collisions were counted (world frame, m)
+        self._last_actor: int | None = None
+        self._last_hit_time = 0.0
         self._slow_since: float | None = None
         self._zone: int | None = None
         self._zone_stopped = False
@@ -116,14 +123,7 @@ class RouteScorer:
         for i in range(self.index, min(self.index + rules.window + 1, len(self.route))):
             if np.dot(pos - self.route[i], self.direction[i]) > 0:
                 self.index = i
-        for actor, kind in r.collisions:
-            if kind not in COLLISION_KINDS:
-                raise ValueError(f"collision kind {kind!r}: expected one of {sorted(COLLISION_KINDS)}")
-            last = self._last_hit.get(actor)
-            if last is None or r.time - last >= rules.collision_repeat_s:  # since the last one counted
-                self.infractions[COLLISION_KINDS[kind]].append(
-                    f"Agent collided against object with type={kind} and id={actor} {where}")
-                self._last_hit[actor] = r.time
+        self._count_collisions(r, pos, where)
         for light in r.red_lights:
             self.infractions["red_light"].append(f"Agent ran a red light {light} {where}")
         self._stop_sign(r, where)
@@ -148,6 +148,22 @@ class RouteScorer:
             self.infractions["route_timeout"].append(f"Route timeout ({self.timeout:.1f} s) {where}")
             return self._end(STATUS_TIMEOUT)
         return None
+
+    def _count_collisions(self, r: StepReport, pos: np.ndarray, where: str) -> None:
+        rules = self.rules
+        self._hit_places = [p for p in self._hit_places if np.hypot(*(pos - p)) <= rules.collision_forget_m]
+        if self._last_actor is not None and r.time - self._last_hit_time > rules.collision_repeat_s:
+            self._last_actor = None
+        for actor, kind in r.collisions:
+            if kind not in COLLISION_KINDS:
+                raise ValueError(f"collision kind {kind!r}: expected one of {sorted(COLLISION_KINDS)}")
+            if actor == self._last_actor or any(np.hypot(*(pos - p)) <= rules.collision_ignore_m
+                                                for p in self._hit_places):
+                continue
+            self.infractions[COLLISION_KINDS[kind]].append(
+                f"Agent collided against object with type={kind} and id={actor} {where}")
+            self._hit_places.append(pos)
+            self._last_actor, self._last_hit_time = actor, r.time
 
     def _stop_sign(self, r: StepReport, where: str) -> None:
         if r.stop_zone != self._zone:

@@ -69,7 +69,7 @@ def test_deviation_over_30_m_ends_the_route():
 @pytest.mark.parametrize("kind, key, factor", [("pedestrian", "collisions_pedestrian", 0.5),
                                                ("vehicle", "collisions_vehicle", 0.6),
                                                ("static", "collisions_layout", 0.65)])
-def test_collisions_count_once_per_actor_per_5_s(kind, key, factor):
+def test_collisions_count_as_the_leaderboards_collision_test(kind, key, factor):
     s = RouteScorer(ROUTE, "r0")
     hits = {i: {"collisions": [(7, kind)]} for i in (10, 20, 100)}  # t = 0.5, 1.0, 5.0 s: one infraction
     hits[120] = {"collisions": [(7, kind)]}                           # t = 6 s, 5.5 s after it: a second
@@ -79,6 +79,18 @@ def test_collisions_count_once_per_actor_per_5_s(kind, key, factor):
     assert len(rec["infractions"][key]) == 3
     assert rec["scores"]["score_penalty"] == pytest.approx(factor ** 3)
     assert rec["scores"]["score_composed"] == pytest.approx(100 * factor ** 3)
+
+
+def test_a_car_standing_against_a_prop_collides_once():
+    s = RouteScorer(ROUTE, "r0")
+    touching = {i: {"collisions": [(5, "static")]} for i in range(400)}  # 20 s in contact, standing at x = 10
+    drive(s, np.full(400, 10.0), speed=0.0, events=touching)
+    assert len(s.infractions["collisions_layout"]) == 1
+    # driving on, the next prop 10 m further counts, even within 5 s of the first
+    s = RouteScorer(ROUTE, "r0")
+    drive(s, np.arange(0, 30, 0.2), events={10: {"collisions": [(5, "static")]}, 60: {"collisions": [(5, "static")]},
+                                            70: {"collisions": [(6, "static")]}})
+    assert len(s.infractions["collisions_layout"]) == 2  # t = 3 s: the same actor; t = 3.5 s, 12 m on: a new one
 
 
 def test_red_light_and_stop_sign():
