@@ -309,7 +309,9 @@ class ControllerConfig:
 
     Steer follows REP-103: +1 turns left (counter-clockwise), -1 right. The turn PID acts
     on the angle to the plan's point `aim_distance` m along it (continued straight past the
-    last waypoint), divided by 90 degrees.
+    last waypoint), divided by 90 degrees. A red light or stop sign lowers the target speed
+    from the speed it found the car at by `stop_decel` m/s^2 to 0: the heads learnt where the
+    expert starts to stop (`sim_client.collect`), with COMFORT_DECEL, 2 m/s^2.
     """
 
     turn_pid: tuple[float, float, float] = (1.25, 0.75, 0.3)
@@ -330,6 +332,7 @@ class ControllerConfig:
     red_light_threshold: float = 0.5
     stop_sign_threshold: float = 0.5
     stop_sign_hold: float = 1.0
+    stop_decel: float = 2.0
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -337,6 +340,7 @@ class ControllerConfig:
         _check(0 < self.max_throttle <= 1, "controller.max_throttle", self.max_throttle, "in (0, 1]")
         _check(self.safety_dt > 0 and self.max_accel > 0 and self.max_speed > 0, "controller.safety",
                (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")
+        _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,11 @@ learnt plan carries most of its lateral error (on `long10` route 4 the shipped `
 few tenths of a metre are 10-15 degrees of steering: with that aim the car left its lane on
 4 of 5 `long10` cuts, and on none with a 4 m aim (README, "Evaluation and ablations").
 
+A red light or stop sign ramps the target speed down at `stop_decel` (2 m/s^2) instead of
+braking at once as InterFuser does: our heads learnt the expert's "stopping for it now",
+which begins 8.6 m before the line at 4 m/s, and a full brake there (8 m/s^2 here) stood the
+car outside the 10 m stop zone a stop sign must be stopped in.
+
 Safety (InterFuser's, used by M2DA): with t = safety_dt, find the largest next speed v1
 such that some v2 keeps
 
@@ -130,6 +135,8 @@ class Controller:
         self.speed.reset()
         self.stopped_since: int | None = None
         self.stop_sign_cleared = False
+        self.stop_speed: float | None = None  # the falling target while a light or sign stops the car
+        self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
              stamp: int) -> Control:
@@ -163,10 +170,14 @@ class Controller:
             if v_safe < min(target, v_free) - 1e-6:
                 reason = "obstacle"
             target = min(target, v_safe)
-        if self._stop_sign(traffic[1], speed, stamp):
-            target, reason = 0.0, "stop_sign"
+        stop = "stop_sign" if self._stop_sign(traffic[1], speed, stamp) else None
         if traffic[0] >= cfg.red_light_threshold:
-            target, reason = 0.0, "red_light"
+            stop = "red_light"
+        if stop:
+            target, reason = min(target, self._stop_ramp(speed, stamp)), stop
+        else:
+            self.stop_speed = None
+        self.stamp = stamp
 
         aim = path_samples(waypoints, cfg.aim_distance, cfg.aim_distance)[-1, :2]
         # standing with a stop plan, the plan's direction is noise (its points lie within
@@ -178,6 +189,17 @@ class Controller:
         delta = float(np.clip(target - speed, 0.0, cfg.max_speed_delta))
         throttle = 0.0 if brake else float(np.clip(self.speed.step(delta), 0.0, cfg.max_throttle))
         return Control(steer, throttle, 1.0 if brake else 0.0, reason, target, desired, v_safe, s1, s2)
+
+    def _stop_ramp(self, speed: float, stamp: int) -> float:
+        """The target speed (m/s) while stopping: the speed at the first stopping step, then
+        lower by stop_decel each second, down to 0, and never above the speed now (a car that
+        slowed faster, for its plan or an agent, is not sped up again)."""
+        if self.stop_speed is None or self.stamp is None:
+            self.stop_speed = speed
+        else:
+            ramp = self.stop_speed - self.cfg.stop_decel * (stamp - self.stamp) * 1e-9
+            self.stop_speed = max(0.0, min(ramp, speed))
+        return self.stop_speed
 
     def _stop_sign(self, prob: float, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: until it has stood

@@ -86,9 +86,18 @@ def test_standing_at_a_stop_does_not_steer_after_its_plan():
     assert ctrl.step(STRAIGHT, 0.05, np.zeros(3), None, 300_000_000).steer == pytest.approx(0.0, abs=1e-9)
 
 
-def test_red_light_brakes():
-    c = Controller(CFG).step(STRAIGHT, 3.0, np.array([0.9, 0, 0]), None, 0)
-    assert (c.reason, c.brake, c.throttle) == ("red_light", 1.0, 0.0)
+def test_a_red_light_ramps_the_target_speed_down_to_a_stop():
+    ctrl, red = Controller(CFG), np.array([0.9, 0, 0])
+    first = ctrl.step(STRAIGHT, 3.0, red, None, 0)
+    assert (first.reason, first.target_speed, first.throttle) == ("red_light", 3.0, 0.0)
+    half = ctrl.step(STRAIGHT, 3.0, red, None, 500_000_000)  # 0.5 s later, not slowed yet: brake
+    assert half.target_speed == pytest.approx(3.0 - 0.5 * CFG.stop_decel) and half.brake == 1.0
+    assert ctrl.step(STRAIGHT, 1.0, red, None, 2_000_000_000).target_speed == 0.0
+    assert ctrl.step(STRAIGHT, 0.0, red, None, 2_500_000_000).brake == 1.0
+    green = ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, 3_000_000_000)
+    assert green.reason == "cruise" and green.throttle > 0
+    again = ctrl.step(STRAIGHT, 4.0, red, None, 3_500_000_000)  # a new stop starts from the speed it finds
+    assert again.target_speed == 4.0
 
 
 def test_obstacle_caps_speed_and_close_one_brakes_hard():
@@ -105,7 +114,8 @@ def test_stop_sign_stops_then_proceeds():
     ctrl = Controller(CFG)
     sign = np.array([0.0, 0.9, 0.0])
     assert ctrl.step(STRAIGHT, 3.0, sign, None, 0).reason == "stop_sign"
-    assert ctrl.step(STRAIGHT, 0.0, sign, None, 100_000_000).reason == "stop_sign"
+    slowed = ctrl.step(STRAIGHT, 0.0, sign, None, 100_000_000)  # stopped sooner than the ramp: no throttle
+    assert (slowed.reason, slowed.target_speed, slowed.brake) == ("stop_sign", 0.0, 1.0)
     assert ctrl.step(STRAIGHT, 0.0, sign, None, 1_200_000_000).reason == "cruise"
     assert ctrl.step(STRAIGHT, 2.0, sign, None, 1_300_000_000).reason == "cruise"  # cleared
 
