@@ -5,7 +5,11 @@ paper's augmentation (random scale 0.9-1.1 of the crops, colour jitter).
     loader = DataLoader(ds, batch_sampler=ShardBatches(ds, batch_size=8, seed=epoch))
 
 Shards are read whole and kept in a small cache, so batches are drawn shard group by
-shard group (ShardBatches) rather than uniformly over the whole set.
+shard group (ShardBatches, `mix` shards at a time) rather than uniformly over the whole
+set. mix=0 draws them uniformly, with every shard held in memory (`cache_shards=0`; about
+1.4 MB a frame, 10 GB for our 7,083): training the traffic head's signal branch with
+everything else frozen reached a validation red light BCE of 0.09 so, and 0.21 with
+batches from 2 or 8 shards at a time (each stretch of batches is a few episodes' lights).
 """
 
 from __future__ import annotations
@@ -32,9 +36,11 @@ class ShardDataset(torch.utils.data.Dataset):
     'waypoints' (W, 2), 'objects' (G, G, 7), 'traffic' (3,),
     'attention' (1, h, w) at the DA input size (when the model has DA)."""
 
-    def __init__(self, paths: list[str | Path], cfg: M2DAConfig, augment: bool = False, seed: int = 0):
+    def __init__(self, paths: list[str | Path], cfg: M2DAConfig, augment: bool = False, seed: int = 0,
+                 cache_shards: int = CACHE_SHARDS):
         self.paths = [Path(p) for p in paths]
         self.cfg, self.augment = cfg, augment
+        self.cache_shards = cache_shards or len(self.paths)  # 0: all
         self.rng = np.random.default_rng(seed)
         self.index: list[tuple[int, int]] = []
         for s, path in enumerate(self.paths):
@@ -49,7 +55,7 @@ class ShardDataset(torch.utils.data.Dataset):
     def shard(self, s: int) -> dict:
         if s not in self._cache:
             self._cache[s] = read_shard(self.paths[s])
-            while len(self._cache) > CACHE_SHARDS:
+            while len(self._cache) > self.cache_shards:
                 self._cache.popitem(last=False)
         self._cache.move_to_end(s)
         return self._cache[s]
@@ -125,13 +131,15 @@ class GazeSamples(torch.utils.data.Dataset):
 
 
 class ShardBatches(torch.utils.data.Sampler):
-    """Batches of indices drawn from GROUP_SHARDS shards at a time, shards and frames in a
-    seeded random order; `rank` / `world` give a process its share of the shards (DDP)."""
+    """Batches of indices drawn from `mix` shards at a time (0: all of this process's at
+    once, uniformly), shards and frames in a seeded random order; `rank` / `world` give a
+    process its share of the shards (DDP)."""
 
     def __init__(self, dataset: ShardDataset, batch_size: int, seed: int = 0, rank: int = 0, world: int = 1,
-                 drop_last: bool = True):
+                 drop_last: bool = True, mix: int = GROUP_SHARDS):
         self.dataset, self.batch_size, self.seed = dataset, batch_size, seed
         self.rank, self.world, self.drop_last = rank, world, drop_last
+        self.mix = mix or len(dataset.paths)
 
     def __iter__(self):
         rng = np.random.default_rng(self.seed)
@@ -139,8 +147,8 @@ class ShardBatches(torch.utils.data.Sampler):
         by_shard: dict[int, list[int]] = {}
         for k, (s, _) in enumerate(self.dataset.index):
             by_shard.setdefault(s, []).append(k)
-        for g in range(0, len(shards), GROUP_SHARDS):
-            pool = np.concatenate([by_shard.get(int(s), []) for s in shards[g:g + GROUP_SHARDS]]).astype(int)
+        for g in range(0, len(shards), self.mix):
+            pool = np.concatenate([by_shard.get(int(s), []) for s in shards[g:g + self.mix]]).astype(int)
             pool = rng.permutation(pool)
             stop = len(pool) - len(pool) % self.batch_size if self.drop_last else len(pool)
             for b in range(0, stop, self.batch_size):
@@ -152,7 +160,7 @@ class ShardBatches(torch.utils.data.Sampler):
         for s, _ in self.dataset.index:
             counts[s] = counts.get(s, 0) + 1
         total = 0
-        for g in range(0, len(shards), GROUP_SHARDS):
-            n = sum(counts.get(int(s), 0) for s in shards[g:g + GROUP_SHARDS])
+        for g in range(0, len(shards), self.mix):
+            n = sum(counts.get(int(s), 0) for s in shards[g:g + self.mix])
             total += n // self.batch_size if self.drop_last else -(-n // self.batch_size)
         return total

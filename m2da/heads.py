@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -93,7 +95,8 @@ class SignalFeatures(nn.Module):
     to the camera's resolution, max- and mean-pooled over the band. The encoder sees the
     front camera at stride 32 of a 160-pixel crop (lite), where a traffic light's lamp is
     about one pixel: the traffic head then learnt where the car stands (at a stop line)
-    rather than what the light shows. This branch is what lets it read the colour.
+    rather than what the light shows. This branch is what lets it read the colour. Group
+    norm, not batch norm: a batch's frames come from a few episodes (`ShardBatches`).
     """
 
     def __init__(self, channels: int):
@@ -101,8 +104,8 @@ class SignalFeatures(nn.Module):
         widths = (channels // 4, channels // 2, channels, channels)
         layers, cin = [], 3
         for i, width in enumerate(widths):
-            layers += [nn.Conv2d(cin, width, 3, 1 if i == 0 else 2, 1, bias=False), nn.BatchNorm2d(width),
-                       nn.ReLU(inplace=True)]
+            layers += [nn.Conv2d(cin, width, 3, 1 if i == 0 else 2, 1, bias=False),
+                       nn.GroupNorm(math.gcd(4, width), width), nn.ReLU(inplace=True)]
             if i == 0:
                 layers.append(nn.MaxPool2d(2))
             cin = width

@@ -215,6 +215,8 @@ def command_of(cfg: dict) -> str:
         args.append(f"--precision {cfg['precision']}")
     if cfg.get("max_steps"):
         args.append(f"--max-steps {cfg['max_steps']}")
+    if cfg.get("mix_shards", 2) != 2:
+        args.append(f"--mix-shards {cfg['mix_shards']}")
     if cfg.get("settings"):
         args.append("--set " + " ".join(cfg["settings"]))
     return " ".join(args)

@@ -36,7 +36,7 @@ from tqdm import tqdm
 from . import checkpoint, saliency
 from .ablations import VARIANTS, variant
 from .config import PRESETS, override, preset
-from .dataset import GazeSamples, ShardBatches, ShardDataset
+from .dataset import CACHE_SHARDS, GazeSamples, ShardBatches, ShardDataset
 from .gaze_data import DATASETS
 from .losses import attention_loss, attention_terms, m2da_loss
 from .model import M2DA, build
@@ -73,6 +73,7 @@ class TrainConfig:
     precision: str = "fp32"  # "bf16": forward and backward under bf16 autocast (GPUs, AMX CPUs)
     gaze: tuple[tuple[str, Path], ...] = ()  # attention: (dataset name, root) of public DA datasets
     settings: tuple[str, ...] = ()  # 'SECTION.FIELD=VALUE' changes to the preset (m2da.config.override)
+    mix_shards: int = 2  # training batches drawn from this many shards at a time; 0: uniformly, all in memory
 
     def __post_init__(self):
         self.data = (Path(self.data),) if isinstance(self.data, (str, Path)) else tuple(map(Path, self.data))
@@ -84,6 +85,8 @@ class TrainConfig:
             raise ValueError(f"variant={self.variant!r}: expected one of {sorted(VARIANTS)}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision={self.precision!r}: expected one of {PRECISIONS}")
+        if self.mix_shards < 0:
+            raise ValueError(f"mix_shards={self.mix_shards}: expected >= 0 (0: uniform batches over all shards)")
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"epochs={self.epochs}, batch_size={self.batch_size}: expected >= 1")
         bad = [name for name, _ in self.gaze if name not in DATASETS]
@@ -166,7 +169,8 @@ class Run:
             elif name.startswith(frozen):
                 p.requires_grad_(False)
         self.model.to(self.device, memory_format=torch.channels_last)  # faster convolutions (mkldnn, cuDNN)
-        self.train_set = ShardDataset(self.train_paths, self.model.cfg, augment=cfg.kind == "drive", seed=cfg.seed)
+        self.train_set = ShardDataset(self.train_paths, self.model.cfg, augment=cfg.kind == "drive", seed=cfg.seed,
+                                      cache_shards=cfg.mix_shards and max(CACHE_SHARDS, cfg.mix_shards + 1))
         self.val_set = ShardDataset(self.val_paths, self.model.cfg)
         self.gaze = {}  # domain -> (train, validation) samples; the last tenth of each is held out
         for name, root in cfg.gaze:
@@ -189,7 +193,8 @@ class Run:
 
     def _steps(self, epoch: int) -> int:
         """Steps of an epoch: the fewest batches any process has (DDP steps in lockstep)."""
-        steps = len(ShardBatches(self.train_set, self.cfg.batch_size, self.cfg.seed + epoch, self.rank, self.world))
+        steps = len(ShardBatches(self.train_set, self.cfg.batch_size, self.cfg.seed + epoch, self.rank, self.world,
+                                 mix=self.cfg.mix_shards))
         if self.world > 1:
             t = torch.tensor([steps])
             dist.all_reduce(t, op=dist.ReduceOp.MIN)
@@ -247,7 +252,7 @@ class Run:
             part.eval()
         sums: dict[str, float] = {}
         batches = ShardBatches(self.train_set, self.cfg.batch_size, self.cfg.seed + self.epoch, self.rank,
-                               self.world)
+                               self.world, mix=self.cfg.mix_shards)
         loader = torch.utils.data.DataLoader(self.train_set, batch_sampler=batches, num_workers=0)
         steps = self._steps(self.epoch)
         bar = tqdm(loader, total=steps, desc=f"{self.cfg.kind} epoch {self.epoch + 1}", disable=self.rank != 0,
@@ -427,6 +432,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--precision", choices=PRECISIONS, default="fp32",
                         help="bf16: autocast, for GPUs and AMX CPUs (10x slower on a CPU without AVX512-BF16)")
     parser.add_argument("--max-steps", type=int, default=0, help="at most this many steps an epoch (0: all)")
+    parser.add_argument("--mix-shards", type=int, default=2, metavar="N",
+                        help="draw training batches from N shards at a time (0: uniformly, every shard in memory)")
     parser.add_argument("--set", nargs="+", default=[], metavar="SECTION.FIELD=VALUE", dest="settings",
                         help="change the preset's config, e.g. heads.object_bev=0 (value read as JSON)")
     args = parser.parse_args(argv)
@@ -441,7 +448,8 @@ def main(argv: list[str] | None = None) -> int:
                           tuple(args.val_towns), args.resume, args.init, tuple(args.freeze), args.da,
                           threads=args.threads, max_steps=args.max_steps, variant=args.variant,
                           precision=args.precision,
-                          gaze=tuple(gaze), settings=tuple(args.settings))
+                          gaze=tuple(gaze), settings=tuple(args.settings),
+                          mix_shards=args.mix_shards)
         Run(cfg).run()
     except (ValueError, checkpoint.CheckpointError) as exc:
         print(f"m2da-train: {exc}", file=sys.stderr)

@@ -219,7 +219,7 @@ def test_a_stage_adds_the_signal_branch_to_a_model_trained_without_it(data, tmp_
     frozen = ("attention.", "camera_encoder.", "lidar_encoder.", "tokenizer.", "fusion.", "encoder.", "decoder.",
               "waypoint_head.", "object_head.")
     assert run("drive", "--data", data, "--out", tmp_path / "b", "--epochs", "1", "--set", "heads.object_bev=0",
-               "--init", tmp_path / "a" / "last.safetensors", "--freeze", *frozen) == 0
+               "--init", tmp_path / "a" / "last.safetensors", "--mix-shards", "0", "--freeze", *frozen) == 0
     before, _ = checkpoint.load(tmp_path / "a" / "last.safetensors")
     after, cfg = checkpoint.load(tmp_path / "b" / "last.safetensors")
     assert cfg.heads.traffic_signals > 0 and cfg.heads.object_bev == 0
@@ -228,3 +228,4 @@ def test_a_stage_adds_the_signal_branch_to_a_model_trained_without_it(data, tmp_
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("traffic_head."))
     assert any(k.startswith("signals.") for k in b) and not any(k.startswith("signals.") for k in a)
     assert run("drive", "--data", data, "--out", tmp_path / "c", "--set", "heads.bogus=1") == 2
+    assert json.loads(checkpoint.read_metadata(tmp_path / "b" / "last.safetensors")["train_config"])["mix_shards"] == 0
