@@ -35,6 +35,8 @@ CALIBRATION_PER_EPISODE = 40  # frames from each validation episode the traffic 
 THRESHOLDS = np.round(np.arange(0.3, 0.91, 0.05), 2)
 MATCH_M = 2.0  # a detection within this distance of a labelled agent finds it
 OBJECT_THRESHOLDS = np.round(np.arange(0.1, 0.91, 0.05), 2)
+MIN_PRECISION = 0.5  # a calibrated threshold must be right at least as often as wrong: each false
+# detection or stop brakes the car for nothing (an object map at precision 0.01 stood it on 3 of 5 routes)
 TRAFFIC = ("red_light", "stop_sign", "junction")  # the traffic head's outputs, in order
 
 
@@ -97,29 +99,36 @@ def validation_outputs(model: torch.nn.Module, batches: list[tuple[dict, dict]])
 
 def calibrate_stops(outputs: dict[str, np.ndarray], cfg) -> dict[str, dict]:
     """For the two heads the controller stops on (red light, stop sign): the threshold in
-    THRESHOLDS with the best F1 on these `validation_outputs`, and the scores at the config's
-    threshold. A head with no true positive at any threshold keeps the config's ('learnt': False)."""
+    THRESHOLDS with the best F1 on these `validation_outputs` among those with a precision of
+    at least MIN_PRECISION, and the scores at the config's threshold. A head without such a
+    threshold keeps the config's ('learnt': False)."""
     probs, labels = outputs["traffic"], outputs["traffic_label"]
     out = {}
     for k, name in enumerate(TRAFFIC[:2]):
         at_config = detection_scores(probs[:, k], labels[:, k], getattr(cfg.controller, f"{name}_threshold"))
-        best = max((detection_scores(probs[:, k], labels[:, k], t) for t in THRESHOLDS), key=lambda r: r["f1"])
-        learnt = best["f1"] > 0
-        out[name] = {"chosen": best if learnt else at_config, "config": at_config, "learnt": learnt,
+        best = best_f1([detection_scores(probs[:, k], labels[:, k], t) for t in THRESHOLDS])
+        out[name] = {"chosen": best or at_config, "config": at_config, "learnt": best is not None,
                      "frames": len(labels), "positives": int(labels[:, k].sum())}
     return out
 
 
+def best_f1(scores: list[dict]) -> dict | None:
+    """The scores (dicts with 'precision' and 'f1') with the best F1 among those with a
+    precision of at least MIN_PRECISION and some true positive, or None."""
+    usable = [r for r in scores if r["precision"] >= MIN_PRECISION and r["f1"] > 0]
+    return max(usable, key=lambda r: r["f1"]) if usable else None
+
+
 def calibrate_objects(outputs: dict[str, np.ndarray], cfg) -> dict:
     """The detection threshold in OBJECT_THRESHOLDS with the best F1 of `detection_match` on
-    these `validation_outputs`, and the scores at the config's threshold; with no agent found
-    at any threshold the config's stays ('learnt': False)."""
+    these `validation_outputs` among those with a precision of at least MIN_PRECISION, and the
+    scores at the config's threshold; without such a threshold the config's stays ('learnt':
+    False)."""
     preds, labels = outputs["objects"], outputs["objects_label"]
     at_config = detection_match(preds, labels, cfg.objects)
-    best = max((detection_match(preds, labels, dataclasses.replace(cfg.objects, threshold=float(t)))
-                for t in OBJECT_THRESHOLDS), key=lambda r: r["f1"])
-    learnt = best["f1"] > 0
-    return {"chosen": best if learnt else at_config, "config": at_config, "learnt": learnt}
+    best = best_f1([detection_match(preds, labels, dataclasses.replace(cfg.objects, threshold=float(t)))
+                    for t in OBJECT_THRESHOLDS])
+    return {"chosen": best or at_config, "config": at_config, "learnt": best is not None}
 
 
 def detection_match(preds: np.ndarray, labels: np.ndarray, cfg) -> dict:
@@ -149,8 +158,9 @@ def object_map_section(c: dict) -> list[str]:
     return ["## Object map", "",
             f"Over {a['frames']} validation frames holding {a['agents']} agents in the map (a detection within "
             f"{MATCH_M:g} m of an agent finds it). The detection threshold is chosen for the best F1 "
-            f"({OBJECT_THRESHOLDS[0]:g} to {OBJECT_THRESHOLDS[-1]:g}) and stored in the shipped config"
-            f"{'' if c['learnt'] else '; no threshold found any agent, so the default stays (not learnt)'}. "
+            f"({OBJECT_THRESHOLDS[0]:g} to {OBJECT_THRESHOLDS[-1]:g}) among those with a precision of at least "
+            f"{MIN_PRECISION:g}, and stored in the shipped config"
+            f"{'' if c['learnt'] else '; no threshold reached that, so the default stays (not learnt)'}. "
             "The tracker and the safety program see only these detections.", "",
             "| threshold | detections | precision | recall |", "|---|---|---|---|",
             f"| {a['threshold']:.2f} (chosen) | {a['detections']} | {a['precision']:.2f} | {a['recall']:.2f} |",
@@ -162,8 +172,8 @@ def object_map_section(c: dict) -> list[str]:
 def calibration_section(calibration: dict[str, dict]) -> list[str]:
     lines = ["## Stop thresholds", "",
              "The controller stops while a head's probability is at least its threshold. Each is chosen here for the "
-             f"best F1 on validation frames (from {THRESHOLDS[0]:g} to {THRESHOLDS[-1]:g}); a head that finds no "
-             "positive at any threshold keeps the default.", "",
+             f"best F1 on validation frames (from {THRESHOLDS[0]:g} to {THRESHOLDS[-1]:g}) among those with a "
+             f"precision of at least {MIN_PRECISION:g}; a head without one keeps the default.", "",
              "| head | frames (positives) | threshold | precision | recall | at the default: threshold | precision "
              "| recall |", "|---|---|---|---|---|---|---|---|"]
     for name, c in calibration.items():
