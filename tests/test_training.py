@@ -17,7 +17,7 @@ from zenoh_helpers import free_port
 from m2da import checkpoint
 from m2da.config import ObjectMapConfig
 from m2da.objects import encode
-from m2da.ship import detection_match, detection_scores, ship
+from m2da.ship import best_f1, detection_match, detection_scores, ship
 from m2da.training import TrainConfig, frozen_parts, main, split_shards
 from sim_client.collect import CollectConfig, collect
 
@@ -229,3 +229,12 @@ def test_a_stage_adds_the_signal_branch_to_a_model_trained_without_it(data, tmp_
     assert any(k.startswith("signals.") for k in b) and not any(k.startswith("signals.") for k in a)
     assert run("drive", "--data", data, "--out", tmp_path / "c", "--set", "heads.bogus=1") == 2
     assert json.loads(checkpoint.read_metadata(tmp_path / "b" / "last.safetensors")["train_config"])["mix_shards"] == 0
+
+
+def test_a_threshold_is_calibrated_only_where_it_is_right_more_often_than_wrong():
+    noisy = {"threshold": 0.65, "precision": 0.01, "f1": 0.02}
+    good = {"threshold": 0.8, "precision": 0.7, "f1": 0.4}
+    better_but_noisy = {"threshold": 0.3, "precision": 0.45, "f1": 0.5}
+    assert best_f1([noisy, better_but_noisy, good]) is good
+    assert best_f1([noisy, better_but_noisy]) is None
+    assert best_f1([{"threshold": 0.9, "precision": 0.0, "f1": 0.0}]) is None
