@@ -16,6 +16,11 @@ class SensorError(ValueError):
     """A sensor input has the wrong shape, type or values; the message says which."""
 
 
+def _check_image(image: np.ndarray) -> None:
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise SensorError(f"image of shape {image.shape} and dtype {image.dtype}: expected HxWx3 uint8")
+
+
 def center_crop(image: np.ndarray, resize: int, crop: int) -> np.ndarray:
     """Resize the short side to `resize`, then centre-crop `crop` x `crop`.
 
@@ -24,8 +29,7 @@ def center_crop(image: np.ndarray, resize: int, crop: int) -> np.ndarray:
     averaging. This matches one area resize to within about 0.15 grey levels and costs a
     quarter of it. image: HxWx3 uint8 -> crop x crop x 3 uint8.
     """
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise SensorError(f"image of shape {image.shape} and dtype {image.dtype}: expected HxWx3 uint8")
+    _check_image(image)
     h, w = image.shape[:2]
     side = min(h, w) * crop / resize
     if side < 1:
@@ -46,8 +50,7 @@ def signal_band(image: np.ndarray, cfg: CameraConfig) -> np.ndarray:
     """The front image's band where traffic lights and stop signs stand (`cfg.signal_region`),
     resized to `cfg.signal_size`: HxWx3 uint8 -> rows x cols x 3 uint8 (area averaging when
     it shrinks, so a lamp of a few pixels keeps its colour)."""
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise SensorError(f"image of shape {image.shape} and dtype {image.dtype}: expected HxWx3 uint8")
+    _check_image(image)
     h, w = image.shape[:2]
     top, bottom, left, right = cfg.signal_region
     band = image[int(round(top * h)):int(round(bottom * h)), int(round(left * w)):int(round(right * w))]
