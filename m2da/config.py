@@ -248,6 +248,8 @@ class HeadsConfig:
     traffic_signals: channels of the traffic head's signal branch (`m2da.heads.SignalFeatures`),
     a small CNN on the front camera's signal band (`camera.signal_region`) whose pooled
     features the traffic head reads beside its query; 0 (the paper) leaves it out.
+    waypoint_signals: the waypoint GRU reads the signal branch's features too (its starting
+    state), so that the plan can tell a red light from a green one; False in the paper.
     """
 
     waypoints: int = 10
@@ -255,6 +257,7 @@ class HeadsConfig:
     object_hidden: int = 256
     object_bev: int = 0
     traffic_signals: int = 0
+    waypoint_signals: bool = False
     traffic: tuple[str, str, str] = ("red_light", "stop_sign", "junction")
 
     def __post_init__(self):
@@ -262,6 +265,8 @@ class HeadsConfig:
         _check(self.object_bev >= 0, "heads.object_bev", self.object_bev, "an integer >= 0 (0: no LiDAR branch)")
         _check(self.traffic_signals == 0 or self.traffic_signals >= 8, "heads.traffic_signals", self.traffic_signals,
                "0 (no signal branch) or an integer >= 8")
+        _check(not self.waypoint_signals or self.traffic_signals > 0, "heads.waypoint_signals", self.waypoint_signals,
+               "False without a signal branch (heads.traffic_signals=0)")
 
 
 @dataclass(frozen=True)
@@ -392,20 +397,22 @@ class M2DAConfig:
         return dataclasses.replace(self, **changes)
 
 
-def override(cfg: M2DAConfig, setting: str) -> M2DAConfig:
-    """A copy with one field set from text: 'heads.object_bev=0', 'camera.signal_size=[96, 256]'.
-    The value is read as JSON (a bare word as a string) and checked like a stored config."""
-    path, sep, text = setting.partition("=")
-    section, dot, name = path.strip().partition(".")
+def override(cfg: M2DAConfig, *settings: str) -> M2DAConfig:
+    """A copy with fields set from text: 'heads.object_bev=0', 'camera.signal_size=[96, 256]'.
+    Each value is read as JSON (a bare word as a string); the result is checked like a stored
+    config once all are set, so settings that only agree together may be given together."""
     data = cfg.to_dict()
-    if not sep or not dot or not isinstance(data.get(section), dict) or name not in data[section]:
-        raise ConfigError(f"setting {setting!r}: expected SECTION.FIELD=VALUE with a field of "
-                          f"{sorted(k for k, v in data.items() if isinstance(v, dict))}")
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError:
-        value = text.strip()
-    data[section][name] = value
+    for setting in settings:
+        path, sep, text = setting.partition("=")
+        section, dot, name = path.strip().partition(".")
+        if not sep or not dot or not isinstance(data.get(section), dict) or name not in data[section]:
+            raise ConfigError(f"setting {setting!r}: expected SECTION.FIELD=VALUE with a field of "
+                              f"{sorted(k for k, v in data.items() if isinstance(v, dict))}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text.strip()
+        data[section][name] = value
     return M2DAConfig.from_dict(data)
 
 
@@ -472,7 +479,7 @@ def preset(name: str) -> M2DAConfig:
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
             transformer=TransformerConfig(d_model=256, heads=8, ffn=512, encoder_layers=3, decoder_layers=2,
                                           attention_dropout=0.0, norm_first=True),
-            heads=HeadsConfig(object_bev=32, traffic_signals=64),
+            heads=HeadsConfig(object_bev=32, traffic_signals=64, waypoint_signals=True),
             loss=LossConfig(object_probability="focal"),
         )
     if name == "tiny":
@@ -484,7 +491,7 @@ def preset(name: str) -> M2DAConfig:
                                       gru_hidden=16, decoder_channels=(16, 16, 8), smoothing_kernel=5),
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
             transformer=TransformerConfig(d_model=32, heads=2, ffn=64, encoder_layers=1, decoder_layers=1),
-            heads=HeadsConfig(object_hidden=32, object_bev=8, traffic_signals=8),
+            heads=HeadsConfig(object_hidden=32, object_bev=8, traffic_signals=8, waypoint_signals=True),
             loss=LossConfig(object_probability="focal"),
         )
     raise ConfigError(f"preset={name!r}: expected one of {PRESETS}")

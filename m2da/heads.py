@@ -1,5 +1,5 @@
 """Output heads: waypoints (GRU), object map (MLP, optionally with a LiDAR branch), traffic state
-(linear, optionally with a camera branch for the signals)."""
+(linear, optionally with a camera branch for the signals, whose features the GRU may read too)."""
 
 from __future__ import annotations
 
@@ -13,22 +13,41 @@ from .config import ConfigError, LidarConfig, ObjectMapConfig
 
 
 class WaypointGRU(nn.Module):
-    """forward(features (B, W, d), target_point (B, 2) m) -> waypoints (B, W, 2) m, ego frame.
+    """forward(features (B, W, d), target_point (B, 2) m, signals (B, s) or None) -> waypoints
+    (B, W, 2) m, ego frame.
 
-    The GRU's hidden state starts as a linear embedding of the target point; each step
-    outputs an increment and the waypoints are their running sum.
+    The GRU's hidden state starts as a linear embedding of the target point, plus one of the
+    signal branch's features (`SignalFeatures`) when built with signal_features = s > 0; each
+    step outputs an increment and the waypoints are their running sum. The signal embedding
+    starts at zero, so adding it to a trained head leaves its plans as they were.
     """
 
-    def __init__(self, d_model: int, hidden: int):
+    def __init__(self, d_model: int, hidden: int, signal_features: int = 0):
         super().__init__()
+        self.signal_features = signal_features
         self.embed_target = nn.Linear(2, hidden)
+        self.embed_signals = nn.Linear(signal_features, hidden) if signal_features else None
+        if self.embed_signals is not None:
+            nn.init.zeros_(self.embed_signals.weight)
+            nn.init.zeros_(self.embed_signals.bias)
         self.gru = nn.GRU(d_model, hidden, batch_first=True)
         self.increment = nn.Linear(hidden, 2)
 
-    def forward(self, features: torch.Tensor, target_point: torch.Tensor) -> torch.Tensor:
-        h0 = self.embed_target(target_point.to(features.dtype))[None]
-        out, _ = self.gru(features, h0)
+    def forward(self, features: torch.Tensor, target_point: torch.Tensor,
+                signals: torch.Tensor | None = None) -> torch.Tensor:
+        check_signals("waypoint", self.signal_features, signals)
+        h0 = self.embed_target(target_point.to(features.dtype))
+        if signals is not None:
+            h0 = h0 + self.embed_signals(signals.to(features.dtype))
+        out, _ = self.gru(features, h0[None])
         return self.increment(out).cumsum(1)
+
+
+def check_signals(head: str, signal_features: int, signals: torch.Tensor | None) -> None:
+    """Raise ValueError unless a head built for `signal_features` is given signals exactly when > 0."""
+    if (signals is None) != (signal_features == 0):
+        raise ValueError(f"{head} head built for {signal_features} signal features, "
+                         f"given {None if signals is None else tuple(signals.shape)}")
 
 
 class BEVCells(nn.Module):
@@ -128,8 +147,6 @@ class TrafficHead(nn.Module):
         self.linear = nn.Linear(d_model + signal_features, outputs)
 
     def forward(self, feature: torch.Tensor, signals: torch.Tensor | None = None) -> torch.Tensor:
-        if (signals is None) != (self.signal_features == 0):
-            raise ValueError(f"traffic head built for {self.signal_features} signal features, "
-                             f"given {None if signals is None else tuple(signals.shape)}")
+        check_signals("traffic", self.signal_features, signals)
         x = feature[:, 0] if signals is None else torch.cat([feature[:, 0], signals.to(feature.dtype)], 1)
         return self.linear(x)

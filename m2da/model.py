@@ -47,12 +47,13 @@ class M2DA(nn.Module):
                                     t.norm_first)
         self.decoder = QueryDecoder(t.d_model, t.heads, t.ffn, t.decoder_layers, t.dropout,
                                     cfg.heads.waypoints, cfg.objects.grid, t.norm_first)
-        self.waypoint_head = WaypointGRU(t.d_model, cfg.heads.gru_hidden)
         self.object_cells = BEVCells(cfg.lidar, cfg.objects, cfg.heads.object_bev) \
             if cfg.heads.object_bev and "lidar" in views else None
         self.object_head = ObjectMapHead(t.d_model, cfg.heads.object_hidden, cfg.objects.grid,
                                          cfg.heads.object_bev if self.object_cells is not None else 0)
         self.signals = SignalFeatures(cfg.heads.traffic_signals) if cfg.heads.traffic_signals else None
+        self.waypoint_head = WaypointGRU(t.d_model, cfg.heads.gru_hidden,
+                                         self.signals.out_features if cfg.heads.waypoint_signals else 0)
         self.traffic_head = TrafficHead(t.d_model, len(cfg.heads.traffic),
                                         self.signals.out_features if self.signals is not None else 0)
         for module in self.modules():  # torch's layers take one dropout for all; the weights' own is set here
@@ -124,10 +125,11 @@ class M2DA(nn.Module):
         tokens = self.tokenizer(features)
         fused = self.fusion(tokens) if self.fusion is not None else torch.cat([tokens[v] for v in self.views], 1)
         wp, perception, traffic = self.decoder(self.encoder(fused))
-        out["waypoints"] = self.waypoint_head(wp, inputs["target_point"])
+        signals = self.signals(self.normalize(inputs["front_signals"])) if self.signals is not None else None
+        out["waypoints"] = self.waypoint_head(wp, inputs["target_point"],
+                                              signals if self.cfg.heads.waypoint_signals else None)
         cells = self.object_cells(inputs["lidar"]) if self.object_cells is not None else None
         out["objects"] = self.object_head(perception, cells)
-        signals = self.signals(self.normalize(inputs["front_signals"])) if self.signals is not None else None
         out["traffic"] = self.traffic_head(traffic, signals)
         return {k: v if k == "da_hidden" else v.float() for k, v in out.items()}
 

@@ -149,10 +149,7 @@ class Run:
         self.out = Path(cfg.out)
         self.train_paths, self.val_paths, self.val_towns = split_shards(cfg.data, cfg.val_towns)
         torch.manual_seed(cfg.seed)
-        model_cfg = preset(cfg.preset)
-        for setting in cfg.settings:
-            model_cfg = override(model_cfg, setting)
-        self.model = build(variant(model_cfg, cfg.variant))
+        self.model = build(variant(override(preset(cfg.preset), *cfg.settings), cfg.variant))
         if (cfg.kind == "attention" or cfg.da) and self.model.attention is None:
             raise ValueError(f"preset {cfg.preset!r}, variant {cfg.variant!r} has no DA predictor to "
                              f"{'train' if cfg.kind == 'attention' else 'load (drop --da)'}")

@@ -68,5 +68,8 @@ def test_an_override_sets_one_field_checked_like_a_stored_config():
         override(cfg, "heads.depth=3")
     with pytest.raises(ConfigError, match="heads.traffic_signals=4"):
         override(cfg, "heads.traffic_signals=4")
+    with pytest.raises(ConfigError, match="heads.waypoint_signals=True: expected False without a signal branch"):
+        override(cfg, "heads.traffic_signals=0")
+    assert override(cfg, "heads.traffic_signals=0", "heads.waypoint_signals=false").heads.traffic_signals == 0
     with pytest.raises(ConfigError, match="camera.signal_region"):
         override(cfg, "camera.signal_region=[0.6, 0.2, 0.1, 0.9]")

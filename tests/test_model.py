@@ -7,7 +7,7 @@ import torch
 
 from m2da.attention import saliency_01, weight_front
 from m2da.config import PRESETS, ConfigError, HeadsConfig, preset
-from m2da.heads import BEVCells, TrafficHead, object_area
+from m2da.heads import BEVCells, TrafficHead, WaypointGRU, object_area
 from m2da.losses import m2da_loss
 from m2da.model import build, for_inference
 from m2da.objects import encode
@@ -167,21 +167,28 @@ def test_the_paper_has_no_lidar_branch_and_old_checkpoints_keep_theirs():
     assert HeadsConfig().object_bev == 0  # a stored config without the field builds the model it was trained as
 
 
-def test_the_traffic_head_reads_the_signal_band_and_nothing_else_does(tiny_model):
+def test_the_traffic_and_waypoint_heads_read_the_signal_band_and_the_object_map_does_not(tiny_model):
     tiny_model.eval()
     inputs = tiny_model.example_inputs(2)
     assert inputs["front_signals"].shape == (2, 3, *tiny_model.cfg.camera.signal_size)
     other = dict(inputs, front_signals=torch.rand_like(inputs["front_signals"]))
     with torch.no_grad():
         a, b = tiny_model(inputs), tiny_model(other)
-    assert not torch.allclose(a["traffic"], b["traffic"])
-    assert torch.equal(a["waypoints"], b["waypoints"]) and torch.equal(a["objects"], b["objects"])
+        assert torch.equal(a["waypoints"], b["waypoints"])  # the GRU's signal embedding starts at zero
+        torch.nn.init.normal_(tiny_model.waypoint_head.embed_signals.weight)
+        c, d = tiny_model(inputs), tiny_model(other)
+    assert not torch.allclose(a["traffic"], b["traffic"]) and not torch.allclose(c["waypoints"], d["waypoints"])
+    assert torch.equal(a["objects"], b["objects"]) and torch.equal(c["objects"], d["objects"])
 
 
 def test_the_paper_has_no_signal_branch_and_old_checkpoints_keep_theirs():
     paper = build(preset("paper"))
     assert paper.signals is None and "front_signals" not in paper.sensor_inputs()
-    assert HeadsConfig().traffic_signals == 0  # a stored config without the field builds the model it was trained as
+    assert paper.waypoint_head.embed_signals is None
+    # a stored config without the fields builds the model it was trained as
+    assert HeadsConfig().traffic_signals == 0 and not HeadsConfig().waypoint_signals
     head = TrafficHead(32, 3, signal_features=16)
-    with pytest.raises(ValueError, match="built for 16 signal features, given None"):
+    with pytest.raises(ValueError, match="traffic head built for 16 signal features, given None"):
         head(torch.zeros(1, 1, 32))
+    with pytest.raises(ValueError, match=r"waypoint head built for 0 signal features, given \(1, 16\)"):
+        WaypointGRU(32, 8)(torch.zeros(1, 4, 32), torch.zeros(1, 2), torch.zeros(1, 16))

@@ -212,13 +212,14 @@ def test_frozen_parts_are_the_largest_fully_fixed_modules():
     assert frozen_parts(model) == [model[0], model[1][1]]
 
 
-def test_a_stage_adds_the_signal_branch_to_a_model_trained_without_it(data, tmp_path):
+def test_stages_add_the_signal_branch_then_let_the_waypoint_head_read_it(data, tmp_path):
     assert run("drive", "--data", data, "--out", tmp_path / "a", "--epochs", "1",
-               "--set", "heads.traffic_signals=0", "heads.object_bev=0") == 0
+               "--set", "heads.traffic_signals=0", "heads.waypoint_signals=false", "heads.object_bev=0") == 0
     assert checkpoint.read_config(tmp_path / "a" / "last.safetensors").heads.traffic_signals == 0
     frozen = ("attention.", "camera_encoder.", "lidar_encoder.", "tokenizer.", "fusion.", "encoder.", "decoder.",
               "waypoint_head.", "object_head.")
-    assert run("drive", "--data", data, "--out", tmp_path / "b", "--epochs", "1", "--set", "heads.object_bev=0",
+    assert run("drive", "--data", data, "--out", tmp_path / "b", "--epochs", "1",
+               "--set", "heads.object_bev=0", "heads.waypoint_signals=false",
                "--init", tmp_path / "a" / "last.safetensors", "--mix-shards", "0", "--freeze", *frozen) == 0
     before, _ = checkpoint.load(tmp_path / "a" / "last.safetensors")
     after, cfg = checkpoint.load(tmp_path / "b" / "last.safetensors")
@@ -227,8 +228,18 @@ def test_a_stage_adds_the_signal_branch_to_a_model_trained_without_it(data, tmp_
     assert all(torch.equal(a[k], b[k]) for k in a if k.startswith(frozen))
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("traffic_head."))
     assert any(k.startswith("signals.") for k in b) and not any(k.startswith("signals.") for k in a)
-    assert run("drive", "--data", data, "--out", tmp_path / "c", "--set", "heads.bogus=1") == 2
     assert json.loads(checkpoint.read_metadata(tmp_path / "b" / "last.safetensors")["train_config"])["mix_shards"] == 0
+
+    rest = ("attention.", "camera_encoder.", "lidar_encoder.", "tokenizer.", "fusion.", "encoder.", "decoder.",
+            "object_head.", "signals.", "traffic_head.")
+    assert run("drive", "--data", data, "--out", tmp_path / "c", "--epochs", "1", "--set", "heads.object_bev=0",
+               "--init", tmp_path / "b" / "last.safetensors", "--mix-shards", "0", "--freeze", *rest) == 0
+    last, cfg = checkpoint.load(tmp_path / "c" / "last.safetensors")
+    c = last.state_dict()
+    assert cfg.heads.waypoint_signals and "waypoint_head.embed_signals.weight" not in b
+    assert c["waypoint_head.embed_signals.weight"].abs().sum() > 0  # started at zero
+    assert all(torch.equal(b[k], c[k]) for k in b if k.startswith(rest))
+    assert run("drive", "--data", data, "--out", tmp_path / "d", "--set", "heads.bogus=1") == 2
 
 
 def test_a_threshold_is_calibrated_only_where_it_is_right_more_often_than_wrong():
