@@ -250,6 +250,8 @@ class HeadsConfig:
     features the traffic head reads beside its query; 0 (the paper) leaves it out.
     waypoint_signals: the waypoint GRU reads the signal branch's features too (its starting
     state), so that the plan can tell a red light from a green one; False in the paper.
+    signal_only: the traffic outputs read from the signal branch alone, not the decoder's
+    traffic query, which knows where the car stands rather than what a light shows.
     """
 
     waypoints: int = 10
@@ -258,6 +260,7 @@ class HeadsConfig:
     object_bev: int = 0
     traffic_signals: int = 0
     waypoint_signals: bool = False
+    signal_only: tuple[str, ...] = ()
     traffic: tuple[str, str, str] = ("red_light", "stop_sign", "junction")
 
     def __post_init__(self):
@@ -267,6 +270,10 @@ class HeadsConfig:
                "0 (no signal branch) or an integer >= 8")
         _check(not self.waypoint_signals or self.traffic_signals > 0, "heads.waypoint_signals", self.waypoint_signals,
                "False without a signal branch (heads.traffic_signals=0)")
+        _check(not self.signal_only or self.traffic_signals > 0, "heads.signal_only", self.signal_only,
+               "() without a signal branch (heads.traffic_signals=0)")
+        _check(set(self.signal_only) <= set(self.traffic), "heads.signal_only", self.signal_only,
+               f"names among heads.traffic {self.traffic}")
 
 
 @dataclass(frozen=True)
@@ -479,7 +486,8 @@ def preset(name: str) -> M2DAConfig:
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
             transformer=TransformerConfig(d_model=256, heads=8, ffn=512, encoder_layers=3, decoder_layers=2,
                                           attention_dropout=0.0, norm_first=True),
-            heads=HeadsConfig(object_bev=32, traffic_signals=64, waypoint_signals=True),
+            heads=HeadsConfig(object_bev=32, traffic_signals=64, waypoint_signals=True,
+                              signal_only=("red_light",)),
             loss=LossConfig(object_probability="focal"),
         )
     if name == "tiny":
@@ -491,7 +499,8 @@ def preset(name: str) -> M2DAConfig:
                                       gru_hidden=16, decoder_channels=(16, 16, 8), smoothing_kernel=5),
             backbone=BackboneConfig(camera="resnet18", lidar="resnet18"),
             transformer=TransformerConfig(d_model=32, heads=2, ffn=64, encoder_layers=1, decoder_layers=1),
-            heads=HeadsConfig(object_hidden=32, object_bev=8, traffic_signals=8, waypoint_signals=True),
+            heads=HeadsConfig(object_hidden=32, object_bev=8, traffic_signals=8, waypoint_signals=True,
+                              signal_only=("red_light",)),
             loss=LossConfig(object_probability="focal"),
         )
     raise ConfigError(f"preset={name!r}: expected one of {PRESETS}")

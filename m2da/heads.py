@@ -139,14 +139,24 @@ class SignalFeatures(nn.Module):
 class TrafficHead(nn.Module):
     """forward(feature (B, 1, d), signals (B, s) or None) -> logits (B, 3): red light, stop
     sign, junction. `signals`: the signal branch's features (`SignalFeatures`), when built
-    with signal_features = s > 0."""
+    with signal_features = s > 0.
 
-    def __init__(self, d_model: int, outputs: int = 3, signal_features: int = 0):
+    signal_only: indices of the outputs read from the signals alone. The decoder's traffic
+    query knows where the car stands, not what a light shows: with it, a car standing a few
+    metres before a line at a green light (which the expert never does) read as a red light.
+    """
+
+    def __init__(self, d_model: int, outputs: int = 3, signal_features: int = 0, signal_only: tuple[int, ...] = ()):
         super().__init__()
+        if signal_only and not signal_features:
+            raise ValueError(f"traffic outputs {signal_only} read from the signals alone need signal features")
         self.signal_features = signal_features
         self.linear = nn.Linear(d_model + signal_features, outputs)
+        mask = torch.ones(outputs, d_model + signal_features)
+        mask[list(signal_only), :d_model] = 0
+        self.register_buffer("mask", mask, persistent=False)
 
     def forward(self, feature: torch.Tensor, signals: torch.Tensor | None = None) -> torch.Tensor:
         check_signals("traffic", self.signal_features, signals)
         x = feature[:, 0] if signals is None else torch.cat([feature[:, 0], signals.to(feature.dtype)], 1)
-        return self.linear(x)
+        return F.linear(x, self.linear.weight * self.mask.to(x.dtype), self.linear.bias)

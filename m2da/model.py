@@ -55,7 +55,8 @@ class M2DA(nn.Module):
         self.waypoint_head = WaypointGRU(t.d_model, cfg.heads.gru_hidden,
                                          self.signals.out_features if cfg.heads.waypoint_signals else 0)
         self.traffic_head = TrafficHead(t.d_model, len(cfg.heads.traffic),
-                                        self.signals.out_features if self.signals is not None else 0)
+                                        self.signals.out_features if self.signals is not None else 0,
+                                        tuple(cfg.heads.traffic.index(name) for name in cfg.heads.signal_only))
         for module in self.modules():  # torch's layers take one dropout for all; the weights' own is set here
             if isinstance(module, nn.MultiheadAttention):
                 module.dropout = t.attention_dropout

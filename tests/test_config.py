@@ -70,6 +70,11 @@ def test_an_override_sets_one_field_checked_like_a_stored_config():
         override(cfg, "heads.traffic_signals=4")
     with pytest.raises(ConfigError, match="heads.waypoint_signals=True: expected False without a signal branch"):
         override(cfg, "heads.traffic_signals=0")
-    assert override(cfg, "heads.traffic_signals=0", "heads.waypoint_signals=false").heads.traffic_signals == 0
+    off = ("heads.traffic_signals=0", "heads.waypoint_signals=false", "heads.signal_only=[]")
+    assert override(cfg, *off).heads.traffic_signals == 0
+    with pytest.raises(ConfigError, match=r"heads.signal_only=\('red_light',\): expected \(\) without a signal"):
+        override(cfg, *off[:2])
+    with pytest.raises(ConfigError, match=r"heads.signal_only=\('green',\): expected names among heads.traffic"):
+        override(cfg, 'heads.signal_only=["green"]')
     with pytest.raises(ConfigError, match="camera.signal_region"):
         override(cfg, "camera.signal_region=[0.6, 0.2, 0.1, 0.9]")

@@ -181,6 +181,19 @@ def test_the_traffic_and_waypoint_heads_read_the_signal_band_and_the_object_map_
     assert torch.equal(a["objects"], b["objects"]) and torch.equal(c["objects"], d["objects"])
 
 
+def test_a_signal_only_output_ignores_the_decoder_and_the_others_do_not():
+    head = TrafficHead(32, 3, signal_features=16, signal_only=(0,))
+    torch.nn.init.normal_(head.linear.weight)
+    signals, feature = torch.randn(2, 16), torch.randn(2, 1, 32)
+    with torch.no_grad():
+        a, b = head(feature, signals), head(torch.randn(2, 1, 32), signals)
+        c = head(feature, torch.randn(2, 16))
+    assert torch.equal(a[:, 0], b[:, 0]) and not torch.allclose(a[:, 1:], b[:, 1:])
+    assert not torch.allclose(a[:, 0], c[:, 0])
+    with pytest.raises(ValueError, match=r"outputs \(0,\) read from the signals alone need signal features"):
+        TrafficHead(32, 3, signal_only=(0,))
+
+
 def test_the_paper_has_no_signal_branch_and_old_checkpoints_keep_theirs():
     paper = build(preset("paper"))
     assert paper.signals is None and "front_signals" not in paper.sensor_inputs()
@@ -188,6 +201,7 @@ def test_the_paper_has_no_signal_branch_and_old_checkpoints_keep_theirs():
     # a stored config without the fields builds the model it was trained as
     assert HeadsConfig().traffic_signals == 0 and not HeadsConfig().waypoint_signals
     head = TrafficHead(32, 3, signal_features=16)
+    assert paper.traffic_head.mask.all()
     with pytest.raises(ValueError, match="traffic head built for 16 signal features, given None"):
         head(torch.zeros(1, 1, 32))
     with pytest.raises(ValueError, match=r"waypoint head built for 0 signal features, given \(1, 16\)"):

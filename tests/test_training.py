@@ -214,12 +214,13 @@ def test_frozen_parts_are_the_largest_fully_fixed_modules():
 
 def test_stages_add_the_signal_branch_then_let_the_waypoint_head_read_it(data, tmp_path):
     assert run("drive", "--data", data, "--out", tmp_path / "a", "--epochs", "1",
-               "--set", "heads.traffic_signals=0", "heads.waypoint_signals=false", "heads.object_bev=0") == 0
+               "--set", "heads.traffic_signals=0", "heads.waypoint_signals=false", "heads.signal_only=[]",
+               "heads.object_bev=0") == 0
     assert checkpoint.read_config(tmp_path / "a" / "last.safetensors").heads.traffic_signals == 0
     frozen = ("attention.", "camera_encoder.", "lidar_encoder.", "tokenizer.", "fusion.", "encoder.", "decoder.",
               "waypoint_head.", "object_head.")
     assert run("drive", "--data", data, "--out", tmp_path / "b", "--epochs", "1",
-               "--set", "heads.object_bev=0", "heads.waypoint_signals=false",
+               "--set", "heads.object_bev=0", "heads.waypoint_signals=false", "heads.signal_only=[]",
                "--init", tmp_path / "a" / "last.safetensors", "--mix-shards", "0", "--freeze", *frozen) == 0
     before, _ = checkpoint.load(tmp_path / "a" / "last.safetensors")
     after, cfg = checkpoint.load(tmp_path / "b" / "last.safetensors")
