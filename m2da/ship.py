@@ -25,6 +25,8 @@ import numpy as np
 import torch
 
 from . import checkpoint, saliency
+from .ablations import variant
+from .config import M2DAConfig, preset
 from .model import for_inference
 from .objects import decode
 from .probe import COLLAPSED, collapsed, episode_batches, input_sensitivity
@@ -190,10 +192,11 @@ def validation_shards(meta: dict) -> list[Path]:
 
 
 def run_summary(path: Path) -> dict:
-    """A training run folder: its checkpoint metadata and history."""
+    """A training run folder: its checkpoint metadata, model config and history."""
     meta = checkpoint.read_metadata(path / "last.safetensors")
     history = json.loads((path / "history.json").read_text())
-    return {"meta": meta, "history": history, "config": json.loads(meta.get("train_config", "{}"))}
+    return {"meta": meta, "history": history, "config": json.loads(meta.get("train_config", "{}")),
+            "model": checkpoint.read_config(path / "last.safetensors")}
 
 
 def lineage(run: dict) -> list[dict]:
@@ -208,7 +211,22 @@ def lineage(run: dict) -> list[dict]:
     return chain
 
 
-def command_of(cfg: dict) -> str:
+def settings_of(model: M2DAConfig, cfg: dict) -> list[str]:
+    """The `--set` settings that build `model` from today's preset and variant: a stage run
+    before a preset changed needs more than it was given then."""
+    today = variant(preset(cfg["preset"]), cfg.get("variant", "m2da")).to_dict()
+    settings = []
+    for section, fields in model.to_dict().items():
+        for name, value in fields.items() if isinstance(fields, dict) else ():
+            if today[section].get(name) != value:
+                text = value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+                settings.append(f"{section}.{name}={text}")
+    return settings
+
+
+def command_of(cfg: dict, model: M2DAConfig | None = None) -> str:
+    """The run's m2da-train command; with its stored model config, the `--set` settings are
+    those that rebuild that model from today's preset (see `settings_of`)."""
     args = [f"m2da-train {cfg['kind']}", "--data " + " ".join(cfg["data"]), f"--out {cfg['out']}",
             f"--preset {cfg['preset']}", f"--epochs {cfg['epochs']}", f"--batch-size {cfg['batch_size']}"]
     if cfg.get("lr"):
@@ -227,8 +245,9 @@ def command_of(cfg: dict) -> str:
         args.append(f"--max-steps {cfg['max_steps']}")
     if cfg.get("mix_shards", 2) != 2:
         args.append(f"--mix-shards {cfg['mix_shards']}")
-    if cfg.get("settings"):
-        args.append("--set " + " ".join(cfg["settings"]))
+    settings = settings_of(model, cfg) if model is not None else cfg.get("settings")
+    if settings:
+        args.append("--set " + " ".join(settings))
     return " ".join(args)
 
 
@@ -288,7 +307,7 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
                   "the one before it ended with (`--init`).", ""]
     for title, run, keys in runs:
         wall = sum(r["seconds"] for r in run["history"])
-        lines += [f"### {title}", "", f"`{command_of(run['config'])}`", "",
+        lines += [f"### {title}", "", f"`{command_of(run['config'], run['model'])}`", "",
                   f"Wall time {wall / 60:.1f} min on this machine.", "", *history_table(run["history"], keys), ""]
     lines += ["Always predicting the validation label frequency gives a BCE of " + ", ".join(
         f"{prior[name]:.3f} ({name.replace('_', ' ')})" for name in TRAFFIC) + ": a traffic head at or above "

@@ -15,9 +15,9 @@ import torch
 from zenoh_helpers import free_port
 
 from m2da import checkpoint
-from m2da.config import ObjectMapConfig
+from m2da.config import ObjectMapConfig, override, preset
 from m2da.objects import encode
-from m2da.ship import best_f1, detection_match, detection_scores, ship
+from m2da.ship import best_f1, command_of, detection_match, detection_scores, settings_of, ship
 from m2da.training import TrainConfig, frozen_parts, main, split_shards
 from sim_client.collect import CollectConfig, collect
 
@@ -125,6 +125,19 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     assert objects["chosen"]["frames"] > 0 and "## Object map" in text
     assert shipped_cfg.objects.threshold == objects["chosen"]["threshold"]
     assert shipped_cfg.replace(controller=after.cfg.controller, objects=after.cfg.objects) == after.cfg  # all else
+
+
+def test_the_card_gives_the_settings_that_rebuild_a_stage_from_todays_preset():
+    off = ("heads.traffic_signals=0", "heads.waypoint_signals=false", "heads.signal_only=[]")
+    older = override(preset("lite"), "heads.object_bev=0", *off, "camera.signal_size=[96, 256]")
+    settings = settings_of(older, {"preset": "lite"})
+    assert settings == ["camera.signal_size=[96,256]", "heads.object_bev=0", *off]
+    assert override(preset("lite"), *settings) == older
+    assert settings_of(preset("lite"), {"preset": "lite"}) == []
+    stage = {"kind": "drive", "data": ["d"], "out": "o", "preset": "lite", "epochs": 1, "batch_size": 8,
+             "settings": ["heads.object_bev=0"]}
+    assert command_of(stage).endswith("--set heads.object_bev=0")  # as given, without the stored config
+    assert command_of(stage, older).endswith("--set " + " ".join(settings))
 
 
 def test_detection_scores_at_a_threshold():
