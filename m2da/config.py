@@ -321,9 +321,11 @@ class ControllerConfig:
 
     Steer follows REP-103: +1 turns left (counter-clockwise), -1 right. The turn PID acts
     on the angle to the plan's point `aim_distance` m along it (continued straight past the
-    last waypoint), divided by 90 degrees. A red light or stop sign lowers the target speed
-    from the speed it found the car at by `stop_decel` m/s^2 to 0: the heads learnt where the
-    expert starts to stop (`sim_client.collect`), with COMFORT_DECEL, 2 m/s^2.
+    last waypoint), divided by 90 degrees. A red light or stop sign caps the target speed at
+    the speed that stops the car, at `stop_decel` m/s^2, `stop_distance` m past where the
+    heads first said so: they learnt where the expert starts to stop (`sim_client.collect`),
+    8.6 m before the line at its 4 m/s with COMFORT_DECEL, 2 m/s^2, and a stop sign's stop
+    counts only in the last 6 m before the line.
     """
 
     turn_pid: tuple[float, float, float] = (1.25, 0.75, 0.3)
@@ -345,6 +347,7 @@ class ControllerConfig:
     stop_sign_threshold: float = 0.5
     stop_sign_hold: float = 1.0
     stop_decel: float = 2.0
+    stop_distance: float = 6.0
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -353,6 +356,7 @@ class ControllerConfig:
         _check(self.safety_dt > 0 and self.max_accel > 0 and self.max_speed > 0, "controller.safety",
                (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
+        _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
 
 
 @dataclass(frozen=True)

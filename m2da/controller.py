@@ -7,10 +7,14 @@ learnt plan carries most of its lateral error (on `long10` route 4 the shipped `
 few tenths of a metre are 10-15 degrees of steering: with that aim the car left its lane on
 4 of 5 `long10` cuts, and on none with a 4 m aim (README, "Evaluation and ablations").
 
-A red light or stop sign ramps the target speed down at `stop_decel` (2 m/s^2) instead of
-braking at once as InterFuser does: our heads learnt the expert's "stopping for it now",
-which begins 8.6 m before the line at 4 m/s, and a full brake there (8 m/s^2 here) stood the
-car outside the 10 m stop zone a stop sign must be stopped in.
+A red light or stop sign stops the car `stop_distance` m (6) past where the heads first said
+so, at `stop_decel` (2 m/s^2), instead of braking at once as InterFuser does: the target
+speed is at most sqrt(2 stop_decel d) with d the distance still to go. Our heads learnt the
+expert's "stopping for it now", which begins 8.6 m before the line at 4 m/s. A full brake
+there (8 m/s^2 here) stood the car outside the stop zone a stop sign must be stopped in (the
+last 6 m before the line), and so did a ramp down at 2 m/s^2 from the speed it found: at
+the learnt plan's 2.5-3 m/s it stood 9 m before the line (`smoke_0`), where a light also
+looks as it never does in the expert's data.
 
 Safety (InterFuser's, used by M2DA): with t = safety_dt, find the largest next speed v1
 such that some v2 keeps
@@ -135,7 +139,7 @@ class Controller:
         self.speed.reset()
         self.stopped_since: int | None = None
         self.stop_sign_cleared = False
-        self.stop_speed: float | None = None  # the falling target while a light or sign stops the car
+        self.stop_left: float | None = None  # metres still to go while a light or sign stops the car
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
@@ -176,7 +180,7 @@ class Controller:
         if stop:
             target, reason = min(target, self._stop_ramp(speed, stamp)), stop
         else:
-            self.stop_speed = None
+            self.stop_left = None
         self.stamp = stamp
 
         aim = path_samples(waypoints, cfg.aim_distance, cfg.aim_distance)[-1, :2]
@@ -191,15 +195,14 @@ class Controller:
         return Control(steer, throttle, 1.0 if brake else 0.0, reason, target, desired, v_safe, s1, s2)
 
     def _stop_ramp(self, speed: float, stamp: int) -> float:
-        """The target speed (m/s) while stopping: the speed at the first stopping step, then
-        lower by stop_decel each second, down to 0, and never above the speed now (a car that
-        slowed faster, for its plan or an agent, is not sped up again)."""
-        if self.stop_speed is None or self.stamp is None:
-            self.stop_speed = speed
+        """The most target speed (m/s) while stopping: the speed from which stop_decel stops
+        the car in the distance still to go, stop_distance at the first stopping step, less
+        what the car has driven since."""
+        if self.stop_left is None or self.stamp is None:
+            self.stop_left = self.cfg.stop_distance
         else:
-            ramp = self.stop_speed - self.cfg.stop_decel * (stamp - self.stamp) * 1e-9
-            self.stop_speed = max(0.0, min(ramp, speed))
-        return self.stop_speed
+            self.stop_left = max(0.0, self.stop_left - speed * (stamp - self.stamp) * 1e-9)
+        return math.sqrt(2 * self.cfg.stop_decel * self.stop_left)
 
     def _stop_sign(self, prob: float, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: until it has stood

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
@@ -86,18 +88,19 @@ def test_standing_at_a_stop_does_not_steer_after_its_plan():
     assert ctrl.step(STRAIGHT, 0.05, np.zeros(3), None, 300_000_000).steer == pytest.approx(0.0, abs=1e-9)
 
 
-def test_a_red_light_ramps_the_target_speed_down_to_a_stop():
+def test_a_red_light_stops_the_car_stop_distance_ahead():
     ctrl, red = Controller(CFG), np.array([0.9, 0, 0])
-    first = ctrl.step(STRAIGHT, 3.0, red, None, 0)
-    assert (first.reason, first.target_speed, first.throttle) == ("red_light", 3.0, 0.0)
-    half = ctrl.step(STRAIGHT, 3.0, red, None, 500_000_000)  # 0.5 s later, not slowed yet: brake
-    assert half.target_speed == pytest.approx(3.0 - 0.5 * CFG.stop_decel) and half.brake == 1.0
-    assert ctrl.step(STRAIGHT, 1.0, red, None, 2_000_000_000).target_speed == 0.0
-    assert ctrl.step(STRAIGHT, 0.0, red, None, 2_500_000_000).brake == 1.0
-    green = ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, 3_000_000_000)
+    plan = np.array([[1.5 * (k + 1), 0.0] for k in range(10)])  # 3 m/s
+    first = ctrl.step(plan, 3.0, red, None, 0)  # 6 m to go: sqrt(2 * 2 * 6) = 4.9 m/s, the plan's 3 rules
+    assert (first.reason, first.target_speed) == ("red_light", pytest.approx(3.0))
+    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven, 1.5 m to go
+    assert near.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 1.5)) and near.brake == 1.0
+    assert ctrl.step(plan, 2.0, red, None, 2_500_000_000).target_speed == 0.0  # 2 m more: there
+    assert ctrl.step(plan, 0.0, red, None, 3_000_000_000).brake == 1.0
+    green = ctrl.step(plan, 0.0, np.zeros(3), None, 3_500_000_000)
     assert green.reason == "cruise" and green.throttle > 0
-    again = ctrl.step(STRAIGHT, 4.0, red, None, 3_500_000_000)  # a new stop starts from the speed it finds
-    assert again.target_speed == 4.0
+    again = ctrl.step(plan, 3.0, red, None, 4_000_000_000)  # a new stop has its whole distance again
+    assert again.target_speed == pytest.approx(3.0)
 
 
 def test_obstacle_caps_speed_and_close_one_brakes_hard():
@@ -114,10 +117,11 @@ def test_stop_sign_stops_then_proceeds():
     ctrl = Controller(CFG)
     sign = np.array([0.0, 0.9, 0.0])
     assert ctrl.step(STRAIGHT, 3.0, sign, None, 0).reason == "stop_sign"
-    slowed = ctrl.step(STRAIGHT, 0.0, sign, None, 100_000_000)  # stopped sooner than the ramp: no throttle
-    assert (slowed.reason, slowed.target_speed, slowed.brake) == ("stop_sign", 0.0, 1.0)
-    assert ctrl.step(STRAIGHT, 0.0, sign, None, 1_200_000_000).reason == "cruise"
-    assert ctrl.step(STRAIGHT, 2.0, sign, None, 1_300_000_000).reason == "cruise"  # cleared
+    there = ctrl.step(STRAIGHT, 3.0, sign, None, 2_000_000_000)  # 6 m driven
+    assert (there.reason, there.target_speed, there.brake) == ("stop_sign", 0.0, 1.0)
+    assert ctrl.step(STRAIGHT, 0.0, sign, None, 2_500_000_000).reason == "stop_sign"
+    assert ctrl.step(STRAIGHT, 0.0, sign, None, 3_600_000_000).reason == "cruise"  # stood 1.1 s
+    assert ctrl.step(STRAIGHT, 2.0, sign, None, 3_700_000_000).reason == "cruise"  # cleared
 
 
 def test_bad_plan_is_rejected():
