@@ -63,15 +63,6 @@ def signal_band(image: np.ndarray, cfg: CameraConfig) -> np.ndarray:
     return cv2.resize(band, (cols, rows), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
-def jpeg_reduction(height: int, width: int, resize: int) -> int:
-    """The largest JPEG decode reduction (1, 2, 4 or 8) that keeps an image's short side
-    at or above `resize`, so decoding at that scale loses nothing the crop keeps."""
-    factor = 1
-    while factor < 8 and min(height, width) / (2 * factor) >= resize:
-        factor *= 2
-    return factor
-
-
 def camera_views(left: np.ndarray, front: np.ndarray, right: np.ndarray, cfg: CameraConfig) -> dict:
     """The model's camera inputs from three full frames (HxWx3 uint8 RGB each).
 

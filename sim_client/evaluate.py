@@ -63,16 +63,20 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
 
 def code_version() -> str:
     """The source that drives: a digest of the packages' git trees at HEAD (so a commit of docs
-    alone keeps it) plus one of their uncommitted changes; 'unknown' outside a git checkout
-    (results are then reused on the rest of the setup)."""
+    alone keeps it) plus one of their uncommitted changes and new files; 'unknown' outside a
+    git checkout (results are then reused on the rest of the setup)."""
     root = Path(__file__).resolve().parents[1]
     git = ["git", "-C", str(root)]
     try:
         trees = subprocess.run([*git, "rev-parse", *(f"HEAD:{p}" for p in SOURCE)], capture_output=True,
                                check=True).stdout
         changes = subprocess.run([*git, "diff", "HEAD", "--", *SOURCE], capture_output=True, check=True).stdout
+        new = subprocess.run([*git, "ls-files", "--others", "--exclude-standard", "-z", "--", *SOURCE],
+                             capture_output=True, check=True).stdout.split(b"\0")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+    for name in filter(None, new):
+        changes += name + b"\0" + (root / name.decode()).read_bytes()
     version = hashlib.sha256(trees).hexdigest()[:16]
     return f"{version}+{hashlib.sha256(changes).hexdigest()[:12]}" if changes else version
 

@@ -3,6 +3,8 @@ routes; results files are reused only for the same setup and weights; the table 
 
 import json
 
+import pytest
+
 from m2da.checkpoint import digest
 from sim_client.evaluate import code_version, main
 
@@ -35,3 +37,20 @@ def test_expert_and_checkpoint_drive_the_same_routes_into_one_table(tiny_checkpo
     assert main(args) == 0
     assert json.loads((out_dir / "expert_smoke.json").read_text())["evaluation"]["code"] == code_version()
     assert "UNTRAINED" in capsys.readouterr().out
+
+
+def test_the_code_version_sees_a_new_source_file():
+    from pathlib import Path
+
+    before = code_version()
+    if before == "unknown":
+        pytest.skip("not a git checkout")
+    new = Path(__file__).resolve().parents[1] / "sim_client" / "_code_version_probe.py"
+    try:
+        new.write_text("SPEED = 1\n")
+        first = code_version()
+        new.write_text("SPEED = 2\n")
+        assert before != first != code_version()
+    finally:
+        new.unlink()
+    assert code_version() == before
