@@ -61,7 +61,7 @@ class M2DA(nn.Module):
             if isinstance(module, nn.MultiheadAttention):
                 module.dropout = t.attention_dropout
 
-    def sensor_inputs(self) -> tuple[str, ...]:
+    def input_names(self) -> tuple[str, ...]:
         """The sensor inputs this model reads, of 'left', 'front', 'right', 'lidar' (DA reads
         'front') and 'front_signals' (the front camera's signal band, with a signal branch)."""
         reads = tuple(v for v in ("left", "front", "right", "lidar")
@@ -96,7 +96,7 @@ class M2DA(nn.Module):
         """inputs: 'left', 'right' (B, 3, s, s), 'front' (B, 3, f, f) floats in [0, 1];
         'lidar' (B, 2, rows, cols) BEV histogram; 'target_point' (B, 2) metres, ego frame;
         with a signal branch, 'front_signals' (B, 3, rows, cols) in [0, 1], the front camera's
-        signal band. Only the inputs in `sensor_inputs()` are needed. da_hidden: the DA ConvGRU state
+        signal band. Only the inputs in `input_names()` are needed. da_hidden: the DA ConvGRU state
         returned by the previous frame of the same vehicle, or None.
 
         Returns 'waypoints' (B, W, 2) m; 'objects' (B, G, G, 7) with channel 0 a logit;
@@ -149,7 +149,7 @@ class M2DA(nn.Module):
     def example_inputs(self, batch: int = 1, seed: int = 0) -> dict[str, torch.Tensor]:
         """Random inputs of the right shapes and ranges, for tests and benchmarks."""
         g = torch.Generator().manual_seed(seed)
-        inputs = {v: torch.rand(batch, *self.input_shape(v), generator=g) for v in self.sensor_inputs()}
+        inputs = {v: torch.rand(batch, *self.input_shape(v), generator=g) for v in self.input_names()}
         inputs["target_point"] = torch.randn(batch, 2, generator=g) * 5 + torch.tensor([10.0, 0.0])
         return inputs
 

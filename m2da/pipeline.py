@@ -73,7 +73,7 @@ class DrivePipeline:
         self.device = torch.device(device)
         self.model = for_inference(model, precision).to(self.device)
         self.domain = domain
-        self.inputs = model.sensor_inputs()
+        self.inputs = model.input_names()
         self.sensors = tuple(dict.fromkeys("front" if i == "front_signals" else i for i in self.inputs))
         self.vehicles: dict[str, _Vehicle] = {}
 

@@ -196,7 +196,7 @@ def test_a_signal_only_output_ignores_the_decoder_and_the_others_do_not():
 
 def test_the_paper_has_no_signal_branch_and_old_checkpoints_keep_theirs():
     paper = build(preset("paper"))
-    assert paper.signals is None and "front_signals" not in paper.sensor_inputs()
+    assert paper.signals is None and "front_signals" not in paper.input_names()
     assert paper.waypoint_head.embed_signals is None
     # a stored config without the fields builds the model it was trained as
     assert HeadsConfig().traffic_signals == 0 and not HeadsConfig().waypoint_signals
