@@ -9,7 +9,8 @@ few tenths of a metre are 10-15 degrees of steering: with that aim the car left 
 
 A red light or stop sign stops the car `stop_distance` m (6) past where the heads first said
 so, at `stop_decel` (2 m/s^2), instead of braking at once as InterFuser does: the target
-speed is at most sqrt(2 stop_decel d) with d the distance still to go. Our heads learnt the
+speed is at most sqrt(2 stop_decel d) with d the distance still to go, and 0 once the car
+has stood (its plan may stop it sooner, at the line). Our heads learnt the
 expert's "stopping for it now", which begins 8.6 m before the line at 4 m/s. A full brake
 there (8 m/s^2 here) stood the car outside the stop zone a stop sign must be stopped in (the
 last 6 m before the line), and so did a ramp down at 2 m/s^2 from the speed it found: at
@@ -38,6 +39,8 @@ import numpy as np
 from .config import ControllerConfig
 from .geometry import boxes_overlap
 from .tracking import Tracks
+
+STANDING = 0.1  # m/s: below this the car stands (as the stop sign rule of the leaderboard counts it)
 
 
 class PID:
@@ -197,11 +200,15 @@ class Controller:
     def _stop_ramp(self, speed: float, stamp: int) -> float:
         """The most target speed (m/s) while stopping: the speed from which stop_decel stops
         the car in the distance still to go, stop_distance at the first stopping step, less
-        what the car has driven since."""
+        what the car has driven since, and none once the car stands (< STANDING m/s): a car
+        its plan stopped at the line, with metres of the distance left, rolled over the line
+        at a red light (`long10` route 3)."""
         if self.stop_left is None or self.stamp is None:
             self.stop_left = self.cfg.stop_distance
         else:
             self.stop_left = max(0.0, self.stop_left - speed * (stamp - self.stamp) * 1e-9)
+        if speed < STANDING:
+            self.stop_left = 0.0
         return math.sqrt(2 * self.cfg.stop_decel * self.stop_left)
 
     def _stop_sign(self, prob: float, speed: float, stamp: int) -> bool:
@@ -213,7 +220,7 @@ class Controller:
             return False
         if self.stop_sign_cleared:
             return False
-        if speed < 0.1:
+        if speed < STANDING:
             self.stopped_since = stamp if self.stopped_since is None else self.stopped_since
             if (stamp - self.stopped_since) * 1e-9 >= cfg.stop_sign_hold:
                 self.stop_sign_cleared = True

@@ -101,6 +101,8 @@ def test_a_red_light_stops_the_car_stop_distance_ahead():
     assert green.reason == "cruise" and green.throttle > 0
     again = ctrl.step(plan, 3.0, red, None, 4_000_000_000)  # a new stop has its whole distance again
     assert again.target_speed == pytest.approx(3.0)
+    assert ctrl.step(plan, 0.05, red, None, 4_500_000_000).target_speed == 0.0  # stood early: stays
+    assert ctrl.step(plan, 0.0, red, None, 5_000_000_000).brake == 1.0
 
 
 def test_obstacle_caps_speed_and_close_one_brakes_hard():
