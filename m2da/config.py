@@ -325,7 +325,8 @@ class ControllerConfig:
     the speed that stops the car, at `stop_decel` m/s^2, `stop_distance` m past where the
     heads first said so: they learnt where the expert starts to stop (`sim_client.collect`),
     8.6 m before the line at its 4 m/s with COMFORT_DECEL, 2 m/s^2, and a stop sign's stop
-    counts only in the last 6 m before the line.
+    counts only in the last 6 m before the line. Those outputs count as on until they have
+    been below their thresholds for `signal_hold` s.
     """
 
     turn_pid: tuple[float, float, float] = (1.25, 0.75, 0.3)
@@ -348,6 +349,7 @@ class ControllerConfig:
     stop_sign_hold: float = 1.0
     stop_decel: float = 2.0
     stop_distance: float = 6.0
+    signal_hold: float = 2.0
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -357,6 +359,7 @@ class ControllerConfig:
                (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
         _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
+        _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
 
 
 @dataclass(frozen=True)

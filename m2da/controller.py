@@ -10,7 +10,12 @@ few tenths of a metre are 10-15 degrees of steering: with that aim the car left 
 A red light or stop sign stops the car `stop_distance` m (6) past where the heads first said
 so, at `stop_decel` (2 m/s^2), instead of braking at once as InterFuser does: the target
 speed is at most sqrt(2 stop_decel d) with d the distance still to go, and 0 once the car
-has stood (its plan may stop it sooner, at the line). Our heads learnt the
+has stood (its plan may stop it sooner, at the line). Both outputs are held (`Held`): one
+counts from its first step at its threshold until it has been below it for `signal_hold` s
+(2), and a stop sign, once seen, stops the car whatever its output does next. Near the line
+the sign or light leaves the signal band's view, and the outputs dropped there for a frame
+or two: each drop ended the stop and the next firing began a fresh `stop_distance`, so the
+car ran stop signs and a red light (`make demo`, `smoke_0`, 89e68105). Our heads learnt the
 expert's "stopping for it now", which begins 8.6 m before the line at 4 m/s. A full brake
 there (8 m/s^2 here) stood the car outside the stop zone a stop sign must be stopped in (the
 last 6 m before the line), and so did a ramp down at 2 m/s^2 from the speed it found: at
@@ -41,6 +46,20 @@ from .geometry import boxes_overlap
 from .tracking import Tracks
 
 STANDING = 0.1  # m/s: below this the car stands (as the stop sign rule of the leaderboard counts it)
+
+
+class Held:
+    """step(on, stamp) -> True from a step with `on` until `hold` s (stamps in ns) after the
+    last such step: a threshold crossing that a frame or two below it does not end."""
+
+    def __init__(self, hold: float):
+        self.hold = hold
+        self.last_on: int | None = None
+
+    def step(self, on: bool, stamp: int) -> bool:
+        if on:
+            self.last_on = stamp
+        return self.last_on is not None and (stamp - self.last_on) * 1e-9 <= self.hold
 
 
 class PID:
@@ -140,7 +159,10 @@ class Controller:
     def reset(self) -> None:
         self.turn.reset()
         self.speed.reset()
+        self.red_light = Held(self.cfg.signal_hold)
+        self.stop_sign = Held(self.cfg.signal_hold)
         self.stopped_since: int | None = None
+        self.stop_sign_pending = False  # seen and not yet stood for
         self.stop_sign_cleared = False
         self.stop_left: float | None = None  # metres still to go while a light or sign stops the car
         self.stamp: int | None = None
@@ -177,8 +199,9 @@ class Controller:
             if v_safe < min(target, v_free) - 1e-6:
                 reason = "obstacle"
             target = min(target, v_safe)
-        stop = "stop_sign" if self._stop_sign(traffic[1], speed, stamp) else None
-        if traffic[0] >= cfg.red_light_threshold:
+        sign_seen = self.stop_sign.step(traffic[1] >= cfg.stop_sign_threshold, stamp)
+        stop = "stop_sign" if self._stop_sign(sign_seen, speed, stamp) else None
+        if self.red_light.step(traffic[0] >= cfg.red_light_threshold, stamp):
             stop = "red_light"
         if stop:
             target, reason = min(target, self._stop_ramp(speed, stamp)), stop
@@ -211,20 +234,21 @@ class Controller:
             self.stop_left = 0.0
         return math.sqrt(2 * self.cfg.stop_decel * self.stop_left)
 
-    def _stop_sign(self, prob: float, speed: float, stamp: int) -> bool:
-        """True while the ego must still stop for a stop sign: until it has stood
-        (< 0.1 m/s) for `stop_sign_hold` s; then that sign is cleared until it is out of view."""
-        cfg = self.cfg
-        if prob < cfg.stop_sign_threshold:
-            self.stop_sign_cleared, self.stopped_since = False, None
+    def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:
+        """True while the ego must still stop for a stop sign: from when it is first seen
+        (held, `Held`) until the car has stood (< STANDING m/s) for `stop_sign_hold` s, seen
+        or not meanwhile; then that sign is cleared until it is out of view (not seen)."""
+        if not seen:
+            self.stop_sign_cleared = False
+        elif not self.stop_sign_cleared:
+            self.stop_sign_pending = True
+        if not self.stop_sign_pending:
             return False
-        if self.stop_sign_cleared:
-            return False
-        if speed < STANDING:
-            self.stopped_since = stamp if self.stopped_since is None else self.stopped_since
-            if (stamp - self.stopped_since) * 1e-9 >= cfg.stop_sign_hold:
-                self.stop_sign_cleared = True
-                return False
-        else:
+        if speed >= STANDING:
             self.stopped_since = None
+            return True
+        self.stopped_since = stamp if self.stopped_since is None else self.stopped_since
+        if (stamp - self.stopped_since) * 1e-9 >= self.cfg.stop_sign_hold:
+            self.stop_sign_pending, self.stop_sign_cleared, self.stopped_since = False, True, None
+            return False
         return True

@@ -97,12 +97,28 @@ def test_a_red_light_stops_the_car_stop_distance_ahead():
     assert near.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 1.5)) and near.brake == 1.0
     assert ctrl.step(plan, 2.0, red, None, 2_500_000_000).target_speed == 0.0  # 2 m more: there
     assert ctrl.step(plan, 0.0, red, None, 3_000_000_000).brake == 1.0
-    green = ctrl.step(plan, 0.0, np.zeros(3), None, 3_500_000_000)
+    assert ctrl.step(plan, 0.0, np.zeros(3), None, 4_500_000_000).reason == "red_light"  # held 2 s
+    green = ctrl.step(plan, 0.0, np.zeros(3), None, 5_100_000_000)
     assert green.reason == "cruise" and green.throttle > 0
-    again = ctrl.step(plan, 3.0, red, None, 4_000_000_000)  # a new stop has its whole distance again
+    again = ctrl.step(plan, 3.0, red, None, 5_600_000_000)  # a new stop has its whole distance again
     assert again.target_speed == pytest.approx(3.0)
-    assert ctrl.step(plan, 0.05, red, None, 4_500_000_000).target_speed == 0.0  # stood early: stays
-    assert ctrl.step(plan, 0.0, red, None, 5_000_000_000).brake == 1.0
+    assert ctrl.step(plan, 0.05, red, None, 6_100_000_000).target_speed == 0.0  # stood early: stays
+    assert ctrl.step(plan, 0.0, red, None, 6_600_000_000).brake == 1.0
+
+
+def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance():
+    ctrl, red, dark = Controller(CFG), np.array([0.9, 0, 0]), np.zeros(3)
+    plan = np.array([[1.5 * (k + 1), 0.0] for k in range(10)])  # 3 m/s
+    ctrl.step(plan, 3.0, red, None, 0)
+    flicker = ctrl.step(plan, 3.0, dark, None, 1_000_000_000)  # the light left the band's view
+    assert flicker.reason == "red_light"
+    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven, not a fresh 6 m
+    assert near.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 1.5))
+    unheld = Controller(ControllerConfig(signal_hold=0.0))
+    unheld.step(plan, 3.0, red, None, 0)
+    assert unheld.step(plan, 3.0, dark, None, 1_000_000_000).reason == "cruise"
+    with pytest.raises(ConfigError, match="controller.signal_hold=-1"):
+        ControllerConfig(signal_hold=-1)
 
 
 def test_obstacle_caps_speed_and_close_one_brakes_hard():
@@ -124,6 +140,22 @@ def test_stop_sign_stops_then_proceeds():
     assert ctrl.step(STRAIGHT, 0.0, sign, None, 2_500_000_000).reason == "stop_sign"
     assert ctrl.step(STRAIGHT, 0.0, sign, None, 3_600_000_000).reason == "cruise"  # stood 1.1 s
     assert ctrl.step(STRAIGHT, 2.0, sign, None, 3_700_000_000).reason == "cruise"  # cleared
+    # out of view for less than signal_hold: the same sign, still cleared
+    assert ctrl.step(STRAIGHT, 2.0, np.zeros(3), None, 4_700_000_000).reason == "cruise"
+    assert ctrl.step(STRAIGHT, 2.0, sign, None, 4_800_000_000).reason == "cruise"
+    # out of view for longer: the next sign stops the car again
+    ctrl.step(STRAIGHT, 2.0, np.zeros(3), None, 6_900_000_000)
+    assert ctrl.step(STRAIGHT, 2.0, sign, None, 7_000_000_000).reason == "stop_sign"
+
+
+def test_a_seen_stop_sign_stops_the_car_though_its_output_drops():
+    ctrl, sign, gone = Controller(CFG), np.array([0.0, 0.9, 0.0]), np.zeros(3)
+    ctrl.step(STRAIGHT, 3.0, sign, None, 0)
+    for k in range(1, 7):  # 3 s without the sign in view: it still stops, 6 m on
+        c = ctrl.step(STRAIGHT, 3.0 if k < 5 else 0.0, gone, None, k * 500_000_000)
+        assert c.reason == "stop_sign"
+    assert c.target_speed == 0.0
+    assert ctrl.step(STRAIGHT, 0.0, gone, None, 3_600_000_000).reason == "cruise"  # stood 1.1 s
 
 
 def test_bad_plan_is_rejected():
