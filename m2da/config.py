@@ -326,7 +326,11 @@ class ControllerConfig:
     heads first said so: they learnt where the expert starts to stop (`sim_client.collect`),
     8.6 m before the line at its 4 m/s with COMFORT_DECEL, 2 m/s^2, and a stop sign's stop
     counts only in the last 6 m before the line. Those outputs count as on until they have
-    been below their thresholds for `signal_hold` s.
+    been below their thresholds for `signal_hold` s. A LiDAR BEV cell with at least
+    `lidar_obstacle_points` points above the ground is an obstacle for the safety program
+    (0: the tracks alone). The safety program sweeps a `collision_buffer` (length, width)
+    box along the plan; it was 3.7 m long, shorter than the car, which let its bumper reach
+    what it stopped for.
     """
 
     turn_pid: tuple[float, float, float] = (1.25, 0.75, 0.3)
@@ -341,7 +345,7 @@ class ControllerConfig:
     safety_dt: float = 0.5
     max_accel: float = 1.0
     max_speed: float = 5.0
-    collision_buffer: tuple[float, float] = (3.7, 2.0)
+    collision_buffer: tuple[float, float] = (5.0, 2.3)  # m: the ego's 4.6 x 1.9 and 0.2 m all round
     sweep_step: float = 0.25
     sweep_distance: float = 25.0
     red_light_threshold: float = 0.5
@@ -350,6 +354,7 @@ class ControllerConfig:
     stop_decel: float = 2.0
     stop_distance: float = 6.0
     signal_hold: float = 2.0
+    lidar_obstacle_points: int = 2
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -360,6 +365,8 @@ class ControllerConfig:
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
         _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
+        _check(self.lidar_obstacle_points >= 0, "controller.lidar_obstacle_points", self.lidar_obstacle_points,
+               ">= 0 points (0: no LiDAR obstacles)")
 
 
 @dataclass(frozen=True)

@@ -29,8 +29,13 @@ such that some v2 keeps
     |v1 - v0| / t <= a_max,   |v2 - v1| / t <= a_max,   0 <= v1, v2 <= v_max,
 
 where s1 and s2 are the free distances along the planned path before the ego box would
-touch a tracked agent's box (now or predicted at t, resp. up to 2t). It is a linear
-program in (v1, v2) and `safe_speed` solves it in closed form.
+touch a tracked agent's box (now or predicted at t, resp. up to 2t) or a static obstacle.
+It is a linear program in (v1, v2) and `safe_speed` solves it in closed form.
+
+Static obstacles are the LiDAR's occupied cells (`preprocess.bev_obstacles`: at least
+`lidar_obstacle_points` points above the ground in a BEV cell). The tracks alone come
+from the object map, and where it detects nothing (the shipped `lite`'s) the car drove
+into pedestrians, cars and props (`make demo`, `smoke_1`, 89e68105).
 """
 
 from __future__ import annotations
@@ -119,7 +124,24 @@ def free_distance(samples: np.ndarray, obstacles: np.ndarray, ego_size: tuple[fl
     if len(obstacles) == 0:
         return float(samples[-1, 3])
     ego = np.column_stack([samples[:, :3], np.full(len(samples), ego_size[0]), np.full(len(samples), ego_size[1])])
-    hit = boxes_overlap(ego, obstacles).any(1)
+    return _free_until(samples, boxes_overlap(ego, obstacles).any(1))
+
+
+def free_distance_points(samples: np.ndarray, points: np.ndarray, ego_size: tuple[float, float]) -> float:
+    """`free_distance` for obstacle points (N, 2), such as the LiDAR's occupied cells."""
+    reach = math.hypot(*ego_size) / 2
+    low, high = samples[:, :2].min(0) - reach, samples[:, :2].max(0) + reach
+    points = points[np.all((points >= low) & (points <= high), axis=1)]  # thousands, most far from the path
+    if len(points) == 0:
+        return float(samples[-1, 3])
+    d = points[None] - samples[:, None, :2]  # (S, N, 2)
+    c, s = np.cos(samples[:, 2:3]), np.sin(samples[:, 2:3])
+    along, across = d[..., 0] * c + d[..., 1] * s, d[..., 1] * c - d[..., 0] * s
+    return _free_until(samples, ((np.abs(along) <= ego_size[0] / 2) & (np.abs(across) <= ego_size[1] / 2)).any(1))
+
+
+def _free_until(samples: np.ndarray, hit: np.ndarray) -> float:
+    """The arc length of the last sample before the first that hits (S,) bool."""
     if not hit.any():
         return float(samples[-1, 3])
     first = int(np.argmax(hit))
@@ -131,7 +153,8 @@ class Control:
     """steer in [-1, 1] (+ left), throttle and brake in [0, 1]; speeds m/s, distances m.
 
     reason: why the controller chose it: 'cruise', 'plan_stop' (the plan itself stops),
-    'red_light', 'stop_sign', 'obstacle' (an agent's free distance caps the speed),
+    'red_light', 'stop_sign', 'obstacle' (an agent's or a static obstacle's free distance
+    caps the speed),
     'emergency' (no safe speed within a_max: full brake). The target speed is also kept
     within a_max * t of the current speed, as the safety program demands.
     """
@@ -148,7 +171,7 @@ class Control:
 
 
 class Controller:
-    """step(waypoints, speed, traffic, tracks, stamp) -> Control. One per vehicle (PID state)."""
+    """step(waypoints, speed, traffic, tracks, stamp, static) -> Control. One per vehicle (PID state)."""
 
     def __init__(self, cfg: ControllerConfig):
         self.cfg = cfg
@@ -168,9 +191,11 @@ class Controller:
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
-             stamp: int) -> Control:
+             stamp: int, static: np.ndarray | None = None) -> Control:
         """waypoints (W, 2) m ego frame, 0.5 s apart (cfg.waypoint_dt); speed m/s;
-        traffic (3,) probabilities (red light, stop sign, junction); tracks from the tracker."""
+        traffic (3,) probabilities (red light, stop sign, junction); tracks from the tracker;
+        static: obstacle points (N, 2) m in the ego frame that stay where they are; those
+        behind the ego's centre are left out."""
         cfg = self.cfg
         waypoints = np.asarray(waypoints, dtype=float)
         if waypoints.ndim != 2 or waypoints.shape[0] < 2 or waypoints.shape[1] != 2:
@@ -181,12 +206,14 @@ class Controller:
         desired = float(np.linalg.norm(waypoints[1] - waypoints[0])) / cfg.waypoint_dt
 
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
-        s1 = s2 = float(samples[-1, 3])
+        fixed = np.zeros((0, 2)) if static is None else np.asarray(static, dtype=float).reshape(-1, 2)
+        fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
+        s1 = s2 = free_distance_points(samples, fixed, cfg.collision_buffer)
         if tracks is not None and len(tracks):
             now = tracks.boxes
-            s1 = free_distance(samples, np.vstack([now, tracks.predicted_boxes(0)]), cfg.collision_buffer)
+            s1 = min(s1, free_distance(samples, np.vstack([now, tracks.predicted_boxes(0)]), cfg.collision_buffer))
             later = [tracks.predicted_boxes(k) for k in range(tracks.predicted.shape[1])]
-            s2 = free_distance(samples, np.vstack([now, *later]), cfg.collision_buffer)
+            s2 = min(s2, free_distance(samples, np.vstack([now, *later]), cfg.collision_buffer))
         v_safe = safe_speed(speed, s1, s2, cfg)
 
         target, reason = min(desired, cfg.max_speed), "cruise"

@@ -1,9 +1,9 @@
 """The per-vehicle drive pipeline: frame in, plan, control and perception out.
 
 preprocess -> DA (ConvGRU state kept per vehicle) -> LVAFusion + transformer -> object
-decoding -> tracking -> controller. Frames of several vehicles given together run as one
-batched forward. The service adds only transport and frame assembly around this; tests
-and bridges run it in-process.
+decoding -> tracking -> controller, which also brakes for the LiDAR's occupied cells.
+Frames of several vehicles given together run as one batched forward. The service adds
+only transport and frame assembly around this; tests and bridges run it in-process.
 
     pipe = DrivePipeline.from_checkpoint("ckpt.safetensors", precision="bf16")
     results = pipe.step({"ego": frame})   # {"ego": Result}
@@ -22,7 +22,7 @@ from . import objects
 from .checkpoint import load
 from .controller import Control, Controller
 from .model import M2DA, for_inference
-from .preprocess import SensorError, center_crop, lidar_bev, signal_band
+from .preprocess import SensorError, bev_obstacles, center_crop, lidar_bev, signal_band
 from .tracking import AgentTracker, Tracks
 
 
@@ -170,7 +170,8 @@ class DrivePipeline:
             detections = objects.decode(probs[i], self.cfg.objects)
             tracks = state.tracker.update(detections, frame.pose, frame.stamp)
             waypoints = out["waypoints"][i].numpy().astype(np.float64)
-            control = state.controller.step(waypoints, frame.speed, traffic[i], tracks, frame.stamp)
+            control = state.controller.step(waypoints, frame.speed, traffic[i], tracks, frame.stamp,
+                                            self._static(samples[i]))
             attention = None
             if "attention" in out:
                 p = out["attention"][i, 0].exp().numpy()
@@ -184,6 +185,14 @@ class DrivePipeline:
         for r in results.values():
             r.timings = timings
         return results
+
+    def _static(self, sample: dict) -> np.ndarray | None:
+        """The LiDAR's occupied cells as obstacle points (N, 2) for the controller, or None
+        where the model reads no LiDAR or cfg.controller.lidar_obstacle_points is 0."""
+        points = self.cfg.controller.lidar_obstacle_points
+        if not points or "lidar" not in sample:
+            return None
+        return bev_obstacles(sample["lidar"], self.cfg.lidar, points)
 
     def _hidden(self, states: list[_Vehicle]) -> torch.Tensor | None:
         """Stack the vehicles' DA states; a vehicle on its first frame gets zeros (the GRU's start)."""

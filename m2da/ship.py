@@ -6,7 +6,8 @@ Writes the checkpoint (weights int8 per output channel, see `m2da.checkpoint`) a
 `<name>.md`: the data, the commands, wall time, the validation figures of both runs (and of
 the runs its --init weights came from), whether the model's outputs depend on its inputs at
 all (`m2da.probe`), the red light / stop sign thresholds chosen on validation frames (written
-into the shipped controller config), the object map's detection threshold chosen the same way
+into the shipped controller config, today's `ControllerConfig` otherwise: it is not trained,
+and the run's copy is the one of its training day), the object map's detection threshold chosen the same way
 and how well it then finds the labelled agents, and what storing int8 and running bf16 cost
 against the fp32 weights on validation frames (waypoints in m, traffic and occupancy
 probabilities, attention CC), so the accuracy of what ships is stated next to its size.
@@ -26,7 +27,7 @@ import torch
 
 from . import checkpoint, saliency
 from .ablations import variant
-from .config import M2DAConfig, preset
+from .config import ControllerConfig, M2DAConfig, preset
 from .model import for_inference
 from .objects import decode
 from .probe import COLLAPSED, collapsed, episode_batches, input_sensitivity
@@ -344,8 +345,8 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     meta["input_sensitivity"] = json.dumps(sensitivity)
     outputs = validation_outputs(model, episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE))
     calibration, objects = calibrate_stops(outputs, model.cfg), calibrate_objects(outputs, model.cfg)
-    model.cfg = model.cfg.replace(controller={f"{name}_threshold": c["chosen"]["threshold"]
-                                              for name, c in calibration.items()},
+    thresholds = {f"{name}_threshold": c["chosen"]["threshold"] for name, c in calibration.items()}
+    model.cfg = model.cfg.replace(controller=dataclasses.replace(ControllerConfig(), **thresholds),
                                   objects={"threshold": objects["chosen"]["threshold"]})
     meta["stop_calibration"], meta["object_map"] = json.dumps(calibration), json.dumps(objects)
     checkpoint.save(out, model, meta, weights="int8")

@@ -122,13 +122,27 @@ def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance(
 
 
 def test_obstacle_caps_speed_and_close_one_brakes_hard():
-    far = Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), _tracks([[8.0, 0, 0, 4.5, 2]]), 0)
-    assert far.reason == "obstacle" and far.target_speed < 4.0
+    far = Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), _tracks([[7.8, 0, 0, 4.5, 2]]), 0)  # 3 m apart
+    assert far.reason == "obstacle" and far.target_speed < 3.5
     near = Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), _tracks([[4.5, 0, 0, 4.5, 2]]), 0)
     assert (near.reason, near.brake) == ("emergency", 1.0)
     # a pedestrian about to cross into the path blocks it in the prediction
     crossing = _tracks([[7.0, 4.0, -np.pi / 2, 0.6, 0.6]], velocity=[[0.0, -6.0]])
     assert Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), crossing, 0).s2 < 6.0
+
+
+def test_static_obstacles_in_the_path_cap_the_speed_and_those_beside_it_do_not():
+    ahead = np.array([[5.6, 0.3], [5.6, 0.4]])
+    beside = np.array([[5.6, 3.0], [-2.0, 0.0]])  # the next lane; behind the car
+    c = Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), None, 0, ahead)
+    reach = 5.6 - CFG.collision_buffer[0] / 2  # to the points, from the ego's front
+    assert c.reason == "obstacle" and c.s1 == c.s2 == pytest.approx(reach, abs=0.25)
+    assert Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), None, 0, ahead - [2.0, 0]).reason == "emergency"
+    free = Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), None, 0, beside)
+    assert free.reason == "cruise" and free.s1 == pytest.approx(25.0)
+    # a tracked agent farther than the static obstacle: the nearer rules
+    both = Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), _tracks([[20.0, 0, 0, 4.5, 2]]), 0, ahead)
+    assert both.s1 == pytest.approx(reach, abs=0.25)
 
 
 def test_stop_sign_stops_then_proceeds():

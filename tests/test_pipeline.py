@@ -1,4 +1,5 @@
 import copy
+import dataclasses
 
 import numpy as np
 import pytest
@@ -115,3 +116,17 @@ def test_the_front_camera_gives_the_model_its_crop_and_its_signal_band(tiny_mode
     fresh = DrivePipeline(tiny_model).step({"a": frame})
     assert np.allclose(ready["a"].waypoints, fresh["a"].waypoints)
     assert ready["a"].traffic == pytest.approx(fresh["a"].traffic)
+
+
+def test_the_lidar_stops_the_car_before_an_obstacle_the_object_map_does_not_see(tiny_model):
+    frame = _frame(0, 1)
+    angle = np.linspace(-np.pi, np.pi, 400)  # a ring of posts 3.5 m around the car: any plan meets it
+    ring = np.array([[3.5 * np.cos(a), 3.5 * np.sin(a), z, 0.5] for a in angle for z in (0.5, 1.0, 1.5)])
+    ground = np.column_stack([np.random.default_rng(0).uniform(0, 25, (2000, 2)), np.zeros((2000, 2))])
+    frame.lidar = np.vstack([ring, ground]).astype(np.float32)
+    control = DrivePipeline(tiny_model).step({"ego": frame})["ego"].control
+    assert control.reason in ("obstacle", "emergency") and control.s1 < 3.5
+    blind = copy.deepcopy(tiny_model)
+    blind.cfg = dataclasses.replace(blind.cfg, controller=dataclasses.replace(blind.cfg.controller,
+                                                                              lidar_obstacle_points=0))
+    assert DrivePipeline(blind).step({"ego": frame})["ego"].control.s1 > 3.5

@@ -2,7 +2,15 @@ import numpy as np
 import pytest
 
 from m2da.config import CameraConfig, LidarConfig
-from m2da.preprocess import SensorError, bev_cell_center, camera_views, center_crop, lidar_bev, signal_band
+from m2da.preprocess import (
+    SensorError,
+    bev_cell_center,
+    bev_obstacles,
+    camera_views,
+    center_crop,
+    lidar_bev,
+    signal_band,
+)
 
 
 def test_camera_views_shapes_and_centre():
@@ -50,6 +58,16 @@ def test_lidar_counts_clip():
     cfg = LidarConfig()
     points = np.tile([[10.0, 0.0, 0.0]], (50, 1)).astype(np.float32)
     assert lidar_bev(points, cfg).max() == 1.0
+
+
+def test_bev_obstacles_are_the_cells_with_enough_points_above_the_ground():
+    cfg = LidarConfig()
+    points = np.array([[10.0, 0.0, 1.0]] * 3 + [[10.0, 2.0, 1.0]]  # a pole; one stray point
+                      + [[6.0, 0.0, 0.0]] * 5, np.float32)  # ground
+    boxes = bev_obstacles(lidar_bev(points, cfg), cfg, 2)
+    assert boxes == pytest.approx(np.array([[10 - 0.0625, -0.0625]]))
+    assert len(bev_obstacles(lidar_bev(points, cfg), cfg, 1)) == 2
+    assert len(bev_obstacles(lidar_bev(points, cfg), cfg, 4)) == 0
 
 
 def test_lidar_bad_shape():

@@ -1,6 +1,7 @@
 """m2da-train on tiny data it collects itself: both commands for two steps, resume, the
 frozen DA predictor, and DDP with two CPU processes (gloo)."""
 
+import dataclasses
 import json
 import math
 import os
@@ -15,7 +16,7 @@ import torch
 from zenoh_helpers import free_port
 
 from m2da import checkpoint
-from m2da.config import ObjectMapConfig, override, preset
+from m2da.config import ControllerConfig, ObjectMapConfig, override, preset
 from m2da.objects import encode
 from m2da.ship import best_f1, command_of, detection_match, detection_scores, settings_of, ship
 from m2da.training import TrainConfig, frozen_parts, main, split_shards
@@ -103,7 +104,8 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     assert json.loads((tmp_path / "drive" / "history.json").read_text())[0]["val_waypoints"] > 0
     # a second stage goes on from the first one's weights
     assert run("drive", "--data", data, "--out", tmp_path / "drive2", "--epochs", "1", "--da",
-               da / "last.safetensors", "--init", tmp_path / "drive" / "last.safetensors") == 0
+               da / "last.safetensors", "--init", tmp_path / "drive" / "last.safetensors",
+               "--set", "controller.stop_distance=3.0") == 0
     after, _ = checkpoint.load(tmp_path / "drive2" / "last.safetensors")
     # shipping it: int8 weights, trained, with a model card that states data, commands and accuracy
     shipped, card = ship(tmp_path / "drive2", tmp_path / "ship" / "m2da_tiny.safetensors", da)
@@ -120,6 +122,10 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     calibration = json.loads(meta["stop_calibration"])
     shipped_cfg = checkpoint.load(shipped)[1]
     assert shipped_cfg.controller.red_light_threshold == calibration["red_light"]["chosen"]["threshold"]
+    # the controller is not trained: what ships is today's, with the thresholds chosen here
+    assert after.cfg.controller.stop_distance == 3.0 and shipped_cfg.controller == dataclasses.replace(
+        ControllerConfig(), red_light_threshold=shipped_cfg.controller.red_light_threshold,
+        stop_sign_threshold=shipped_cfg.controller.stop_sign_threshold)
     assert "## Stop thresholds" in text and "| red light" in text
     objects = json.loads(meta["object_map"])
     assert objects["chosen"]["frames"] > 0 and "## Object map" in text
