@@ -18,7 +18,8 @@ from .schema import validate
 MAX_JSON_BYTES = 64 * 1024
 COMMANDS = ("follow", "left", "right", "straight", "change_left", "change_right")
 ANSWER_PARTS = ("plan", "traffic", "attention", "objects")  # what may come with a control
-REASONS = ("cruise", "plan_stop", "red_light", "stop_sign", "obstacle", "emergency", "stale_input", "bad_input")
+REASONS = ("cruise", "plan_stop", "red_light", "stop_sign", "obstacle", "emergency", "nudge", "stale_input",
+           "bad_input")
 
 STAMP = {"type": "integer", "minimum": 0, "maximum": 2**63 - 1}
 _NUMBER = {"type": "number"}

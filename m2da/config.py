@@ -328,7 +328,10 @@ class ControllerConfig:
     counts only in the last 6 m before the line. Those outputs count as on until they have
     been below their thresholds for `signal_hold` s. A LiDAR BEV cell with at least
     `lidar_obstacle_points` points above the ground is an obstacle for the safety program
-    (0: the tracks alone). The safety program sweeps a `collision_buffer` (length, width)
+    (0: the tracks alone); the car stops `static_gap` m before such obstacles, and after
+    standing blocked by them for `nudge_after` s it steers around them, its plan shifted
+    sideways by at most `nudge_max` m (0: never) so that it is free for `nudge_clear` m
+    (`controller.Nudge`). The safety program sweeps a `collision_buffer` (length, width)
     box along the plan; it was 3.7 m long, shorter than the car, which let its bumper reach
     what it stopped for.
     """
@@ -355,6 +358,10 @@ class ControllerConfig:
     stop_distance: float = 6.0
     signal_hold: float = 2.0
     lidar_obstacle_points: int = 2
+    static_gap: float = 2.5
+    nudge_after: float = 3.0
+    nudge_max: float = 1.5
+    nudge_clear: float = 10.0
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -365,6 +372,9 @@ class ControllerConfig:
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
         _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
+        _check(self.static_gap >= 0 and self.nudge_after >= 0 and self.nudge_max >= 0 and self.nudge_clear > 0,
+               "controller.nudge", (self.static_gap, self.nudge_after, self.nudge_max, self.nudge_clear),
+               "static_gap, nudge_after, nudge_max >= 0 and nudge_clear > 0")
         _check(self.lidar_obstacle_points >= 0, "controller.lidar_obstacle_points", self.lidar_obstacle_points,
                ">= 0 points (0: no LiDAR obstacles)")
 

@@ -35,7 +35,11 @@ It is a linear program in (v1, v2) and `safe_speed` solves it in closed form.
 Static obstacles are the LiDAR's occupied cells (`preprocess.bev_obstacles`: at least
 `lidar_obstacle_points` points above the ground in a BEV cell). The tracks alone come
 from the object map, and where it detects nothing (the shipped `lite`'s) the car drove
-into pedestrians, cars and props (`make demo`, `smoke_1`, 89e68105).
+into pedestrians, cars and props (`make demo`, `smoke_1`, 89e68105). Their free distance
+counts from `static_gap` m before them, so that a car stopped behind one has room to steer
+around it: a car that has stood blocked by static obstacles for `nudge_after` s follows its
+plan shifted sideways (`Nudge`). With the LiDAR brake alone, a car that had drifted to the
+kerb stood behind a parked car for good (`make demo`, `smoke_0`).
 """
 
 from __future__ import annotations
@@ -148,6 +152,63 @@ def _free_until(samples: np.ndarray, hit: np.ndarray) -> float:
     return float(samples[first - 1, 3]) if first > 0 else 0.0
 
 
+def shifted(waypoints: np.ndarray, offset: float, ramp: float) -> np.ndarray:
+    """The plan (W, 2) moved `offset` m to its left (negative: right), square to its own
+    direction, by an amount that grows from 0 at the car to all of it at `ramp` m along."""
+    points = np.vstack([[0.0, 0.0], waypoints])
+    direction = np.gradient(points, axis=0)[1:]
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
+    along = np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))
+    normal = np.column_stack([-direction[:, 1], direction[:, 0]])
+    return waypoints + normal * (offset * np.minimum(1.0, along / ramp))[:, None]
+
+
+class Nudge:
+    """step(waypoints, speed, static, stamp) -> lateral offset (m, + left) to drive the plan at.
+
+    Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
+    less than `nudge_clear` m along its plan, the smallest offset (0.25 m steps, left first,
+    at most `nudge_max`) whose path is free for `nudge_clear` m is kept until the plan
+    itself is free that far.
+    A pedestrian crossing moves out of the way before then; a parked car does not."""
+
+    STEP = 0.25  # m between the offsets tried
+
+    def __init__(self, cfg: ControllerConfig):
+        self.cfg = cfg
+        self.offset = 0.0
+        self.blocked_since: int | None = None
+
+    def free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
+        """How far (m) the plan is free of static obstacles, counted `static_gap` m before them."""
+        cfg = self.cfg
+        samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
+        free = free_distance_points(samples, static, cfg.collision_buffer)
+        return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)
+
+    def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, stamp: int) -> float:
+        cfg = self.cfg
+        if cfg.nudge_max <= 0:
+            return 0.0
+        free = self.free(waypoints, static)
+        if self.offset:
+            if free >= cfg.nudge_clear:
+                self.offset = 0.0
+            return self.offset
+        if speed >= cfg.brake_speed or free >= cfg.nudge_clear:  # measured speed at a stand is noisy
+            self.blocked_since = None
+            return 0.0
+        self.blocked_since = stamp if self.blocked_since is None else self.blocked_since
+        if (stamp - self.blocked_since) * 1e-9 < cfg.nudge_after:
+            return 0.0
+        steps = int(round(cfg.nudge_max / self.STEP))
+        for offset in (sign * k * self.STEP for k in range(1, steps + 1) for sign in (1, -1)):
+            if self.free(shifted(waypoints, offset, cfg.aim_distance), static) >= cfg.nudge_clear:
+                self.offset, self.blocked_since = offset, None
+                break
+        return self.offset
+
+
 @dataclass
 class Control:
     """steer in [-1, 1] (+ left), throttle and brake in [0, 1]; speeds m/s, distances m.
@@ -155,7 +216,8 @@ class Control:
     reason: why the controller chose it: 'cruise', 'plan_stop' (the plan itself stops),
     'red_light', 'stop_sign', 'obstacle' (an agent's or a static obstacle's free distance
     caps the speed),
-    'emergency' (no safe speed within a_max: full brake). The target speed is also kept
+    'emergency' (no safe speed within a_max: full brake), 'nudge' (cruising on the plan
+    shifted around a static obstacle, `Nudge`). The target speed is also kept
     within a_max * t of the current speed, as the safety program demands.
     """
 
@@ -182,6 +244,7 @@ class Controller:
     def reset(self) -> None:
         self.turn.reset()
         self.speed.reset()
+        self.nudge = Nudge(self.cfg)
         self.red_light = Held(self.cfg.signal_hold)
         self.stop_sign = Held(self.cfg.signal_hold)
         self.stopped_since: int | None = None
@@ -205,10 +268,13 @@ class Controller:
         speed = max(speed, 0.0)
         desired = float(np.linalg.norm(waypoints[1] - waypoints[0])) / cfg.waypoint_dt
 
-        samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
         fixed = np.zeros((0, 2)) if static is None else np.asarray(static, dtype=float).reshape(-1, 2)
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
-        s1 = s2 = free_distance_points(samples, fixed, cfg.collision_buffer)
+        offset = self.nudge.step(waypoints, speed, fixed, stamp)
+        if offset:
+            waypoints = shifted(waypoints, offset, cfg.aim_distance)
+        samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
+        s1 = s2 = self.nudge.free(waypoints, fixed)
         if tracks is not None and len(tracks):
             now = tracks.boxes
             s1 = min(s1, free_distance(samples, np.vstack([now, tracks.predicted_boxes(0)]), cfg.collision_buffer))
@@ -216,7 +282,7 @@ class Controller:
             s2 = min(s2, free_distance(samples, np.vstack([now, *later]), cfg.collision_buffer))
         v_safe = safe_speed(speed, s1, s2, cfg)
 
-        target, reason = min(desired, cfg.max_speed), "cruise"
+        target, reason = min(desired, cfg.max_speed), "nudge" if offset else "cruise"
         if target < cfg.brake_speed:
             reason = "plan_stop"
         if v_safe is None:

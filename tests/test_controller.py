@@ -5,7 +5,7 @@ import pytest
 from scipy.optimize import linprog
 
 from m2da.config import ConfigError, ControllerConfig
-from m2da.controller import Controller, free_distance, path_samples, safe_speed
+from m2da.controller import Controller, free_distance, path_samples, safe_speed, shifted
 from m2da.geometry import box_corners, boxes_overlap
 from m2da.tracking import Tracks
 
@@ -132,10 +132,10 @@ def test_obstacle_caps_speed_and_close_one_brakes_hard():
 
 
 def test_static_obstacles_in_the_path_cap_the_speed_and_those_beside_it_do_not():
-    ahead = np.array([[5.6, 0.3], [5.6, 0.4]])
-    beside = np.array([[5.6, 3.0], [-2.0, 0.0]])  # the next lane; behind the car
+    ahead = np.array([[8.1, 0.3], [8.1, 0.4]])
+    beside = np.array([[8.1, 3.0], [-2.0, 0.0]])  # the next lane; behind the car
     c = Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), None, 0, ahead)
-    reach = 5.6 - CFG.collision_buffer[0] / 2  # to the points, from the ego's front
+    reach = 8.1 - CFG.collision_buffer[0] / 2 - CFG.static_gap  # from the ego's front to static_gap before them
     assert c.reason == "obstacle" and c.s1 == c.s2 == pytest.approx(reach, abs=0.25)
     assert Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), None, 0, ahead - [2.0, 0]).reason == "emergency"
     free = Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), None, 0, beside)
@@ -143,6 +143,39 @@ def test_static_obstacles_in_the_path_cap_the_speed_and_those_beside_it_do_not()
     # a tracked agent farther than the static obstacle: the nearer rules
     both = Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), _tracks([[20.0, 0, 0, 4.5, 2]]), 0, ahead)
     assert both.s1 == pytest.approx(reach, abs=0.25)
+
+
+def test_a_shifted_plan_moves_square_to_itself_from_nothing_at_the_car():
+    moved = shifted(STRAIGHT, 1.0, 4.0)
+    assert moved[:, 0] == pytest.approx(STRAIGHT[:, 0])
+    assert moved[:, 1] == pytest.approx([0.5, 1.0] + [1.0] * 8)  # 2 m along: half of it
+    assert shifted(STRAIGHT, -1.0, 4.0)[-1, 1] == pytest.approx(-1.0)
+
+
+def test_a_car_blocked_by_a_parked_car_steers_around_it_after_standing_and_not_before():
+    # a parked car's side, 1.2 m right of the plan's line, 5-9.5 m ahead: in the 2.3 m swept box
+    parked = np.array([[x, y] for x in np.arange(5.0, 9.6, 0.25) for y in (-0.2, -1.2, -2.1)])
+    ctrl = Controller(CFG)
+    first = ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, 0, parked)
+    assert first.reason == "obstacle" and first.target_speed == 0.0  # 5 m ahead, 2.5 m kept: blocked
+    assert ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, 2_000_000_000, parked).reason == "obstacle"  # stood 2 s
+    around = ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, 3_000_000_000, parked)
+    assert around.reason == "nudge" and around.steer > 0 and around.target_speed > 0
+    assert ctrl.nudge.offset == pytest.approx(1.0)  # the least that clears 1.15 - 0.2 m, in 0.25 m steps
+    # a crossing pedestrian that walks on within nudge_after is waited for, not driven around
+    ctrl = Controller(CFG)
+    ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, 0, np.array([[6.0, 0.0]]))
+    assert ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, 2_000_000_000, np.array([[6.0, -2.5]])).reason == "cruise"
+    back = ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, 3_500_000_000, np.array([[6.0, 0.0]]))
+    assert back.reason != "nudge" and back.s1 == pytest.approx(1.0, abs=0.25) and ctrl.nudge.offset == 0.0
+    # a lead car straight ahead cannot be passed within nudge_max: the car waits behind it
+    ctrl = Controller(CFG)
+    lead = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-0.9, 0.0, 0.9)])
+    for k in range(6):
+        c = ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, k * 1_000_000_000, lead)
+    assert c.reason != "nudge" and ctrl.nudge.offset == 0.0
+    with pytest.raises(ConfigError, match="controller.nudge"):
+        ControllerConfig(nudge_clear=0)
 
 
 def test_stop_sign_stops_then_proceeds():
