@@ -330,8 +330,8 @@ class ControllerConfig:
     `lidar_obstacle_points` points above the ground is an obstacle for the safety program
     (0: the tracks alone); the car stops `static_gap` m before such obstacles, and after
     standing blocked by them for `nudge_after` s it steers around them, its plan shifted
-    sideways by at most `nudge_max` m (0: never) so that it is free for `nudge_clear` m
-    (`controller.Nudge`). The safety program sweeps a `collision_buffer` (length, width)
+    sideways by at most `nudge_max` m (0: never) so that it is free for `nudge_clear` m,
+    at most at `nudge_speed` m/s (`controller.Nudge`). The safety program sweeps a `collision_buffer` (length, width)
     box along the plan; it was 3.7 m long, shorter than the car, which let its bumper reach
     what it stopped for.
     """
@@ -362,6 +362,7 @@ class ControllerConfig:
     nudge_after: float = 3.0
     nudge_max: float = 1.5
     nudge_clear: float = 10.0
+    nudge_speed: float = 2.0
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -372,9 +373,9 @@ class ControllerConfig:
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
         _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
-        _check(self.static_gap >= 0 and self.nudge_after >= 0 and self.nudge_max >= 0 and self.nudge_clear > 0,
-               "controller.nudge", (self.static_gap, self.nudge_after, self.nudge_max, self.nudge_clear),
-               "static_gap, nudge_after, nudge_max >= 0 and nudge_clear > 0")
+        nudge = (self.static_gap, self.nudge_after, self.nudge_max, self.nudge_clear, self.nudge_speed)
+        _check(min(nudge[:3]) >= 0 and min(nudge[3:]) > 0, "controller.nudge", nudge,
+               "static_gap, nudge_after, nudge_max >= 0, nudge_clear and nudge_speed > 0")
         _check(self.lidar_obstacle_points >= 0, "controller.lidar_obstacle_points", self.lidar_obstacle_points,
                ">= 0 points (0: no LiDAR obstacles)")
 

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ControllerConfig
-from .geometry import boxes_overlap
+from .geometry import boxes_overlap, to_ego, to_world
 from .tracking import Tracks
 
 STANDING = 0.1  # m/s: below this the car stands (as the stop sign rule of the leaderboard counts it)
@@ -164,19 +164,21 @@ def shifted(waypoints: np.ndarray, offset: float, ramp: float) -> np.ndarray:
 
 
 class Nudge:
-    """step(waypoints, speed, static, stamp) -> lateral offset (m, + left) to drive the plan at.
+    """step(waypoints, speed, static, stamp, pose) -> the plan (W, 2) to drive, ego frame.
 
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
-    less than `nudge_clear` m along its plan, the smallest offset (0.25 m steps, left first,
-    at most `nudge_max`) whose path is free for `nudge_clear` m is kept until the plan
-    itself is free that far.
-    A pedestrian crossing moves out of the way before then; a parked car does not."""
+    less than `nudge_clear` m along its plan, the plan is shifted sideways by the smallest
+    offset (0.25 m steps, left first, at most `nudge_max`) that frees `nudge_clear` m, and
+    that path is fixed in the world and driven, at most at `nudge_speed`, to `aim_distance`
+    m before its end. A pedestrian crossing moves out of the way before then; a parked car
+    does not. The learnt plan, redrawn each frame, turns back to the kerb it had drifted to,
+    so a shift of each new plan ran into the parked car again (`make demo`, `smoke_0`)."""
 
     STEP = 0.25  # m between the offsets tried
 
     def __init__(self, cfg: ControllerConfig):
         self.cfg = cfg
-        self.offset = 0.0
+        self.path: np.ndarray | None = None  # (K, 2) world frame while nudging
         self.blocked_since: int | None = None
 
     def free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
@@ -186,27 +188,41 @@ class Nudge:
         free = free_distance_points(samples, static, cfg.collision_buffer)
         return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)
 
-    def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, stamp: int) -> float:
+    def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, stamp: int,
+             pose: tuple[float, float, float] | None) -> np.ndarray:
         cfg = self.cfg
-        if cfg.nudge_max <= 0:
-            return 0.0
-        free = self.free(waypoints, static)
-        if self.offset:
-            if free >= cfg.nudge_clear:
-                self.offset = 0.0
-            return self.offset
-        if speed >= cfg.brake_speed or free >= cfg.nudge_clear:  # measured speed at a stand is noisy
+        if cfg.nudge_max <= 0 or pose is None:
+            return waypoints
+        plan = waypoints
+        if self.path is not None:
+            plan = self._rest(pose)
+            if plan is None:
+                self.path, plan = None, waypoints
+        if speed >= cfg.brake_speed or self.free(plan, static) >= cfg.nudge_clear:  # speed at a stand is noisy
             self.blocked_since = None
-            return 0.0
+            return plan
         self.blocked_since = stamp if self.blocked_since is None else self.blocked_since
         if (stamp - self.blocked_since) * 1e-9 < cfg.nudge_after:
-            return 0.0
+            return plan
+        self.blocked_since = None
         steps = int(round(cfg.nudge_max / self.STEP))
         for offset in (sign * k * self.STEP for k in range(1, steps + 1) for sign in (1, -1)):
-            if self.free(shifted(waypoints, offset, cfg.aim_distance), static) >= cfg.nudge_clear:
-                self.offset, self.blocked_since = offset, None
-                break
-        return self.offset
+            moved = shifted(waypoints, offset, cfg.aim_distance)
+            if self.free(moved, static) >= cfg.nudge_clear:
+                length = max(float(np.linalg.norm(np.diff(moved, axis=0), axis=1).sum()), cfg.nudge_clear)
+                path = path_samples(moved, self.STEP, length + cfg.aim_distance)[1:, :2]
+                self.path = to_world(path, pose)
+                return path
+        return plan
+
+    def _rest(self, pose: tuple[float, float, float]) -> np.ndarray | None:
+        """What is left of the nudge's path past the car (ego frame), None within
+        `aim_distance` m of its end."""
+        local = to_ego(self.path, pose)
+        rest = local[int(np.argmin(np.linalg.norm(local, axis=1))) + 1:]
+        if len(rest) < 2 or np.linalg.norm(np.diff(rest, axis=0), axis=1).sum() < self.cfg.aim_distance:
+            return None
+        return rest
 
 
 @dataclass
@@ -254,11 +270,13 @@ class Controller:
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
-             stamp: int, static: np.ndarray | None = None) -> Control:
+             stamp: int, static: np.ndarray | None = None,
+             pose: tuple[float, float, float] | None = None) -> Control:
         """waypoints (W, 2) m ego frame, 0.5 s apart (cfg.waypoint_dt); speed m/s;
         traffic (3,) probabilities (red light, stop sign, junction); tracks from the tracker;
         static: obstacle points (N, 2) m in the ego frame that stay where they are; those
-        behind the ego's centre are left out."""
+        behind the ego's centre are left out; pose (x, y, yaw) in the world, which a nudge
+        around them needs (none without it)."""
         cfg = self.cfg
         waypoints = np.asarray(waypoints, dtype=float)
         if waypoints.ndim != 2 or waypoints.shape[0] < 2 or waypoints.shape[1] != 2:
@@ -270,9 +288,8 @@ class Controller:
 
         fixed = np.zeros((0, 2)) if static is None else np.asarray(static, dtype=float).reshape(-1, 2)
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
-        offset = self.nudge.step(waypoints, speed, fixed, stamp)
-        if offset:
-            waypoints = shifted(waypoints, offset, cfg.aim_distance)
+        waypoints = self.nudge.step(waypoints, speed, fixed, stamp, pose)
+        nudging = self.nudge.path is not None
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
         s1 = s2 = self.nudge.free(waypoints, fixed)
         if tracks is not None and len(tracks):
@@ -282,7 +299,9 @@ class Controller:
             s2 = min(s2, free_distance(samples, np.vstack([now, *later]), cfg.collision_buffer))
         v_safe = safe_speed(speed, s1, s2, cfg)
 
-        target, reason = min(desired, cfg.max_speed), "nudge" if offset else "cruise"
+        target, reason = min(desired, cfg.max_speed), "cruise"
+        if nudging:
+            target, reason = min(target, cfg.nudge_speed), "nudge"
         if target < cfg.brake_speed:
             reason = "plan_stop"
         if v_safe is None:
