@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ControllerConfig
-from .geometry import boxes_overlap, to_ego, to_world
+from .geometry import boxes_overlap
 from .tracking import Tracks
 
 STANDING = 0.1  # m/s: below this the car stands (as the stop sign rule of the leaderboard counts it)
@@ -164,22 +164,25 @@ def shifted(waypoints: np.ndarray, offset: float, ramp: float) -> np.ndarray:
 
 
 class Nudge:
-    """step(waypoints, speed, static, stamp, pose) -> the plan (W, 2) to drive, ego frame.
+    """step(waypoints, speed, static, dt) -> the plan (W, 2) to drive, shifted around static obstacles.
 
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
-    less than `nudge_clear` m along its plan, the plan is shifted sideways by the smallest
-    offset (0.25 m steps, left first, at most `nudge_max`) that frees `nudge_clear` m, and
-    that path is fixed in the world and driven, at most at `nudge_speed`, to `aim_distance`
-    m before its end. A pedestrian crossing moves out of the way before then; a parked car
-    does not. The learnt plan, redrawn each frame, turns back to the kerb it had drifted to,
-    so a shift of each new plan ran into the parked car again (`make demo`, `smoke_0`)."""
+    less than `nudge_clear` m along its plan, it nudges for the next `nudge_clear` m plus a
+    car length: on each step the plan is shifted sideways, to the side first found (left
+    first), by the least offset in 0.25 m steps (at most `nudge_max`) that frees the next
+    `nudge_clear` m, and one step more. The learnt plan, redrawn each frame, turns back to
+    the kerb it had drifted to, so one offset chosen at the start ran into the parked car
+    again (`make demo`, `smoke_0`); the LiDAR, in the car's frame, does not drift. A
+    pedestrian crossing moves out of the way within `nudge_after`; a parked car does not."""
 
     STEP = 0.25  # m between the offsets tried
 
     def __init__(self, cfg: ControllerConfig):
         self.cfg = cfg
-        self.path: np.ndarray | None = None  # (K, 2) world frame while nudging
-        self.blocked_since: int | None = None
+        self.left: float | None = None  # metres still to nudge for, while nudging
+        self.side = 1.0
+        self.offset = 0.0
+        self.blocked_for = 0.0  # s stood blocked
 
     def free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
         """How far (m) the plan is free of static obstacles, counted `static_gap` m before them."""
@@ -188,41 +191,34 @@ class Nudge:
         free = free_distance_points(samples, static, cfg.collision_buffer)
         return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)
 
-    def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, stamp: int,
-             pose: tuple[float, float, float] | None) -> np.ndarray:
+    def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, dt: float) -> np.ndarray:
+        """dt: s since the last step."""
         cfg = self.cfg
-        if cfg.nudge_max <= 0 or pose is None:
+        self.offset = 0.0
+        if cfg.nudge_max <= 0:
             return waypoints
-        plan = waypoints
-        if self.path is not None:
-            plan = self._rest(pose)
-            if plan is None:
-                self.path, plan = None, waypoints
-        if speed >= cfg.brake_speed or self.free(plan, static) >= cfg.nudge_clear:  # speed at a stand is noisy
-            self.blocked_since = None
-            return plan
-        self.blocked_since = stamp if self.blocked_since is None else self.blocked_since
-        if (stamp - self.blocked_since) * 1e-9 < cfg.nudge_after:
-            return plan
-        self.blocked_since = None
+        if self.left is not None:
+            self.left -= speed * dt
+            if self.left <= 0:
+                self.left = None
+        if self.left is None:
+            blocked = speed < cfg.brake_speed and self.free(waypoints, static) < cfg.nudge_clear  # noisy at a stand
+            self.blocked_for = self.blocked_for + dt if blocked else 0.0
+            if self.blocked_for < cfg.nudge_after:
+                return waypoints
+        sides = (self.side,) if self.left is not None else (1.0, -1.0)
         steps = int(round(cfg.nudge_max / self.STEP))
-        for offset in (sign * k * self.STEP for k in range(1, steps + 1) for sign in (1, -1)):
-            moved = shifted(waypoints, offset, cfg.aim_distance)
-            if self.free(moved, static) >= cfg.nudge_clear:
-                length = max(float(np.linalg.norm(np.diff(moved, axis=0), axis=1).sum()), cfg.nudge_clear)
-                path = path_samples(moved, self.STEP, length + cfg.aim_distance)[1:, :2]
-                self.path = to_world(path, pose)
-                return path
-        return plan
-
-    def _rest(self, pose: tuple[float, float, float]) -> np.ndarray | None:
-        """What is left of the nudge's path past the car (ego frame), None within
-        `aim_distance` m of its end."""
-        local = to_ego(self.path, pose)
-        rest = local[int(np.argmin(np.linalg.norm(local, axis=1))) + 1:]
-        if len(rest) < 2 or np.linalg.norm(np.diff(rest, axis=0), axis=1).sum() < self.cfg.aim_distance:
-            return None
-        return rest
+        for k in range(0 if self.left is not None else 1, steps + 1):
+            for side in sides:
+                if self.free(shifted(waypoints, side * k * self.STEP, cfg.aim_distance), static) >= cfg.nudge_clear:
+                    if self.left is None:
+                        self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
+                    self.offset = self.side * min(k + 1, steps) * self.STEP if k else 0.0
+                    return shifted(waypoints, self.offset, cfg.aim_distance)
+        if self.left is not None:  # nothing frees it now: the widest, and the safety program brakes
+            self.offset = self.side * steps * self.STEP
+            return shifted(waypoints, self.offset, cfg.aim_distance)
+        return waypoints
 
 
 @dataclass
@@ -270,13 +266,11 @@ class Controller:
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
-             stamp: int, static: np.ndarray | None = None,
-             pose: tuple[float, float, float] | None = None) -> Control:
+             stamp: int, static: np.ndarray | None = None) -> Control:
         """waypoints (W, 2) m ego frame, 0.5 s apart (cfg.waypoint_dt); speed m/s;
         traffic (3,) probabilities (red light, stop sign, junction); tracks from the tracker;
         static: obstacle points (N, 2) m in the ego frame that stay where they are; those
-        behind the ego's centre are left out; pose (x, y, yaw) in the world, which a nudge
-        around them needs (none without it)."""
+        behind the ego's centre are left out."""
         cfg = self.cfg
         waypoints = np.asarray(waypoints, dtype=float)
         if waypoints.ndim != 2 or waypoints.shape[0] < 2 or waypoints.shape[1] != 2:
@@ -288,8 +282,9 @@ class Controller:
 
         fixed = np.zeros((0, 2)) if static is None else np.asarray(static, dtype=float).reshape(-1, 2)
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
-        waypoints = self.nudge.step(waypoints, speed, fixed, stamp, pose)
-        nudging = self.nudge.path is not None
+        dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
+        waypoints = self.nudge.step(waypoints, speed, fixed, dt)
+        nudging = self.nudge.left is not None
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
         s1 = s2 = self.nudge.free(waypoints, fixed)
         if tracks is not None and len(tracks):

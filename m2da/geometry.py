@@ -32,15 +32,3 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
                       np.stack([hl, -hw], 1)], 1)  # (N, 4, 2)
     rot = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)  # (N, 2, 2)
     return np.einsum("nij,nkj->nki", rot, local) + boxes[:, None, :2]
-
-
-def to_world(points: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:
-    """Ego-frame points (N, 2) -> world frame, for an ego at world pose (x, y, yaw)."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return np.asarray(points, dtype=float) @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2], dtype=float)
-
-
-def to_ego(points: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:
-    """World points (N, 2) -> the frame of an ego at world pose (x, y, yaw)."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return (np.asarray(points, dtype=float) - np.asarray(pose[:2], dtype=float)) @ np.array([[c, -s], [s, c]])

@@ -155,36 +155,31 @@ def test_a_shifted_plan_moves_square_to_itself_from_nothing_at_the_car():
 def test_a_car_blocked_by_a_parked_car_steers_around_it_after_standing_and_not_before():
     # a parked car's side, 1.2 m right of the plan's line, 5-9.5 m ahead: in the 2.3 m swept box
     parked = np.array([[x, y] for x in np.arange(5.0, 9.6, 0.25) for y in (-0.2, -1.2, -2.1)])
-    ctrl, stand = Controller(CFG), (10.0, 5.0, math.pi / 2)  # the world frame: facing +y
-    step = lambda k, static, pose=stand: ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, k, static, pose)  # noqa: E731
+    ctrl = Controller(CFG)
+    step = lambda k, static, plan=STRAIGHT, v=0.0: ctrl.step(plan, v, np.zeros(3), None, k, static)  # noqa: E731
     first = step(0, parked)
     assert first.reason == "obstacle" and first.target_speed == 0.0  # 5 m ahead, 2.5 m kept: blocked
     assert step(2_000_000_000, parked).reason == "obstacle"  # stood 2 s
     around = step(3_000_000_000, parked)
     assert around.reason == "nudge" and around.steer > 0 and 0 < around.target_speed <= CFG.nudge_speed
-    # the least offset that clears 1.15 - 0.2 m, in 0.25 m steps, 1 m left: world x 9
-    end = ctrl.nudge.path[-1]  # past the plan's 20 m
-    assert end[0] == pytest.approx(9.0) and end[1] > 5.0 + 20.0
-    # the path stays where it is in the world while the car drives it, whatever the plan does
-    turned_back = np.stack([np.arange(1, 11) * 2.0, -np.arange(1, 11) * 0.5], 1)
-    on = ctrl.step(turned_back, 1.0, np.zeros(3), None, 4_000_000_000, parked - [1.0, 0], (10.0, 6.0, math.pi / 2))
-    assert on.reason == "nudge" and on.steer > 0
-    far = (9.0, 5.0 + 18.0, math.pi / 2)  # aim_distance from its end: the plan takes over
-    assert ctrl.step(STRAIGHT, 2.0, np.zeros(3), None, 9_000_000_000, np.zeros((0, 2)), far).reason == "cruise"
-    assert ctrl.nudge.path is None
+    assert ctrl.nudge.offset == pytest.approx(1.25)  # 1 m clears 1.15 - 0.2 m, and a step more
+    # a new plan that turns back right gets the offset that frees it, on the same side
+    turned_back = np.stack([np.arange(1, 11) * 2.0, -np.arange(1, 11) * 0.05], 1)
+    back = step(3_500_000_000, parked, turned_back, 1.0)
+    assert back.reason == "nudge" and ctrl.nudge.offset == pytest.approx(1.5)
+    # a nudge lasts nudge_clear m and a car length: 15 m at 2 m/s is 7.5 s
+    assert step(10_000_000_000, np.zeros((0, 2)), STRAIGHT, 2.0).reason == "nudge"
+    assert step(11_500_000_000, np.zeros((0, 2)), STRAIGHT, 2.0).reason == "cruise"
     # a crossing pedestrian that walks on within nudge_after is waited for, not driven around
     ctrl = Controller(CFG)
     step(0, np.array([[6.0, 0.0]]))
     assert step(2_000_000_000, np.array([[6.0, -2.5]])).reason == "cruise"
     back = step(3_500_000_000, np.array([[6.0, 0.0]]))
-    assert back.reason != "nudge" and back.s1 == pytest.approx(1.0, abs=0.25) and ctrl.nudge.path is None
+    assert back.reason != "nudge" and back.s1 == pytest.approx(1.0, abs=0.25) and ctrl.nudge.left is None
     # a lead car straight ahead cannot be passed within nudge_max: the car waits behind it
     ctrl = Controller(CFG)
     lead = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-0.9, 0.0, 0.9)])
-    assert all(step(k * 1_000_000_000, lead).reason != "nudge" for k in range(6)) and ctrl.nudge.path is None
-    # without a pose there is no nudge
-    ctrl = Controller(CFG)
-    assert all(step(k * 1_000_000_000, parked, None).reason == "obstacle" for k in range(6))
+    assert all(step(k * 1_000_000_000, lead).reason != "nudge" for k in range(6)) and ctrl.nudge.left is None
     with pytest.raises(ConfigError, match="controller.nudge"):
         ControllerConfig(nudge_clear=0)
 
