@@ -168,12 +168,14 @@ class Nudge:
 
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
     less than `nudge_clear` m along its plan, it nudges for the next `nudge_clear` m plus a
-    car length: on each step the plan is shifted sideways, to the side first found (left
-    first), by the least offset in 0.25 m steps (at most `nudge_max`) that frees the next
-    `nudge_clear` m, and one step more. The learnt plan, redrawn each frame, turns back to
-    the kerb it had drifted to, so one offset chosen at the start ran into the parked car
-    again (`make demo`, `smoke_0`); the LiDAR, in the car's frame, does not drift. A
-    pedestrian crossing moves out of the way within `nudge_after`; a parked car does not."""
+    car length: on each step it drives straight on, shifted sideways, to the side first
+    found (left first), by the least offset in 0.25 m steps (at most `nudge_max`) that frees
+    the next `nudge_clear` m, and one step more. As the car turns out, the obstacle moves
+    toward its side and the offset shrinks. The learnt plan turned back to the kerb it had
+    drifted to and into the parked car, shifted or not (`make demo`, `smoke_0`); so did a
+    path fixed in the world, with the pose's 0.5 m of noise. A pedestrian crossing moves
+    out of the way within `nudge_after`; a parked car does not.
+    """
 
     STEP = 0.25  # m between the offsets tried
 
@@ -206,18 +208,20 @@ class Nudge:
             self.blocked_for = self.blocked_for + dt if blocked else 0.0
             if self.blocked_for < cfg.nudge_after:
                 return waypoints
+        ahead = np.column_stack([np.arange(1.0, cfg.nudge_clear + cfg.aim_distance + 1.0), np.zeros(
+            int(cfg.nudge_clear + cfg.aim_distance))])  # straight on, 1 m apart
         sides = (self.side,) if self.left is not None else (1.0, -1.0)
         steps = int(round(cfg.nudge_max / self.STEP))
         for k in range(0 if self.left is not None else 1, steps + 1):
             for side in sides:
-                if self.free(shifted(waypoints, side * k * self.STEP, cfg.aim_distance), static) >= cfg.nudge_clear:
+                if self.free(shifted(ahead, side * k * self.STEP, cfg.aim_distance), static) >= cfg.nudge_clear:
                     if self.left is None:
                         self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
                     self.offset = self.side * min(k + 1, steps) * self.STEP if k else 0.0
-                    return shifted(waypoints, self.offset, cfg.aim_distance)
+                    return shifted(ahead, self.offset, cfg.aim_distance)
         if self.left is not None:  # nothing frees it now: the widest, and the safety program brakes
             self.offset = self.side * steps * self.STEP
-            return shifted(waypoints, self.offset, cfg.aim_distance)
+            return shifted(ahead, self.offset, cfg.aim_distance)
         return waypoints
 
 
