@@ -362,7 +362,7 @@ class ControllerConfig:
     nudge_after: float = 3.0
     nudge_max: float = 1.5
     nudge_clear: float = 10.0
-    nudge_speed: float = 2.0
+    nudge_speed: float = 1.5
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")

@@ -170,7 +170,8 @@ class Nudge:
     less than `nudge_clear` m along its plan, it nudges for the next `nudge_clear` m plus a
     car length: on each step it drives straight on, shifted sideways, to the side first
     found (left first), by the least offset in 0.25 m steps (at most `nudge_max`) that frees
-    the next `nudge_clear` m, and one step more. As the car turns out, the obstacle moves
+    the next `nudge_clear` m, and two steps more (with one, the turning car's side clipped
+    the parked car, `smoke_0`). As the car turns out, the obstacle moves
     toward its side and the offset shrinks. The learnt plan turned back to the kerb it had
     drifted to and into the parked car, shifted or not (`make demo`, `smoke_0`); so did a
     path fixed in the world, with the pose's 0.5 m of noise. A pedestrian crossing moves
@@ -178,6 +179,7 @@ class Nudge:
     """
 
     STEP = 0.25  # m between the offsets tried
+    MARGIN = 2  # steps added to the least freeing offset: the car lags its path as it turns out
 
     def __init__(self, cfg: ControllerConfig):
         self.cfg = cfg
@@ -217,7 +219,7 @@ class Nudge:
                 if self.free(shifted(ahead, side * k * self.STEP, cfg.aim_distance), static) >= cfg.nudge_clear:
                     if self.left is None:
                         self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
-                    self.offset = self.side * min(k + 1, steps) * self.STEP if k else 0.0
+                    self.offset = self.side * min(k + self.MARGIN, steps) * self.STEP if k else 0.0
                     return shifted(ahead, self.offset, cfg.aim_distance)
         if self.left is not None:  # nothing frees it now: the widest, and the safety program brakes
             self.offset = self.side * steps * self.STEP

@@ -162,17 +162,17 @@ def test_a_car_blocked_by_a_parked_car_steers_around_it_after_standing_and_not_b
     assert step(2_000_000_000, parked).reason == "obstacle"  # stood 2 s
     around = step(3_000_000_000, parked)
     assert around.reason == "nudge" and around.steer > 0 and 0 < around.target_speed <= CFG.nudge_speed
-    assert ctrl.nudge.offset == pytest.approx(1.25)  # 1 m clears 1.15 - 0.2 m, and a step more
+    assert ctrl.nudge.offset == pytest.approx(1.5)  # 1 m clears 1.15 - 0.2 m, and two steps more
     # the learnt plan turning back to the kerb changes nothing: the nudge drives straight on
     turned_back = np.stack([np.arange(1, 11) * 2.0, -np.arange(1, 11) * 0.5], 1)
     back = step(3_500_000_000, parked, turned_back, 1.0)
-    assert back.reason == "nudge" and back.steer > 0 and ctrl.nudge.offset == pytest.approx(1.25)
+    assert back.reason == "nudge" and back.steer > 0 and ctrl.nudge.offset == pytest.approx(1.5)
     # turned out, the car sees the parked car further right: a smaller offset frees the way
     out = step(3_750_000_000, parked - [0.0, 0.5], turned_back, 1.0)
-    assert out.reason == "nudge" and ctrl.nudge.offset == pytest.approx(0.75)
-    # a nudge lasts nudge_clear m and a car length: 15 m at 2 m/s is 7.5 s
-    assert step(10_000_000_000, np.zeros((0, 2)), STRAIGHT, 2.0).reason == "nudge"
-    assert step(11_500_000_000, np.zeros((0, 2)), STRAIGHT, 2.0).reason == "cruise"
+    assert out.reason == "nudge" and ctrl.nudge.offset == pytest.approx(1.0)
+    # a nudge lasts nudge_clear m and a car length: 15 m at 1.5 m/s is 10 s
+    assert step(12_500_000_000, np.zeros((0, 2)), STRAIGHT, 1.5).reason == "nudge"
+    assert step(14_500_000_000, np.zeros((0, 2)), STRAIGHT, 1.5).reason == "cruise"
     # a crossing pedestrian that walks on within nudge_after is waited for, not driven around
     ctrl = Controller(CFG)
     step(0, np.array([[6.0, 0.0]]))
