@@ -214,11 +214,12 @@ def lineage(run: dict) -> list[dict]:
 
 def settings_of(model: M2DAConfig, cfg: dict) -> list[str]:
     """The `--set` settings that build `model` from today's preset and variant: a stage run
-    before a preset changed needs more than it was given then."""
+    before a preset changed needs more than it was given then. The controller is left out:
+    it is not trained, and what ships is today's (see `ship`)."""
     today = variant(preset(cfg["preset"]), cfg.get("variant", "m2da")).to_dict()
     settings = []
     for section, fields in model.to_dict().items():
-        for name, value in fields.items() if isinstance(fields, dict) else ():
+        for name, value in fields.items() if isinstance(fields, dict) and section != "controller" else ():
             if today[section].get(name) != value:
                 text = value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
                 settings.append(f"{section}.{name}={text}")

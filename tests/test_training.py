@@ -140,6 +140,7 @@ def test_the_card_gives_the_settings_that_rebuild_a_stage_from_todays_preset():
     assert settings == ["camera.signal_size=[96,256]", "heads.object_bev=0", *off]
     assert override(preset("lite"), *settings) == older
     assert settings_of(preset("lite"), {"preset": "lite"}) == []
+    assert settings_of(older.replace(controller={"stop_distance": 3.0}), {"preset": "lite"}) == settings
     stage = {"kind": "drive", "data": ["d"], "out": "o", "preset": "lite", "epochs": 1, "batch_size": 8,
              "settings": ["heads.object_bev=0"]}
     assert command_of(stage).endswith("--set heads.object_bev=0")  # as given, without the stored config
