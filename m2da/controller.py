@@ -37,8 +37,8 @@ Static obstacles are the LiDAR's occupied cells (`preprocess.bev_obstacles`: at 
 from the object map, and where it detects nothing (the shipped `lite`'s) the car drove
 into pedestrians, cars and props (`make demo`, `smoke_1`, 89e68105). Their free distance
 counts from `static_gap` m before them, so that a car stopped behind one has room to steer
-around it: a car that has stood blocked by static obstacles for `nudge_after` s follows its
-plan shifted sideways (`Nudge`). With the LiDAR brake alone, a car that had drifted to the
+around it: a car that has stood blocked by static obstacles for `nudge_after` s drives
+straight on, shifted sideways past them (`Nudge`). With the LiDAR brake alone, a car that had drifted to the
 kerb stood behind a parked car for good (`make demo`, `smoke_0`).
 """
 
@@ -234,8 +234,8 @@ class Control:
     reason: why the controller chose it: 'cruise', 'plan_stop' (the plan itself stops),
     'red_light', 'stop_sign', 'obstacle' (an agent's or a static obstacle's free distance
     caps the speed),
-    'emergency' (no safe speed within a_max: full brake), 'nudge' (cruising on the plan
-    shifted around a static obstacle, `Nudge`). The target speed is also kept
+    'emergency' (no safe speed within a_max: full brake), 'nudge' (driving straight on,
+    shifted sideways past a static obstacle, `Nudge`). The target speed is also kept
     within a_max * t of the current speed, as the safety program demands.
     """
 
