@@ -152,6 +152,13 @@ def _free_until(samples: np.ndarray, hit: np.ndarray) -> float:
     return float(samples[first - 1, 3]) if first > 0 else 0.0
 
 
+def static_free(samples: np.ndarray, static: np.ndarray, cfg: ControllerConfig) -> float:
+    """How far (m) the path `samples` is free of static obstacle points, counted
+    `static_gap` m before them."""
+    free = free_distance_points(samples, static, cfg.collision_buffer)
+    return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)
+
+
 def shifted(waypoints: np.ndarray, offset: float, ramp: float) -> np.ndarray:
     """The plan (W, 2) moved `offset` m to its left (negative: right), square to its own
     direction, by an amount that grows from 0 at the car to all of it at `ramp` m along."""
@@ -187,13 +194,12 @@ class Nudge:
         self.side = 1.0
         self.offset = 0.0
         self.blocked_for = 0.0  # s stood blocked
+        x = np.arange(1.0, cfg.nudge_clear + cfg.aim_distance + 1.0)
+        self.ahead = np.column_stack([x, np.zeros_like(x)])  # straight on, 1 m apart
 
     def free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
-        """How far (m) the plan is free of static obstacles, counted `static_gap` m before them."""
-        cfg = self.cfg
-        samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
-        free = free_distance_points(samples, static, cfg.collision_buffer)
-        return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)
+        """`static_free` along the plan (W, 2)."""
+        return static_free(path_samples(waypoints, self.cfg.sweep_step, self.cfg.sweep_distance), static, self.cfg)
 
     def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, dt: float) -> np.ndarray:
         """dt: s since the last step."""
@@ -210,8 +216,7 @@ class Nudge:
             self.blocked_for = self.blocked_for + dt if blocked else 0.0
             if self.blocked_for < cfg.nudge_after:
                 return waypoints
-        ahead = np.column_stack([np.arange(1.0, cfg.nudge_clear + cfg.aim_distance + 1.0), np.zeros(
-            int(cfg.nudge_clear + cfg.aim_distance))])  # straight on, 1 m apart
+        ahead = self.ahead
         sides = (self.side,) if self.left is not None else (1.0, -1.0)
         steps = int(round(cfg.nudge_max / self.STEP))
         for k in range(0 if self.left is not None else 1, steps + 1):
@@ -292,7 +297,7 @@ class Controller:
         waypoints = self.nudge.step(waypoints, speed, fixed, dt)
         nudging = self.nudge.left is not None
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
-        s1 = s2 = self.nudge.free(waypoints, fixed)
+        s1 = s2 = static_free(samples, fixed, cfg)
         if tracks is not None and len(tracks):
             now = tracks.boxes
             s1 = min(s1, free_distance(samples, np.vstack([now, tracks.predicted_boxes(0)]), cfg.collision_buffer))
@@ -317,7 +322,7 @@ class Controller:
         if self.red_light.step(traffic[0] >= cfg.red_light_threshold, stamp):
             stop = "red_light"
         if stop:
-            target, reason = min(target, self._stop_ramp(speed, stamp)), stop
+            target, reason = min(target, self._stop_ramp(speed, dt)), stop
         else:
             self.stop_left = None
         self.stamp = stamp
@@ -333,16 +338,16 @@ class Controller:
         throttle = 0.0 if brake else float(np.clip(self.speed.step(delta), 0.0, cfg.max_throttle))
         return Control(steer, throttle, 1.0 if brake else 0.0, reason, target, desired, v_safe, s1, s2)
 
-    def _stop_ramp(self, speed: float, stamp: int) -> float:
+    def _stop_ramp(self, speed: float, dt: float) -> float:
         """The most target speed (m/s) while stopping: the speed from which stop_decel stops
         the car in the distance still to go, stop_distance at the first stopping step, less
         what the car has driven since, and none once the car stands (< STANDING m/s): a car
         its plan stopped at the line, with metres of the distance left, rolled over the line
         at a red light (`long10` route 3)."""
-        if self.stop_left is None or self.stamp is None:
+        if self.stop_left is None:
             self.stop_left = self.cfg.stop_distance
         else:
-            self.stop_left = max(0.0, self.stop_left - speed * (stamp - self.stamp) * 1e-9)
+            self.stop_left = max(0.0, self.stop_left - speed * dt)
         if speed < STANDING:
             self.stop_left = 0.0
         return math.sqrt(2 * self.cfg.stop_decel * self.stop_left)
