@@ -315,13 +315,20 @@ class TrackerConfig:
         _check(self.min_hits >= 1, "tracker.min_hits", self.min_hits, ">= 1")
 
 
+STEERING = ("pure_pursuit", "pid")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """PID controllers and the paper's safety heuristic (InterFuser's).
 
-    Steer follows REP-103: +1 turns left (counter-clockwise), -1 right. The turn PID acts
-    on the angle to the plan's point `aim_distance` m along it (continued straight past the
-    last waypoint), divided by 90 degrees. A red light or stop sign caps the target speed at
+    Steer follows REP-103: +1 turns left (counter-clockwise), -1 right. It aims at the plan's
+    point `aim_distance` m along it (continued straight past the last waypoint), or
+    `aim_time` s of the current speed if that is further. `steering` 'pure_pursuit' turns
+    the front wheels to put the car on the circle through that point (`wheelbase` m, and
+    steer 1 is `max_steer_angle` degrees of wheel: the simulator's car); 'pid' is
+    InterFuser's turn PID (`turn_pid`) on the angle to it divided by 90 degrees, always at
+    `aim_distance`. A red light or stop sign caps the target speed at
     the speed that stops the car, at `stop_decel` m/s^2, `stop_distance` m past where the
     heads first said so: they learnt where the expert starts to stop (`sim_client.collect`),
     8.6 m before the line at its 4 m/s with COMFORT_DECEL, 2 m/s^2, and a stop sign's stop
@@ -336,6 +343,10 @@ class ControllerConfig:
     what it stopped for.
     """
 
+    steering: str = "pure_pursuit"
+    wheelbase: float = 2.8
+    max_steer_angle: float = 35.0
+    aim_time: float = 1.2
     turn_pid: tuple[float, float, float] = (1.25, 0.75, 0.3)
     speed_pid: tuple[float, float, float] = (5.0, 0.5, 1.0)
     pid_window: int = 40
@@ -367,6 +378,10 @@ class ControllerConfig:
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
         _check(self.aim_distance > 0, "controller.aim_distance", self.aim_distance, "> 0 metres")
+        _check(self.aim_time >= 0, "controller.aim_time", self.aim_time, ">= 0 s")
+        _check(self.steering in STEERING, "controller.steering", self.steering, f"one of {STEERING}")
+        _check(self.wheelbase > 0, "controller.wheelbase", self.wheelbase, "> 0 m")
+        _check(0 < self.max_steer_angle < 90, "controller.max_steer_angle", self.max_steer_angle, "in (0, 90) degrees")
         _check(0 < self.max_throttle <= 1, "controller.max_throttle", self.max_throttle, "in (0, 1]")
         _check(self.safety_dt > 0 and self.max_accel > 0 and self.max_speed > 0, "controller.safety",
                (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")

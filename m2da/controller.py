@@ -1,7 +1,15 @@
-"""Control from a plan: PID steering and speed, and the paper's safety heuristic (numpy only).
+"""Control from a plan: pure pursuit steering, PID speed, and the paper's safety heuristic (numpy only).
 
-Steering aims at the point `aim_distance` m along the plan. InterFuser and TransFuser aim at
-the mean of the first two waypoints, 1-3 m ahead at our speeds. The first waypoint of a
+Steering aims at the point `aim_distance` m along the plan (further at speed, `aim_time`),
+and turns the wheels by pure pursuit: onto the circle through that point, for the car's
+`wheelbase` and `max_steer_angle` (`pure_pursuit`). InterFuser's turn PID (`steering`
+'pid', the paper's controller) on the angle to the point turned the car about half as
+much: fed the expert's own path, it left the route by up to 1.3 m in junctions against
+0.6 m (`smoke`), and with the learnt plan it ran wide of a left turn on `smoke_1` and
+stood off the road (`make demo`, 89e68105).
+
+InterFuser and TransFuser aim at the mean of the first two waypoints, 1-3 m ahead at our
+speeds. The first waypoint of a
 learnt plan carries most of its lateral error (on `long10` route 4 the shipped `lite` put it
 0.2-0.4 m left at 1.4 m ahead while the rest of its plan went straight), and at that range a
 few tenths of a metre are 10-15 degrees of steering: with that aim the car left its lane on
@@ -98,6 +106,14 @@ def safe_speed(v0: float, s1: float, s2: float, cfg: ControllerConfig) -> float 
     upper = min(cfg.max_speed, v0 + a * t, 2 * s1 / t - v0, (2 * s2 / t - v0) / 2, (2 * s2 / t - v0 + a * t) / 3)
     lower = max(0.0, v0 - a * t)
     return upper if upper >= lower else None
+
+
+def pure_pursuit(aim: np.ndarray, wheelbase: float, max_steer: float) -> float:
+    """Steer in [-1, 1] (max_steer rad of wheel at 1) that drives the car, wheelbase m,
+    along the circle from its pose through `aim` (2,) m in the ego frame."""
+    alpha = math.atan2(aim[1], aim[0])
+    wheel = math.atan2(2 * wheelbase * math.sin(alpha), max(math.hypot(aim[0], aim[1]), 1e-3))
+    return float(np.clip(wheel / max_steer, -1.0, 1.0))
 
 
 def path_samples(waypoints: np.ndarray, step: float, distance: float) -> np.ndarray:
@@ -327,16 +343,27 @@ class Controller:
             self.stop_left = None
         self.stamp = stamp
 
-        aim = path_samples(waypoints, cfg.aim_distance, cfg.aim_distance)[-1, :2]
         # standing with a stop plan, the plan's direction is noise (its points lie within
         # centimetres of the car) and so is the measured speed: do not steer
         moving = speed > cfg.brake_speed or target > cfg.brake_speed
-        angle = math.atan2(aim[1], aim[0]) / (math.pi / 2) if moving else 0.0
-        steer = float(np.clip(self.turn.step(angle), -1.0, 1.0))
+        steer = self._steer(waypoints, speed) if moving else 0.0
+        if cfg.steering == "pid":
+            steer = float(np.clip(self.turn.step(steer), -1.0, 1.0))
         brake = target < cfg.brake_speed or speed > cfg.brake_ratio * target
         delta = float(np.clip(target - speed, 0.0, cfg.max_speed_delta))
         throttle = 0.0 if brake else float(np.clip(self.speed.step(delta), 0.0, cfg.max_throttle))
         return Control(steer, throttle, 1.0 if brake else 0.0, reason, target, desired, v_safe, s1, s2)
+
+    def _steer(self, waypoints: np.ndarray, speed: float) -> float:
+        """Pure pursuit's steer in [-1, 1] toward the plan's aim point; for 'pid', the
+        angle to it divided by 90 degrees (the turn PID's error)."""
+        cfg = self.cfg
+        if cfg.steering == "pid":
+            aim = path_samples(waypoints, cfg.aim_distance, cfg.aim_distance)[-1, :2]
+            return math.atan2(aim[1], aim[0]) / (math.pi / 2)
+        look = max(cfg.aim_distance, cfg.aim_time * speed)
+        aim = path_samples(waypoints, cfg.sweep_step, look)[-1, :2]
+        return pure_pursuit(aim, cfg.wheelbase, math.radians(cfg.max_steer_angle))
 
     def _stop_ramp(self, speed: float, dt: float) -> float:
         """The most target speed (m/s) while stopping: the speed from which stop_decel stops

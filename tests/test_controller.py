@@ -5,7 +5,7 @@ import pytest
 from scipy.optimize import linprog
 
 from m2da.config import ConfigError, ControllerConfig
-from m2da.controller import Controller, free_distance, path_samples, safe_speed, shifted
+from m2da.controller import Controller, free_distance, path_samples, pure_pursuit, safe_speed, shifted
 from m2da.geometry import box_corners, boxes_overlap
 from m2da.tracking import Tracks
 
@@ -77,6 +77,55 @@ def test_steering_follows_the_plan_at_the_aim_distance_not_its_first_waypoint():
     assert Controller(CFG).step(bend, 4.0, np.zeros(3), None, 0).steer < -0.1
     with pytest.raises(ConfigError, match="controller.aim_distance=0"):
         ControllerConfig(aim_distance=0)
+
+
+def test_pure_pursuit_turns_the_wheels_onto_the_circle_through_the_aim_point():
+    radius, wheelbase, max_steer = 10.0, 2.8, math.radians(35)
+    for theta in (0.2, 0.5):  # the aim point on a left circle of 10 m through the car
+        aim = np.array([radius * math.sin(theta), radius * (1 - math.cos(theta))])
+        assert pure_pursuit(aim, wheelbase, max_steer) * max_steer == pytest.approx(math.atan(wheelbase / radius))
+        assert pure_pursuit(aim * [1, -1], wheelbase, max_steer) < 0
+    assert pure_pursuit(np.array([1.0, 3.0]), wheelbase, max_steer) == 1.0  # beyond full lock
+
+
+def _drive_a_junction_turn(steering: str) -> float:
+    """The simulator's car fed its path ahead as the plan through a left turn of 8 m radius
+    at 3 m/s: the most metres it leaves the path by."""
+    from sim_client.vehicle import VehicleParams, VehicleState, step
+    arc = np.linspace(0, math.pi / 2, 40)[1:]
+    path = np.vstack([np.stack([np.linspace(-20, 0, 41), np.zeros(41)], 1),
+                      np.stack([8 * np.sin(arc), 8 * (1 - np.cos(arc))], 1),
+                      np.stack([np.full(40, 8.0), 8 + np.linspace(0.5, 20, 40)], 1)])
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    params, car = VehicleParams(), VehicleState(-18.0, 0.0, 0.0, speed=3.0)
+    ctrl, worst = Controller(ControllerConfig(steering=steering)), 0.0
+    for k in range(300):  # 15 s
+        near = int(np.argmin(np.linalg.norm(path - car.position, axis=1)))
+        worst = max(worst, float(np.linalg.norm(path[near] - car.position)))
+        ahead = s[near] + 1.5 * np.arange(1, 11)  # 3 m/s, 0.5 s apart
+        if ahead[-1] > s[-1]:
+            break
+        xy = np.stack([np.interp(ahead, s, path[:, 0]), np.interp(ahead, s, path[:, 1])], 1) - car.position
+        c, n = math.cos(car.yaw), math.sin(car.yaw)
+        plan = np.stack([c * xy[:, 0] + n * xy[:, 1], c * xy[:, 1] - n * xy[:, 0]], 1)
+        control = ctrl.step(plan, car.speed, np.zeros(3), None, k * 50_000_000)
+        car = step(car, control.steer, control.throttle, control.brake, params)
+    return worst
+
+
+def test_pure_pursuit_holds_a_junction_turn_that_the_turn_pid_runs_wide_of():
+    assert _drive_a_junction_turn("pure_pursuit") < 0.45  # 0.31 m here
+    assert _drive_a_junction_turn("pid") > 0.7  # 0.88 m
+
+
+def test_the_controller_knows_the_simulated_car():
+    from sim_client.vehicle import VehicleParams
+    assert CFG.wheelbase == VehicleParams().wheelbase
+    assert math.radians(CFG.max_steer_angle) == pytest.approx(VehicleParams().max_steer)
+    with pytest.raises(ConfigError, match="controller.steering='stanley'"):
+        ControllerConfig(steering="stanley")
+    with pytest.raises(ConfigError, match="controller.max_steer_angle=90"):
+        ControllerConfig(max_steer_angle=90)
 
 
 def test_standing_at_a_stop_does_not_steer_after_its_plan():
