@@ -4,6 +4,7 @@
     m2da-mcap render FILE.mcap --at 12.5 --out frame.png   [--video drive.mp4]
     m2da-mcap replay FILE.mcap --connect tcp/127.0.0.1:7447  # through a running service; compare
     m2da-mcap recover CRASHED.mcap --out FIXED.mcap
+    m2da-mcap paths A.mcap B.mcap --label A --label B --out paths.png   # driven paths on the route
 """
 
 from __future__ import annotations
@@ -245,6 +246,10 @@ def main(argv: list[str] | None = None) -> int:
     p_recover = sub.add_parser("recover", help="rebuild a valid, indexed file from one whose writer crashed")
     p_recover.add_argument("file")
     p_recover.add_argument("--out", type=Path, required=True)
+    p_paths = sub.add_parser("paths", help="the paths drives of one route took, over the route, as a PNG")
+    p_paths.add_argument("files", nargs="+")
+    p_paths.add_argument("--label", action="append", help="one per file, in order (default: the file names)")
+    p_paths.add_argument("--out", type=Path, default=Path("paths.png"))
     from client.session import ZenohSettings
 
     ZenohSettings.add_arguments(p_replay)
@@ -254,6 +259,15 @@ def main(argv: list[str] | None = None) -> int:
             result = recover(args.file, args.out)
             print(f"{args.out}: {result['messages']} messages, {check_indexed(args.out)} indexed"
                   + (f"; reading stopped at a cut-off tail ({result['stopped_by']})" if result["stopped_by"] else ""))
+            return 0
+        if args.command == "paths":
+            from .mcap_paths import paths_figure
+
+            if args.label and len(args.label) != len(args.files):
+                parser.error(f"{len(args.label)} --label for {len(args.files)} files: give one per file, or none")
+
+            paths_figure([Drive(f) for f in args.files], args.label or [Path(f).name for f in args.files], args.out)
+            print(f"{args.out}: {len(args.files)} drive(s)")
             return 0
         drive = Drive(args.file)
         if args.command == "info":

@@ -8,6 +8,7 @@ import sys
 import time
 
 import cv2
+import numpy as np
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
@@ -17,7 +18,7 @@ from client.client import M2DAClient
 from client.messages import State
 from client.schema import validate
 from client.session import zenoh_config
-from sim_client import mcap_tool
+from sim_client import mcap_paths, mcap_tool
 from sim_client.recording import Recorder
 from sim_client.run import ExpertAgent, Recording, load_suite, run_route
 from sim_client.service_agent import ServiceAgent
@@ -165,3 +166,23 @@ def test_render_draws_every_panel(service_drive, tmp_path):
               "attention": image[300:600, :400], "bev": image[300:, 400:800], "text": image[300:, 800:]}
     for name, panel in panels.items():
         assert panel.std() > 5, f"panel {name} is empty"
+
+
+def test_paths_draws_the_drives_of_one_route_and_refuses_two_routes(tmp_path):
+    first, second, other = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
+    for path, spec, seconds in ((first, load_suite("smoke")[0], 2.0), (second, load_suite("smoke")[0], 1.0),
+                                (other, load_suite("smoke")[1], 1.0)):
+        run_route(spec, ExpertAgent(), time_limit_s=seconds, recording=Recording(path))
+    stamps, path = mcap_paths.driven_path(mcap_tool.Drive(first))
+    route_id, route = mcap_paths.route_of(mcap_tool.Drive(first))
+    assert route_id == "smoke_0" and len(stamps) == len(path) >= 40 and np.all(np.diff(stamps) > 0)
+    assert np.linalg.norm(path[0] - route[0]) < 1.0 and np.linalg.norm(path[-1] - path[0]) > 3.0  # it drove
+    png = tmp_path / "paths.png"
+    labels = ["--label", "2 s", "--label", "1 s"]
+    assert mcap_tool.main(["paths", str(first), str(second), *labels, "--out", str(png)]) == 0
+    image = cv2.imread(str(png))
+    red = (image[..., 2] > 150) & (image[..., 1] < 90) & (image[..., 0] < 90)  # the first drive, tab:red
+    assert image.shape[0] > 500 and red.sum() > 50
+    assert mcap_tool.main(["paths", str(first), str(other), "--out", str(png)]) == 2  # smoke_0 and smoke_1
+    with pytest.raises(SystemExit):
+        mcap_tool.main(["paths", str(first), str(second), "--label", "one", "--out", str(png)])
