@@ -25,17 +25,19 @@ import subprocess
 import sys
 from pathlib import Path
 
+from .cli import service_metadata
 from .local_service import ServiceExited, local_service
 from .results_table import ResultsError, publish, table
-from .run import SUITES, ExpertAgent, load_suite, run_suite, summary_table
+from .run import SUITES, ExpertAgent, Recording, load_suite, run_suite, summary_table
 from .service_agent import ServiceAgent
 
 SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code a drive runs
 
 
 def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
-             only: list[int] | None = None, deadline_s: float = 2.0) -> list[Path]:
-    """The results files: the expert's first, then one per checkpoint."""
+             only: list[int] | None = None, deadline_s: float = 2.0, record: bool = False) -> list[Path]:
+    """The results files: the expert's first, then one per checkpoint. record: each checkpoint's
+    drives are also written as MCAP beside its results file (<checkpoint name>_<suite>_<route>_r<rep>.mcap)."""
     routes = load_suite(suite)
     if only:
         routes = [routes[i] for i in only]
@@ -53,8 +55,10 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
             with local_service(ckpt) as (client, info):
                 if not info["checkpoint"].get("trained"):
                     print(f"evaluate: {ckpt} is UNTRAINED (random weights)", flush=True)
+                recording = (Recording(path.with_suffix(".mcap"), metadata={"suite": suite, **service_metadata(info)})
+                             if record else None)
                 out = run_suite(routes, lambda: ServiceAgent(client, deadline_s), repetitions,
-                                time_limit_s=time_limit_s)
+                                time_limit_s=time_limit_s, recording=recording)
                 out["service"] = [info]
             write(path, out, of_this)
         paths.append(path)
@@ -109,13 +113,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="no control within this long counts as a brake (lockstep)")
     parser.add_argument("--out-dir", type=Path, default=Path("runs/eval"))
     parser.add_argument("--table", type=Path, help="write the markdown table here too")
+    parser.add_argument("--record", action="store_true",
+                        help="record each checkpoint's drives as MCAP beside its results file")
     args = parser.parse_args(argv)
     missing = [c for c in args.checkpoints if not Path(c).is_file()]
     if missing or args.repetitions < 1:
         parser.error(f"checkpoints {missing} do not exist" if missing else f"--repetitions {args.repetitions} < 1")
     try:
         paths = evaluate(args.checkpoints, args.suite, args.repetitions, args.out_dir, args.time_limit, args.only,
-                         args.deadline_ms / 1e3)
+                         args.deadline_ms / 1e3, args.record)
         text = table(paths)
     except (ServiceExited, ResultsError) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)

@@ -12,7 +12,7 @@ from sim_client.evaluate import code_version, main
 def test_expert_and_checkpoint_drive_the_same_routes_into_one_table(tiny_checkpoint, tmp_path, capsys):
     out_dir, table = tmp_path / "eval", tmp_path / "table.md"
     args = [str(tiny_checkpoint), "--suite", "smoke", "--only", "0", "--repetitions", "1", "--time-limit", "1.5",
-            "--deadline-ms", "60000", "--out-dir", str(out_dir), "--table", str(table)]
+            "--deadline-ms", "60000", "--out-dir", str(out_dir), "--table", str(table), "--record"]
     assert main(args) == 0
     expert = json.loads((out_dir / "expert_smoke.json").read_text())
     served = json.loads((out_dir / "tiny_smoke.json").read_text())
@@ -21,6 +21,7 @@ def test_expert_and_checkpoint_drive_the_same_routes_into_one_table(tiny_checkpo
     assert served["service"][0]["checkpoint"]["trained"] is False
     [record] = served["_checkpoint"]["records"]
     assert record["agent"]["frames"] == 30 and record["agent"]["no_answer"] == 0
+    assert record["recording"]["path"] == str(out_dir / "tiny_smoke.mcap") and record["recording"]["bytes"] > 0
     lines = table.read_text().splitlines()
     assert lines[2].startswith("| expert |") and lines[3].startswith("| tiny: L+F+R+DA+LiDAR, LVAFusion |")
     assert "cut after 1.5 s of driving" in lines[-1]
