@@ -329,12 +329,14 @@ class ControllerConfig:
     steer 1 is `max_steer_angle` degrees of wheel: the simulator's car); 'pid' is
     InterFuser's turn PID (`turn_pid`) on the angle to it divided by 90 degrees, always at
     `aim_distance`. A red light or stop sign caps the target speed at
-    the speed that stops the car, at `stop_decel` m/s^2, `stop_distance` m past where the
-    heads first said so: they learnt where the expert starts to stop (`sim_client.collect`),
-    8.6 m before the line at its 4 m/s with COMFORT_DECEL, 2 m/s^2, and a stop sign's stop
-    counts only in the last 6 m before the line. Those outputs count as on until they have
-    been below their thresholds for `signal_hold` s. A LiDAR BEV cell with at least
-    `lidar_obstacle_points` points above the ground is an obstacle for the safety program
+    the speed that stops the car, at `stop_decel` m/s^2, past where the heads first said so
+    by `stop_distance` m or, if less, by (v + `stop_margin`)^2 / (2 `stop_decel`) at the
+    speed v the car had then: the heads learnt where the expert starts to stop
+    (`sim_client.collect`), where its stop cap, at COMFORT_DECEL 2 m/s^2 to 1 m before the
+    line, falls below its speed plus its STOPPING_MARGIN of 1.5 m/s: 8.6 m before the line at
+    4 m/s, 5.0 m at 2.5 m/s. A stop sign's stop counts only in the last 6 m before the line.
+    Those outputs count as on until they have been below their thresholds for `signal_hold` s.
+    A LiDAR BEV cell with at least `lidar_obstacle_points` points above the ground is an obstacle for the safety program
     (0: the tracks alone); the car stops `static_gap` m before such obstacles, and after
     standing blocked by them for `nudge_after` s it steers around them, its plan shifted
     sideways by at most `nudge_max` m (0: never) so that it is free for `nudge_clear` m,
@@ -367,6 +369,7 @@ class ControllerConfig:
     stop_sign_hold: float = 1.0
     stop_decel: float = 2.0
     stop_distance: float = 6.0
+    stop_margin: float = 1.5
     signal_hold: float = 2.0
     lidar_obstacle_points: int = 2
     static_gap: float = 2.5
@@ -387,6 +390,7 @@ class ControllerConfig:
                (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
         _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
+        _check(self.stop_margin >= 0, "controller.stop_margin", self.stop_margin, ">= 0 m/s")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
         nudge = (self.static_gap, self.nudge_after, self.nudge_max, self.nudge_clear, self.nudge_speed)
         _check(min(nudge[:3]) >= 0 and min(nudge[3:]) > 0, "controller.nudge", nudge,

@@ -15,10 +15,13 @@ learnt plan carries most of its lateral error (on `long10` route 4 the shipped `
 few tenths of a metre are 10-15 degrees of steering: with that aim the car left its lane on
 4 of 5 `long10` cuts, and on none with a 4 m aim (README, "Evaluation and ablations").
 
-A red light or stop sign stops the car `stop_distance` m (6) past where the heads first said
-so, at `stop_decel` (2 m/s^2), instead of braking at once as InterFuser does: the target
-speed is at most sqrt(2 stop_decel d) with d the distance still to go, and 0 once the car
-has stood (its plan may stop it sooner, at the line). Both outputs are held (`Held`): one
+A red light or stop sign stops the car past where the heads first said so, at `stop_decel`
+(2 m/s^2), instead of braking at once as InterFuser does: the target speed is at most
+sqrt(2 stop_decel d) with d the distance still to go, and 0 once the car has stood (its
+plan may stop it sooner, at the line). d starts at `stop_distance` (6 m) or, if less, at
+(v + `stop_margin`)^2 / (2 stop_decel) for the speed v the car had then: the heads learnt
+the expert's stop, which begins where that much is left to 1 m before the line. From
+2.5 m/s that is 5 m before it, and a fixed 6 m took the car over the line. Both outputs are held (`Held`): one
 counts from its first step at its threshold until it has been below it for `signal_hold` s
 (2), and a stop sign, once seen, stops the car whatever its output does next. Near the line
 the sign or light leaves the signal band's view, and the outputs dropped there for a frame
@@ -367,17 +370,19 @@ class Controller:
 
     def _stop_ramp(self, speed: float, dt: float) -> float:
         """The most target speed (m/s) while stopping: the speed from which stop_decel stops
-        the car in the distance still to go, stop_distance at the first stopping step, less
-        what the car has driven since, and none once the car stands (< STANDING m/s): a car
-        its plan stopped at the line, with metres of the distance left, rolled over the line
-        at a red light (`long10` route 3)."""
+        the car in the distance still to go, at the first stopping step the least of
+        stop_distance and the distance the expert's stop from this speed takes (see the
+        module docstring), less what the car has driven since, and none once the car stands
+        (< STANDING m/s): a car its plan stopped at the line, with metres of the distance
+        left, rolled over the line at a red light (`long10` route 3)."""
+        cfg = self.cfg
         if self.stop_left is None:
-            self.stop_left = self.cfg.stop_distance
+            self.stop_left = min(cfg.stop_distance, (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel))
         else:
             self.stop_left = max(0.0, self.stop_left - speed * dt)
         if speed < STANDING:
             self.stop_left = 0.0
-        return math.sqrt(2 * self.cfg.stop_decel * self.stop_left)
+        return math.sqrt(2 * cfg.stop_decel * self.stop_left)
 
     def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: from when it is first seen

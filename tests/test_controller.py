@@ -137,13 +137,13 @@ def test_standing_at_a_stop_does_not_steer_after_its_plan():
     assert ctrl.step(STRAIGHT, 0.05, np.zeros(3), None, 300_000_000).steer == pytest.approx(0.0, abs=1e-9)
 
 
-def test_a_red_light_stops_the_car_stop_distance_ahead():
+def test_a_red_light_stops_the_car_where_the_experts_stop_from_that_speed_ends():
     ctrl, red = Controller(CFG), np.array([0.9, 0, 0])
     plan = np.array([[1.5 * (k + 1), 0.0] for k in range(10)])  # 3 m/s
-    first = ctrl.step(plan, 3.0, red, None, 0)  # 6 m to go: sqrt(2 * 2 * 6) = 4.9 m/s, the plan's 3 rules
+    first = ctrl.step(plan, 3.0, red, None, 0)  # (3 + 1.5)^2 / 4 = 5.06 m to go: 4.5 m/s, the plan's 3 rules
     assert (first.reason, first.target_speed) == ("red_light", pytest.approx(3.0))
-    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven, 1.5 m to go
-    assert near.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 1.5)) and near.brake == 1.0
+    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven, 0.56 m to go
+    assert near.target_speed == pytest.approx(1.5) and near.brake == 1.0
     assert ctrl.step(plan, 2.0, red, None, 2_500_000_000).target_speed == 0.0  # 2 m more: there
     assert ctrl.step(plan, 0.0, red, None, 3_000_000_000).brake == 1.0
     assert ctrl.step(plan, 0.0, np.zeros(3), None, 4_500_000_000).reason == "red_light"  # held 2 s
@@ -155,14 +155,25 @@ def test_a_red_light_stops_the_car_stop_distance_ahead():
     assert ctrl.step(plan, 0.0, red, None, 6_600_000_000).brake == 1.0
 
 
+@pytest.mark.parametrize("speed, distance", [(4.0, 6.0), (2.5, 4.0), (1.0, 1.5625)])
+def test_the_stop_distance_is_the_experts_from_that_speed_at_most_stop_distance(speed, distance):
+    """The expert starts to stop (the heads' label) (v + 1.5)^2 / 4 m before 1 m short of the line."""
+    plan = np.array([[speed / 2 * (k + 1), 0.0] for k in range(10)])
+    ctrl = Controller(CFG)
+    ctrl.step(plan, speed, np.array([0.9, 0, 0]), None, 0)
+    assert ctrl.stop_left == pytest.approx(distance)
+    with pytest.raises(ConfigError, match="controller.stop_margin=-1"):
+        ControllerConfig(stop_margin=-1)
+
+
 def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance():
     ctrl, red, dark = Controller(CFG), np.array([0.9, 0, 0]), np.zeros(3)
     plan = np.array([[1.5 * (k + 1), 0.0] for k in range(10)])  # 3 m/s
     ctrl.step(plan, 3.0, red, None, 0)
     flicker = ctrl.step(plan, 3.0, dark, None, 1_000_000_000)  # the light left the band's view
     assert flicker.reason == "red_light"
-    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven, not a fresh 6 m
-    assert near.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 1.5))
+    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven of 5.06, not a fresh 5.06
+    assert near.target_speed == pytest.approx(1.5)
     unheld = Controller(ControllerConfig(signal_hold=0.0))
     unheld.step(plan, 3.0, red, None, 0)
     assert unheld.step(plan, 3.0, dark, None, 1_000_000_000).reason == "cruise"
