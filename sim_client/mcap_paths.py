@@ -17,6 +17,7 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 
 from .mcap_tool import Drive, RecordingError
 
+PATH_TOPICS = ("truth/ego_pose", "truth/route", "events/infraction")  # all a figure reads of a drive
 COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown")
 
 

@@ -13,7 +13,8 @@ import argparse
 import bisect
 import json
 import sys
-from collections import defaultdict
+from collections import Counter, defaultdict
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -52,14 +53,20 @@ def scan(path: str | Path):
 
 class Drive:
     """A recording in memory, messages grouped by topic: {topic: [(log_time, data)]} plus
-    channels' schemas and the metadata; `truncated` says why reading stopped early."""
+    channels' schemas and the metadata; `truncated` says why reading stopped early.
+    keep: the topics whose messages are kept (all if None); the others are only counted
+    (`counts`, and `span`, the first and last log time of all): a whole `long10` route
+    records 2.6-3.6 GB, more than this machine's memory."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, keep: Iterable[str] | None = None):
         self.path = Path(path)
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.messages: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+        self.counts: Counter[str] = Counter()
+        self.span: tuple[int, int] | None = None
         self.metadata: dict[str, dict[str, str]] = {}
+        kept = None if keep is None else tuple(keep)
         self._times: dict[str, list[int]] = {}  # topic -> sorted log times, made on first lookup
         records = scan(path)
         while True:
@@ -75,7 +82,12 @@ class Drive:
             elif isinstance(record, Metadata):
                 self.metadata[record.name] = dict(record.metadata)
             elif record.channel_id in self.channels:
-                self.messages[self.channels[record.channel_id].topic].append((record.log_time, record.data))
+                topic = self.channels[record.channel_id].topic
+                self.counts[topic] += 1
+                first, last = self.span or (record.log_time, record.log_time)
+                self.span = (min(first, record.log_time), max(last, record.log_time))
+                if kept is None or topic in kept:
+                    self.messages[topic].append((record.log_time, record.data))
         if not self.channels:
             raise RecordingError(f"recording {str(path)!r} holds no channels (not an MCAP file, or empty)")
 
@@ -106,17 +118,19 @@ class Drive:
 
 # ---- info --------------------------------------------------------------------------------
 
+INFO_TOPICS = ("truth/route", "results/route")  # what `info` reads of a drive; the rest it counts
+
+
 def info(drive: Drive) -> dict:
-    times = [t for msgs in drive.messages.values() for t, _ in msgs]
     topics = {}
     for ch in drive.channels.values():
         schema = drive.schemas.get(ch.schema_id)
-        topics[ch.topic] = {"count": len(drive.messages.get(ch.topic, [])), "schema": schema.name if schema else "",
+        topics[ch.topic] = {"count": drive.counts[ch.topic], "schema": schema.name if schema else "",
                             "encoding": ch.message_encoding}
     route = drive.last_json("truth/route")
     result = drive.last_json("results/route")
     out = {"path": str(drive.path), "bytes": drive.path.stat().st_size, "topics": topics,
-           "duration_s": (max(times) - min(times)) / 1e9 if times else 0.0, "metadata": drive.metadata,
+           "duration_s": (drive.span[1] - drive.span[0]) / 1e9 if drive.span else 0.0, "metadata": drive.metadata,
            "route": {"route_id": route["route_id"], "length_m": route["length"]} if route else None,
            "result": result["record"] if result else None,
            "complete": drive.truncated is None}
@@ -266,10 +280,13 @@ def main(argv: list[str] | None = None) -> int:
             if args.label and len(args.label) != len(args.files):
                 parser.error(f"{len(args.label)} --label for {len(args.files)} files: give one per file, or none")
 
-            paths_figure([Drive(f) for f in args.files], args.label or [Path(f).name for f in args.files], args.out)
+            from .mcap_paths import PATH_TOPICS
+
+            paths_figure([Drive(f, PATH_TOPICS) for f in args.files], args.label or [Path(f).name for f in args.files],
+                         args.out)
             print(f"{args.out}: {len(args.files)} drive(s)")
             return 0
-        drive = Drive(args.file)
+        drive = Drive(args.file, INFO_TOPICS if args.command == "info" else None)
         if args.command == "info":
             summary = info(drive)
             if args.json:

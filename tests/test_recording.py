@@ -66,6 +66,9 @@ def test_expert_drive_round_trips_with_the_stored_schemas(tmp_path):
     summary = mcap_tool.info(mcap_tool.Drive(path))
     assert summary["metadata"]["drive"]["suite"] == "smoke" and summary["metadata"]["drive"]["route_id"] == "smoke_0"
     assert summary["result"]["status"] == record["status"] and summary["complete"]
+    light = mcap_tool.Drive(path, mcap_tool.INFO_TOPICS)  # the other topics counted, not held
+    assert mcap_tool.info(light) == summary and set(light.messages) == set(mcap_tool.INFO_TOPICS)
+    assert {topic: t["count"] for topic, t in summary["topics"].items()} == counts
     assert record["recording"]["bytes"] == path.stat().st_size
 
 
