@@ -324,7 +324,8 @@ class ControllerConfig:
 
     Steer follows REP-103: +1 turns left (counter-clockwise), -1 right. It aims at the plan's
     point `aim_distance` m along it (continued straight past the last waypoint), or
-    `aim_time` s of the current speed if that is further. `steering` 'pure_pursuit' turns
+    `aim_time` s of the current speed if that is further; pure pursuit takes the median
+    curvature of its points from there to `aim_span` times as far (1: that point alone). `steering` 'pure_pursuit' turns
     the front wheels to put the car on the circle through that point (`wheelbase` m, and
     steer 1 is `max_steer_angle` degrees of wheel: the simulator's car); 'pid' is
     InterFuser's turn PID (`turn_pid`) on the angle to it divided by 90 degrees, always at
@@ -349,6 +350,7 @@ class ControllerConfig:
     wheelbase: float = 2.8
     max_steer_angle: float = 35.0
     aim_time: float = 1.2
+    aim_span: float = 2.0
     turn_pid: tuple[float, float, float] = (1.25, 0.75, 0.3)
     speed_pid: tuple[float, float, float] = (5.0, 0.5, 1.0)
     pid_window: int = 40
@@ -382,6 +384,7 @@ class ControllerConfig:
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
         _check(self.aim_distance > 0, "controller.aim_distance", self.aim_distance, "> 0 metres")
         _check(self.aim_time >= 0, "controller.aim_time", self.aim_time, ">= 0 s")
+        _check(self.aim_span >= 1, "controller.aim_span", self.aim_span, ">= 1 (1: the look-ahead point alone)")
         _check(self.steering in STEERING, "controller.steering", self.steering, f"one of {STEERING}")
         _check(self.wheelbase > 0, "controller.wheelbase", self.wheelbase, "> 0 m")
         _check(0 < self.max_steer_angle < 90, "controller.max_steer_angle", self.max_steer_angle, "in (0, 90) degrees")

@@ -8,6 +8,14 @@ much: fed the expert's own path, it left the route by up to 1.3 m in junctions a
 0.6 m (`smoke`), and with the learnt plan it ran wide of a left turn on `smoke_1` and
 stood off the road (`make demo`, 89e68105).
 
+With `aim_span` above 1 the wheels follow the median of the circles through the plan's points
+from the look-ahead to `aim_span` times it. A plan's near points can point the wrong way: on
+`long10` route 0, in a left turn of 12 m radius, the shipped `lite` put its first two waypoints
+0.6-1.2 m right at 2.5-3.7 m ahead while the rest turned left; aimed at the point 4 m along,
+the car steered right (up to -0.73), stopped turning and left the route. The median over 4-8 m
+kept it at +0.1 to +0.3, and on the 440 s of that drive before the turn it steered as the one
+point did (correlation 0.96, 95% of the steps within 0.1).
+
 InterFuser and TransFuser aim at the mean of the first two waypoints, 1-3 m ahead at our
 speeds. The first waypoint of a
 learnt plan carries most of its lateral error (on `long10` route 4 the shipped `lite` put it
@@ -113,10 +121,11 @@ def safe_speed(v0: float, s1: float, s2: float, cfg: ControllerConfig) -> float 
 
 def pure_pursuit(aim: np.ndarray, wheelbase: float, max_steer: float) -> float:
     """Steer in [-1, 1] (max_steer rad of wheel at 1) that drives the car, wheelbase m,
-    along the circle from its pose through `aim` (2,) m in the ego frame."""
-    alpha = math.atan2(aim[1], aim[0])
-    wheel = math.atan2(2 * wheelbase * math.sin(alpha), max(math.hypot(aim[0], aim[1]), 1e-3))
-    return float(np.clip(wheel / max_steer, -1.0, 1.0))
+    along the circle from its pose through `aim` (2,) m in the ego frame; for several aim
+    points (K, 2), along the median of their circles' curvatures."""
+    aim = np.asarray(aim, dtype=float).reshape(-1, 2)
+    curvature = float(np.median(2 * aim[:, 1] / np.maximum((aim ** 2).sum(axis=1), 1e-6)))  # 2 sin(alpha) / d
+    return float(np.clip(math.atan(wheelbase * curvature) / max_steer, -1.0, 1.0))
 
 
 def path_samples(waypoints: np.ndarray, step: float, distance: float) -> np.ndarray:
@@ -358,14 +367,17 @@ class Controller:
         return Control(steer, throttle, 1.0 if brake else 0.0, reason, target, desired, v_safe, s1, s2)
 
     def _steer(self, waypoints: np.ndarray, speed: float) -> float:
-        """Pure pursuit's steer in [-1, 1] toward the plan's aim point; for 'pid', the
-        angle to it divided by 90 degrees (the turn PID's error)."""
+        """Pure pursuit's steer in [-1, 1] toward the plan's aim points (every sweep_step
+        from the look-ahead to aim_span times it, the median of their curvatures); for
+        'pid', the angle to the point aim_distance along divided by 90 degrees (the turn
+        PID's error)."""
         cfg = self.cfg
         if cfg.steering == "pid":
             aim = path_samples(waypoints, cfg.aim_distance, cfg.aim_distance)[-1, :2]
             return math.atan2(aim[1], aim[0]) / (math.pi / 2)
         look = max(cfg.aim_distance, cfg.aim_time * speed)
-        aim = path_samples(waypoints, cfg.sweep_step, look)[-1, :2]
+        samples = path_samples(waypoints, cfg.sweep_step, cfg.aim_span * look)
+        aim = samples[samples[:, 3] >= look - 1e-9, :2]
         return pure_pursuit(aim, cfg.wheelbase, math.radians(cfg.max_steer_angle))
 
     def _stop_ramp(self, speed: float, dt: float) -> float:

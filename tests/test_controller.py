@@ -88,7 +88,21 @@ def test_pure_pursuit_turns_the_wheels_onto_the_circle_through_the_aim_point():
     assert pure_pursuit(np.array([1.0, 3.0]), wheelbase, max_steer) == 1.0  # beyond full lock
 
 
-def _drive_a_junction_turn(steering: str) -> float:
+def test_the_median_over_the_aim_span_steers_through_near_waypoints_that_point_the_wrong_way():
+    """long10 route 0, 451 s: the first two waypoints right, the rest of the left turn left."""
+    plan = np.array([[2.8, -0.6], [3.7, -0.0], [4.9, 0.7], [6.2, 1.5], [7.6, 2.3], [8.9, 3.2], [10.2, 4.0],
+                     [11.6, 4.9], [12.9, 5.8], [14.2, 6.7]])
+    one_point = Controller(ControllerConfig(aim_span=1.0)).step(plan, 3.0, np.zeros(3), None, 0).steer
+    spanned = Controller(ControllerConfig(aim_span=2.0)).step(plan, 3.0, np.zeros(3), None, 0).steer
+    assert one_point < 0.05 and spanned > 0.2
+    circle = np.array([[10 * math.sin(a), 10 * (1 - math.cos(a))] for a in np.linspace(0.15, 1.5, 10)])
+    on_circle = Controller(CFG).step(circle, 3.0, np.zeros(3), None, 0).steer * math.radians(CFG.max_steer_angle)
+    assert on_circle == pytest.approx(math.atan(CFG.wheelbase / 10.0), rel=0.02)  # the points on one circle
+    with pytest.raises(ConfigError, match="controller.aim_span=0.5"):
+        ControllerConfig(aim_span=0.5)
+
+
+def _drive_a_junction_turn(steering: str, aim_span: float = CFG.aim_span) -> float:
     """The simulator's car fed its path ahead as the plan through a left turn of 8 m radius
     at 3 m/s: the most metres it leaves the path by."""
     from sim_client.vehicle import VehicleParams, VehicleState, step
@@ -98,7 +112,7 @@ def _drive_a_junction_turn(steering: str) -> float:
                       np.stack([np.full(40, 8.0), 8 + np.linspace(0.5, 20, 40)], 1)])
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
     params, car = VehicleParams(), VehicleState(-18.0, 0.0, 0.0, speed=3.0)
-    ctrl, worst = Controller(ControllerConfig(steering=steering)), 0.0
+    ctrl, worst = Controller(ControllerConfig(steering=steering, aim_span=aim_span)), 0.0
     for k in range(300):  # 15 s
         near = int(np.argmin(np.linalg.norm(path - car.position, axis=1)))
         worst = max(worst, float(np.linalg.norm(path[near] - car.position)))
@@ -114,8 +128,9 @@ def _drive_a_junction_turn(steering: str) -> float:
 
 
 def test_pure_pursuit_holds_a_junction_turn_that_the_turn_pid_runs_wide_of():
-    assert _drive_a_junction_turn("pure_pursuit") < 0.45  # 0.31 m here
-    assert _drive_a_junction_turn("pid") > 0.7  # 0.88 m
+    assert _drive_a_junction_turn("pure_pursuit", aim_span=1.0) < 0.4  # 0.31 m here
+    assert _drive_a_junction_turn("pure_pursuit") < 0.6  # 0.52 m: the median over 4-8 m cuts the corner more
+    assert _drive_a_junction_turn("pid") > 0.8  # 0.88 m
 
 
 def test_the_controller_knows_the_simulated_car():
