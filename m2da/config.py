@@ -350,7 +350,7 @@ class ControllerConfig:
     wheelbase: float = 2.8
     max_steer_angle: float = 35.0
     aim_time: float = 1.2
-    aim_span: float = 2.0
+    aim_span: float = 1.0
     turn_pid: tuple[float, float, float] = (1.25, 0.75, 0.3)
     speed_pid: tuple[float, float, float] = (5.0, 0.5, 1.0)
     pid_window: int = 40

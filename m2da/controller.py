@@ -14,7 +14,11 @@ from the look-ahead to `aim_span` times it. A plan's near points can point the w
 0.6-1.2 m right at 2.5-3.7 m ahead while the rest turned left; aimed at the point 4 m along,
 the car steered right (up to -0.73), stopped turning and left the route. The median over 4-8 m
 kept it at +0.1 to +0.3, and on the 440 s of that drive before the turn it steered as the one
-point did (correlation 0.96, 95% of the steps within 0.1).
+point did (correlation 0.96, 95% of the steps within 0.1). It is not the default (1): in closed
+loop with `aim_span` 2, `make demo` scored DS 71.7 against 75.0 (`smoke_0` 68 m outside its
+lanes against 50, a nudge straight into a left turn), and `long10` route 0 stood for good at its
+first light (DS 3.0 against 79.3; the red light output there was 0.89 at green, 0.33-0.40 at
+red), a drive that parted from the other at its first stop; neither reached the turn above.
 
 InterFuser and TransFuser aim at the mean of the first two waypoints, 1-3 m ahead at our
 speeds. The first waypoint of a
@@ -377,7 +381,7 @@ class Controller:
             return math.atan2(aim[1], aim[0]) / (math.pi / 2)
         look = max(cfg.aim_distance, cfg.aim_time * speed)
         samples = path_samples(waypoints, cfg.sweep_step, cfg.aim_span * look)
-        aim = samples[samples[:, 3] >= look - 1e-9, :2]
+        aim = samples[samples[:, 3] > look - cfg.sweep_step, :2]  # from the last sample within the look-ahead
         return pure_pursuit(aim, cfg.wheelbase, math.radians(cfg.max_steer_angle))
 
     def _stop_ramp(self, speed: float, dt: float) -> float:

@@ -96,7 +96,8 @@ def test_the_median_over_the_aim_span_steers_through_near_waypoints_that_point_t
     spanned = Controller(ControllerConfig(aim_span=2.0)).step(plan, 3.0, np.zeros(3), None, 0).steer
     assert one_point < 0.05 and spanned > 0.2
     circle = np.array([[10 * math.sin(a), 10 * (1 - math.cos(a))] for a in np.linspace(0.15, 1.5, 10)])
-    on_circle = Controller(CFG).step(circle, 3.0, np.zeros(3), None, 0).steer * math.radians(CFG.max_steer_angle)
+    spanned = ControllerConfig(aim_span=2.0)
+    on_circle = Controller(spanned).step(circle, 3.0, np.zeros(3), None, 0).steer * math.radians(CFG.max_steer_angle)
     assert on_circle == pytest.approx(math.atan(CFG.wheelbase / 10.0), rel=0.02)  # the points on one circle
     with pytest.raises(ConfigError, match="controller.aim_span=0.5"):
         ControllerConfig(aim_span=0.5)
@@ -128,8 +129,8 @@ def _drive_a_junction_turn(steering: str, aim_span: float = CFG.aim_span) -> flo
 
 
 def test_pure_pursuit_holds_a_junction_turn_that_the_turn_pid_runs_wide_of():
-    assert _drive_a_junction_turn("pure_pursuit", aim_span=1.0) < 0.4  # 0.31 m here
-    assert _drive_a_junction_turn("pure_pursuit") < 0.6  # 0.52 m: the median over 4-8 m cuts the corner more
+    assert _drive_a_junction_turn("pure_pursuit") < 0.4  # 0.31 m here
+    assert _drive_a_junction_turn("pure_pursuit", aim_span=2.0) < 0.6  # 0.52 m: the median over 4-8 m cuts more
     assert _drive_a_junction_turn("pid") > 0.8  # 0.88 m
 
 
