@@ -323,27 +323,27 @@ class ControllerConfig:
     """PID controllers and the paper's safety heuristic (InterFuser's).
 
     Steer follows REP-103: +1 turns left (counter-clockwise), -1 right. It aims at the plan's
-    point `aim_distance` m along it (continued straight past the last waypoint), or
-    `aim_time` s of the current speed if that is further; pure pursuit takes the median
-    curvature of its points from there to `aim_span` times as far (1: that point alone). `steering` 'pure_pursuit' turns
-    the front wheels to put the car on the circle through that point (`wheelbase` m, and
-    steer 1 is `max_steer_angle` degrees of wheel: the simulator's car); 'pid' is
-    InterFuser's turn PID (`turn_pid`) on the angle to it divided by 90 degrees, always at
-    `aim_distance`. A red light or stop sign caps the target speed at
-    the speed that stops the car, at `stop_decel` m/s^2, past where the heads first said so
-    by `stop_distance` m or, if less, by (v + `stop_margin`)^2 / (2 `stop_decel`) at the
-    speed v the car had then: the heads learnt where the expert starts to stop
-    (`sim_client.collect`), where its stop cap, at COMFORT_DECEL 2 m/s^2 to 1 m before the
-    line, falls below its speed plus its STOPPING_MARGIN of 1.5 m/s: 8.6 m before the line at
-    4 m/s, 5.0 m at 2.5 m/s. A stop sign's stop counts only in the last 6 m before the line.
-    Those outputs count as on until they have been below their thresholds for `signal_hold` s.
-    A LiDAR BEV cell with at least `lidar_obstacle_points` points above the ground is an obstacle for the safety program
-    (0: the tracks alone); the car stops `static_gap` m before such obstacles, and after
-    standing blocked by them for `nudge_after` s it steers around them, its plan shifted
-    sideways by at most `nudge_max` m (0: never) so that it is free for `nudge_clear` m,
-    at most at `nudge_speed` m/s (`controller.Nudge`). The safety program sweeps a `collision_buffer` (length, width)
-    box along the plan; it was 3.7 m long, shorter than the car, which let its bumper reach
-    what it stopped for.
+    point `aim_distance` m along it (continued straight past the last waypoint), or `aim_time` s
+    of the current speed if that is further; pure pursuit takes the median curvature of its
+    points from there to `aim_span` times as far (1: that point alone). `steering`
+    'pure_pursuit' turns the front wheels to put the car on the circle through that point
+    (`wheelbase` m, and steer 1 is `max_steer_angle` degrees of wheel: the simulator's car);
+    'pid' is InterFuser's turn PID (`turn_pid`) on the angle to it divided by 90 degrees, always
+    at `aim_distance`. A red light or stop sign caps the target speed at the speed that stops
+    the car, at `stop_decel` m/s^2, past where the heads first said so by `stop_distance` m or,
+    if less, by (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then: the
+    heads learnt where the expert starts to stop (`sim_client.collect`), where its stop cap, at
+    COMFORT_DECEL 2 m/s^2 to 1 m before the line, falls below its speed plus its STOPPING_MARGIN
+    of 1.5 m/s: 8.6 m before the line at 4 m/s, 5.0 m at 2.5 m/s. A stop sign's stop counts only
+    in the last 6 m before the line. Those outputs count as on until they have been below their
+    thresholds for `signal_hold` s. A LiDAR BEV cell with at least `lidar_obstacle_points`
+    points above the ground is an obstacle for the safety program (0: the tracks alone); the car
+    stops `static_gap` m before such obstacles, and after standing blocked by them for
+    `nudge_after` s it steers around them, its plan shifted sideways by at most `nudge_max` m
+    (0: never) so that it is free for `nudge_clear` m, at most at `nudge_speed` m/s
+    (`controller.Nudge`). The safety program sweeps a `collision_buffer` (length, width) box
+    along the plan; it was 3.7 m long, shorter than the car, which let its bumper reach what it
+    stopped for.
     """
 
     steering: str = "pure_pursuit"

@@ -33,9 +33,9 @@ sqrt(2 stop_decel d) with d the distance still to go, and 0 once the car has sto
 plan may stop it sooner, at the line). d starts at `stop_distance` (6 m) or, if less, at
 (v + `stop_margin`)^2 / (2 stop_decel) for the speed v the car had then: the heads learnt
 the expert's stop, which begins where that much is left to 1 m before the line. From
-2.5 m/s that is 5 m before it, and a fixed 6 m took the car over the line. Both outputs are held (`Held`): one
-counts from its first step at its threshold until it has been below it for `signal_hold` s
-(2), and a stop sign, once seen, stops the car whatever its output does next. Near the line
+2.5 m/s that is 5 m before it, and a fixed 6 m took the car over the line. Both outputs are
+held (`Held`): one counts from its first step at its threshold until it has been below it for
+`signal_hold` s (2), and a stop sign, once seen, stops the car whatever its output does next. Near the line
 the sign or light leaves the signal band's view, and the outputs dropped there for a frame
 or two: each drop ended the stop and the next firing began a fresh `stop_distance`, so the
 car ran stop signs and a red light (`make demo`, `smoke_0`, 89e68105). Our heads learnt the

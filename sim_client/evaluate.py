@@ -37,7 +37,8 @@ SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code 
 def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
              only: list[int] | None = None, deadline_s: float = 2.0, record: bool = False) -> list[Path]:
     """The results files: the expert's first, then one per checkpoint. record: each checkpoint's
-    drives are also written as MCAP beside its results file (<checkpoint name>_<suite>_<route>_r<rep>.mcap)."""
+    drives are also written as MCAP beside its results file: <checkpoint name>_<suite>.mcap for
+    one drive, <checkpoint name>_<suite>_<route>_r<rep>.mcap for several (`run.Recording`)."""
     routes = load_suite(suite)
     if only:
         routes = [routes[i] for i in only]

@@ -275,13 +275,10 @@ def main(argv: list[str] | None = None) -> int:
                   + (f"; reading stopped at a cut-off tail ({result['stopped_by']})" if result["stopped_by"] else ""))
             return 0
         if args.command == "paths":
-            from .mcap_paths import paths_figure
+            from .mcap_paths import PATH_TOPICS, paths_figure
 
             if args.label and len(args.label) != len(args.files):
                 parser.error(f"{len(args.label)} --label for {len(args.files)} files: give one per file, or none")
-
-            from .mcap_paths import PATH_TOPICS
-
             paths_figure([Drive(f, PATH_TOPICS) for f in args.files], args.label or [Path(f).name for f in args.files],
                          args.out)
             print(f"{args.out}: {len(args.files)} drive(s)")

@@ -96,8 +96,9 @@ def test_the_median_over_the_aim_span_steers_through_near_waypoints_that_point_t
     spanned = Controller(ControllerConfig(aim_span=2.0)).step(plan, 3.0, np.zeros(3), None, 0).steer
     assert one_point < 0.05 and spanned > 0.2
     circle = np.array([[10 * math.sin(a), 10 * (1 - math.cos(a))] for a in np.linspace(0.15, 1.5, 10)])
-    spanned = ControllerConfig(aim_span=2.0)
-    on_circle = Controller(spanned).step(circle, 3.0, np.zeros(3), None, 0).steer * math.radians(CFG.max_steer_angle)
+    spanned_cfg = ControllerConfig(aim_span=2.0)
+    steer = Controller(spanned_cfg).step(circle, 3.0, np.zeros(3), None, 0).steer
+    on_circle = steer * math.radians(CFG.max_steer_angle)
     assert on_circle == pytest.approx(math.atan(CFG.wheelbase / 10.0), rel=0.02)  # the points on one circle
     with pytest.raises(ConfigError, match="controller.aim_span=0.5"):
         ControllerConfig(aim_span=0.5)
