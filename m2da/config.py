@@ -339,9 +339,10 @@ class ControllerConfig:
     thresholds for `signal_hold` s. A LiDAR BEV cell with at least `lidar_obstacle_points`
     points above the ground is an obstacle for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
-    `nudge_after` s it steers around them, its plan shifted sideways by at most `nudge_max` m
-    (0: never) so that it is free for `nudge_clear` m, at most at `nudge_speed` m/s
-    (`controller.Nudge`). The safety program sweeps a `collision_buffer` (length, width) box
+    `nudge_after` s, with a plan that goes on straight (within `nudge_heading` degrees), it
+    steers around them, its plan shifted sideways by at most `nudge_max` m (0: never), or
+    `pass_max` m after `pass_after` s, so that it is free for `nudge_clear` m, at most at
+    `nudge_speed` m/s (`controller.Nudge`). The safety program sweeps a `collision_buffer` (length, width) box
     along the plan; it was 3.7 m long, shorter than the car, which let its bumper reach what it
     stopped for.
     """
@@ -379,6 +380,9 @@ class ControllerConfig:
     nudge_max: float = 1.5
     nudge_clear: float = 10.0
     nudge_speed: float = 1.5
+    nudge_heading: float = 10.0
+    pass_after: float = 30.0
+    pass_max: float = 3.5
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -398,6 +402,10 @@ class ControllerConfig:
         nudge = (self.static_gap, self.nudge_after, self.nudge_max, self.nudge_clear, self.nudge_speed)
         _check(min(nudge[:3]) >= 0 and min(nudge[3:]) > 0, "controller.nudge", nudge,
                "static_gap, nudge_after, nudge_max >= 0, nudge_clear and nudge_speed > 0")
+        _check(0 <= self.nudge_heading < 90, "controller.nudge_heading", self.nudge_heading, "in [0, 90) degrees")
+        _check(self.pass_after >= self.nudge_after and self.pass_max >= self.nudge_max, "controller.pass",
+               (self.pass_after, self.pass_max),
+               f">= (nudge_after, nudge_max) = ({self.nudge_after}, {self.nudge_max})")
         _check(self.lidar_obstacle_points >= 0, "controller.lidar_obstacle_points", self.lidar_obstacle_points,
                ">= 0 points (0: no LiDAR obstacles)")
 

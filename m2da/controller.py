@@ -206,15 +206,24 @@ class Nudge:
     """step(waypoints, speed, static, dt) -> the plan (W, 2) to drive, shifted around static obstacles.
 
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
-    less than `nudge_clear` m along its plan, it nudges for the next `nudge_clear` m plus a
-    car length: on each step it drives straight on, shifted sideways, to the side first
-    found (left first), by the least offset in 0.25 m steps (at most `nudge_max`) that frees
-    the next `nudge_clear` m, and two steps more (with one, the turning car's side clipped
-    the parked car, `smoke_0`). As the car turns out, the obstacle moves
-    toward its side and the offset shrinks. The learnt plan turned back to the kerb it had
-    drifted to and into the parked car, shifted or not (`make demo`, `smoke_0`); so did a
-    path fixed in the world, with the pose's 0.5 m of noise. A pedestrian crossing moves
-    out of the way within `nudge_after`; a parked car does not.
+    less than `nudge_clear` m along its plan, and its plan goes on straight (its end at least
+    `aim_distance` m ahead and within `nudge_heading` degrees of the car's heading), it
+    nudges for the next `nudge_clear` m plus a car length: on each step it drives straight
+    on, shifted sideways, to the side first found (first the side the plan's end lies on),
+    by the least offset in 0.25 m steps (at most `nudge_max`) that frees the next
+    `nudge_clear` m, and two steps more (with one, the turning car's side clipped the parked
+    car, `smoke_0`). As the car turns out, the obstacle moves toward its side and the offset
+    shrinks. The learnt plan turned back to the kerb it had drifted to and into the parked
+    car, shifted or not (`make demo`, `smoke_0`); so did a path fixed in the world, with the
+    pose's 0.5 m of noise. A pedestrian crossing moves out of the way within `nudge_after`;
+    a parked car does not.
+
+    A nudge in a turn drove straight on off the road: on `long10` routes 0 and 1 (bf16,
+    `f8835ca`) the nudges that left the route began with the plan's end 16-63 degrees off the
+    heading, those that got past a parked car within 6. After `pass_after` s blocked (longer
+    than a red phase, so that a queue at a light is waited for) the offset may reach
+    `pass_max`, a lane: a car broken down in its lane, which the expert passes by a lane
+    change, needs about 2 m (`long10` route 2 stood behind one for good).
     """
 
     STEP = 0.25  # m between the offsets tried
@@ -226,12 +235,20 @@ class Nudge:
         self.side = 1.0
         self.offset = 0.0
         self.blocked_for = 0.0  # s stood blocked
+        self.reach = cfg.nudge_max  # m: the most offset of this nudge
         x = np.arange(1.0, cfg.nudge_clear + cfg.aim_distance + 1.0)
         self.ahead = np.column_stack([x, np.zeros_like(x)])  # straight on, 1 m apart
 
     def free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
         """`static_free` along the plan (W, 2)."""
         return static_free(path_samples(waypoints, self.cfg.sweep_step, self.cfg.sweep_distance), static, self.cfg)
+
+    def straight(self, waypoints: np.ndarray) -> bool:
+        """Whether the plan (W, 2) goes on straight: its end at least `aim_distance` m ahead,
+        within `nudge_heading` degrees of the car's heading."""
+        x, y = waypoints[-1]
+        angle = abs(math.degrees(math.atan2(y, x)))
+        return math.hypot(x, y) >= self.cfg.aim_distance and angle <= self.cfg.nudge_heading
 
     def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, dt: float) -> np.ndarray:
         """dt: s since the last step."""
@@ -244,13 +261,18 @@ class Nudge:
             if self.left <= 0:
                 self.left = None
         if self.left is None:
-            blocked = speed < cfg.brake_speed and self.free(waypoints, static) < cfg.nudge_clear  # noisy at a stand
+            blocked = (speed < cfg.brake_speed and self.straight(waypoints)
+                       and self.free(waypoints, static) < cfg.nudge_clear)  # noisy at a stand
             self.blocked_for = self.blocked_for + dt if blocked else 0.0
             if self.blocked_for < cfg.nudge_after:
                 return waypoints
+            self.reach = cfg.pass_max if self.blocked_for >= cfg.pass_after else cfg.nudge_max
+            lean = 1.0 if waypoints[-1, 1] >= 0 else -1.0
+            sides = (lean, -lean)
+        else:
+            sides = (self.side,)
         ahead = self.ahead
-        sides = (self.side,) if self.left is not None else (1.0, -1.0)
-        steps = int(round(cfg.nudge_max / self.STEP))
+        steps = int(round(self.reach / self.STEP))
         for k in range(0 if self.left is not None else 1, steps + 1):
             for side in sides:
                 if self.free(shifted(ahead, side * k * self.STEP, cfg.aim_distance), static) >= cfg.nudge_clear:

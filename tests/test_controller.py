@@ -256,12 +256,26 @@ def test_a_car_blocked_by_a_parked_car_steers_around_it_after_standing_and_not_b
     assert step(2_000_000_000, np.array([[6.0, -2.5]])).reason == "cruise"
     back = step(3_500_000_000, np.array([[6.0, 0.0]]))
     assert back.reason != "nudge" and back.s1 == pytest.approx(1.0, abs=0.25) and ctrl.nudge.left is None
-    # a lead car straight ahead cannot be passed within nudge_max: the car waits behind it
+    # in a turn the nudge would drive straight on off the road: the car waits
     ctrl = Controller(CFG)
-    lead = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-0.9, 0.0, 0.9)])
-    assert all(step(k * 1_000_000_000, lead).reason != "nudge" for k in range(6)) and ctrl.nudge.left is None
+    turn = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.12], 1)  # its end 31 degrees left
+    assert all(step(k * 1_000_000_000, parked, turn).reason != "nudge" for k in range(6)) and ctrl.nudge.left is None
     with pytest.raises(ConfigError, match="controller.nudge"):
         ControllerConfig(nudge_clear=0)
+
+
+def test_a_car_blocked_in_its_lane_waits_a_red_phase_then_passes_it_on_the_side_its_plan_leans_to():
+    # a car standing in the lane, 6-10.5 m ahead and 1.9 m wide: the ego needs about 2.3 m to pass
+    lead = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-0.9, 0.0, 0.9)])
+    plan = STRAIGHT + [0.0, -0.1]  # leaning right, as the expert's lane change would
+    ctrl = Controller(CFG)
+    step = lambda k: ctrl.step(plan, 0.0, np.zeros(3), None, k * 1_000_000_000, lead)  # noqa: E731
+    assert all(step(k).reason != "nudge" for k in range(30)) and ctrl.nudge.left is None  # a queue at a light
+    passing = step(30)
+    assert passing.reason == "nudge" and passing.steer < 0
+    assert -CFG.pass_max <= ctrl.nudge.offset <= -2.3
+    with pytest.raises(ConfigError, match="controller.pass"):
+        ControllerConfig(pass_max=1.0)
 
 
 def test_stop_sign_stops_then_proceeds():
