@@ -328,7 +328,6 @@ class Controller:
         self.stop_sign_pending = False  # seen and not yet stood for
         self.stop_sign_cleared = False
         self.stop_left: float | None = None  # metres still to go while a light or sign stops the car
-        self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
@@ -377,7 +376,7 @@ class Controller:
         if self.red_light.step(traffic[0] >= cfg.red_light_threshold, stamp):
             stop = "red_light"
         if stop:
-            target, reason = min(target, self._stop_ramp(speed, dt, stamp)), stop
+            target, reason = min(target, self._stop_ramp(speed, dt)), stop
         else:
             self.stop_left = None
         self.stamp = stamp
@@ -407,25 +406,20 @@ class Controller:
         aim = samples[samples[:, 3] > look - cfg.sweep_step, :2]  # from the last sample within the look-ahead
         return pure_pursuit(aim, cfg.wheelbase, math.radians(cfg.max_steer_angle))
 
-    def _stop_ramp(self, speed: float, dt: float, stamp: int) -> float:
+    def _stop_ramp(self, speed: float, dt: float) -> float:
         """The most target speed (m/s) while stopping: the speed from which stop_decel stops
-        the car in the distance still to go, at the first stopping step stop_distance or, for
-        a stop within creep_window s of standing for one, the least of it and the distance the
-        expert's stop from this speed takes (see the module docstring), less what the car has
-        driven since, and none once the car stands
+        the car in the distance still to go, at the first stopping step the least of
+        stop_distance and the distance the expert's stop from this speed takes (see the
+        module docstring), less what the car has driven since, and none once the car stands
         (< STANDING m/s): a car its plan stopped at the line, with metres of the distance
         left, rolled over the line at a red light (`long10` route 3)."""
         cfg = self.cfg
         if self.stop_left is None:
-            since = math.inf if self.stood_stopping is None else (stamp - self.stood_stopping) * 1e-9
-            creep = since <= cfg.creep_window  # an infinite window: every stop
-            expert = (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel)
-            self.stop_left = min(cfg.stop_distance, expert) if creep else cfg.stop_distance
+            self.stop_left = min(cfg.stop_distance, (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel))
         else:
             self.stop_left = max(0.0, self.stop_left - speed * dt)
         if speed < STANDING:
             self.stop_left = 0.0
-            self.stood_stopping = stamp
         return math.sqrt(2 * cfg.stop_decel * self.stop_left)
 
     def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:

@@ -183,23 +183,6 @@ def test_the_stop_distance_is_the_experts_from_that_speed_at_most_stop_distance(
         ControllerConfig(stop_margin=-1)
 
 
-def test_with_a_creep_window_only_a_stop_soon_after_standing_for_one_starts_at_the_experts_distance():
-    cfg = ControllerConfig(creep_window=10.0)
-    ctrl, red, plan = Controller(cfg), np.array([0.9, 0, 0]), np.array([[1.25 * (k + 1), 0.0] for k in range(10)])
-    ctrl.step(plan, 2.5, red, None, 0)
-    assert ctrl.stop_left == pytest.approx(cfg.stop_distance)  # the first approach: 6 m, not 4
-    ctrl.step(plan, 0.0, red, None, 3_000_000_000)  # stood for it
-    assert ctrl.step(plan, 0.0, np.zeros(3), None, 5_500_000_000).reason == "cruise"  # the output fell: it creeps
-    ctrl.step(plan, 2.5, red, None, 8_000_000_000)  # and fires again 5 s after standing
-    assert ctrl.stop_left == pytest.approx(4.0)
-    ctrl.step(plan, 0.0, red, None, 9_000_000_000)
-    assert ctrl.step(plan, 0.0, np.zeros(3), None, 11_500_000_000).reason == "cruise"
-    ctrl.step(plan, 2.5, red, None, 19_500_000_000)  # 10.5 s after it last stood: a stop of its own
-    assert ctrl.stop_left == pytest.approx(cfg.stop_distance)
-    with pytest.raises(ConfigError, match="controller.creep_window=-1"):
-        ControllerConfig(creep_window=-1)
-
-
 def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance():
     ctrl, red, dark = Controller(CFG), np.array([0.9, 0, 0]), np.zeros(3)
     plan = np.array([[1.5 * (k + 1), 0.0] for k in range(10)])  # 3 m/s
