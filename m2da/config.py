@@ -342,9 +342,9 @@ class ControllerConfig:
     `nudge_after` s, with a plan that goes on straight (within `nudge_heading` degrees), it
     steers around them, its plan shifted sideways by at most `nudge_max` m (0: never), or
     `pass_max` m after `pass_after` s, so that it is free for `nudge_clear` m, at most at
-    `nudge_speed` m/s (`controller.Nudge`). The safety program sweeps a `collision_buffer` (length, width) box
-    along the plan; it was 3.7 m long, shorter than the car, which let its bumper reach what it
-    stopped for.
+    `nudge_speed` m/s (`controller.Nudge`), keeping to the heading it began with by the compass.
+    The safety program sweeps a `collision_buffer` (length, width) box along the plan; it was
+    3.7 m long, shorter than the car, which let its bumper reach what it stopped for.
     """
 
     steering: str = "pure_pursuit"

@@ -208,22 +208,24 @@ class Nudge:
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
     less than `nudge_clear` m along its plan, and its plan goes on straight (its end at least
     `aim_distance` m ahead and within `nudge_heading` degrees of the car's heading), it
-    nudges for the next `nudge_clear` m plus a car length: on each step it drives straight
-    on, shifted sideways, to the side first found (first the side the plan's end lies on),
-    by the least offset in 0.25 m steps (at most `nudge_max`) that frees the next
+    nudges for the next `nudge_clear` m plus a car length. On each step it drives straight on
+    along the heading it had when the nudge began (by the compass; without one, where it
+    points now), shifted sideways to the side first found (first the side the plan's end
+    lies on) by the least offset in 0.25 m steps (at most `nudge_max`) that frees the next
     `nudge_clear` m, and two steps more (with one, the turning car's side clipped the parked
-    car, `smoke_0`). As the car turns out, the obstacle moves toward its side and the offset
+    car, `smoke_0`). As the car moves out, the obstacle moves toward its side and the offset
     shrinks. The learnt plan turned back to the kerb it had drifted to and into the parked
     car, shifted or not (`make demo`, `smoke_0`); so did a path fixed in the world, with the
-    pose's 0.5 m of noise. A pedestrian crossing moves out of the way within `nudge_after`;
-    a parked car does not.
+    pose's 0.5 m of noise (the compass's is 0.01 rad). A pedestrian crossing moves out of the
+    way within `nudge_after`; a parked car does not.
 
     A nudge in a turn drove straight on off the road: on `long10` routes 0 and 1 (bf16,
     `f8835ca`) the nudges that left the route began with the plan's end 16-63 degrees off the
     heading, those that got past a parked car within 6. After `pass_after` s blocked (longer
     than a red phase, so that a queue at a light is waited for) the offset may reach
     `pass_max`, a lane: a car broken down in its lane, which the expert passes by a lane
-    change, needs about 2 m (`long10` route 2 stood behind one for good).
+    change, needs about 2 m (`long10` route 2 stood behind one for good). Straight on from
+    where the car pointed, that pass turned it 34 degrees out and took it 6.9 m across.
     """
 
     STEP = 0.25  # m between the offsets tried
@@ -236,6 +238,7 @@ class Nudge:
         self.offset = 0.0
         self.blocked_for = 0.0  # s stood blocked
         self.reach = cfg.nudge_max  # m: the most offset of this nudge
+        self.start_yaw: float | None = None  # rad: the compass when it began
         x = np.arange(1.0, cfg.nudge_clear + cfg.aim_distance + 1.0)
         self.ahead = np.column_stack([x, np.zeros_like(x)])  # straight on, 1 m apart
 
@@ -250,8 +253,10 @@ class Nudge:
         angle = abs(math.degrees(math.atan2(y, x)))
         return math.hypot(x, y) >= self.cfg.aim_distance and angle <= self.cfg.nudge_heading
 
-    def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, dt: float) -> np.ndarray:
-        """dt: s since the last step."""
+    def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, dt: float,
+             yaw: float | None = None) -> np.ndarray:
+        """dt: s since the last step; yaw: the compass (rad, world), to keep to the heading
+        the nudge began with (None: straight on from where the car points now)."""
         cfg = self.cfg
         self.offset = 0.0
         if cfg.nudge_max <= 0:
@@ -269,9 +274,13 @@ class Nudge:
             self.reach = cfg.pass_max if self.blocked_for >= cfg.pass_after else cfg.nudge_max
             lean = 1.0 if waypoints[-1, 1] >= 0 else -1.0
             sides = (lean, -lean)
+            self.start_yaw = yaw
         else:
             sides = (self.side,)
         ahead = self.ahead
+        if yaw is not None and self.start_yaw is not None:  # the start's heading, in the car's frame now
+            turned = (yaw - self.start_yaw + math.pi) % (2 * math.pi) - math.pi
+            ahead = ahead[:, :1] * np.array([[math.cos(turned), -math.sin(turned)]])
         steps = int(round(self.reach / self.STEP))
         for k in range(0 if self.left is not None else 1, steps + 1):
             for side in sides:
@@ -331,11 +340,12 @@ class Controller:
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
-             stamp: int, static: np.ndarray | None = None) -> Control:
+             stamp: int, static: np.ndarray | None = None, yaw: float | None = None) -> Control:
         """waypoints (W, 2) m ego frame, 0.5 s apart (cfg.waypoint_dt); speed m/s;
         traffic (3,) probabilities (red light, stop sign, junction); tracks from the tracker;
         static: obstacle points (N, 2) m in the ego frame that stay where they are; those
-        behind the ego's centre are left out."""
+        behind the ego's centre are left out; yaw: the compass (rad, world), which a nudge
+        keeps to (`Nudge`)."""
         cfg = self.cfg
         waypoints = np.asarray(waypoints, dtype=float)
         if waypoints.ndim != 2 or waypoints.shape[0] < 2 or waypoints.shape[1] != 2:
@@ -348,7 +358,7 @@ class Controller:
         fixed = np.zeros((0, 2)) if static is None else np.asarray(static, dtype=float).reshape(-1, 2)
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
-        waypoints = self.nudge.step(waypoints, speed, fixed, dt)
+        waypoints = self.nudge.step(waypoints, speed, fixed, dt, yaw)
         nudging = self.nudge.left is not None
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
         s1 = s2 = static_free(samples, fixed, cfg)

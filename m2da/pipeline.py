@@ -171,7 +171,7 @@ class DrivePipeline:
             tracks = state.tracker.update(detections, frame.pose, frame.stamp)
             waypoints = out["waypoints"][i].numpy().astype(np.float64)
             control = state.controller.step(waypoints, frame.speed, traffic[i], tracks, frame.stamp,
-                                            self._static(samples[i]))
+                                            self._static(samples[i]), frame.pose[2])
             attention = None
             if "attention" in out:
                 p = out["attention"][i, 0].exp().numpy()

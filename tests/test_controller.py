@@ -278,6 +278,18 @@ def test_a_car_blocked_in_its_lane_waits_a_red_phase_then_passes_it_on_the_side_
         ControllerConfig(pass_max=1.0)
 
 
+def test_a_nudge_keeps_to_the_heading_it_began_with_by_the_compass():
+    parked = np.array([[x, y] for x in np.arange(5.0, 9.6, 0.25) for y in (-0.2, -1.2, -2.1)])
+    for yaw, turn_back in ((None, False), (0.6, True)):
+        ctrl = Controller(CFG)
+        for k in range(4):  # stood 3 s, then nudges at compass 0
+            c = ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, k * 1_000_000_000, parked, 0.0 if yaw else None)
+        assert c.reason == "nudge" and c.steer > 0
+        # turned 0.6 rad left, past the parked car: back to the start's heading, or straight on without a compass
+        out = ctrl.step(STRAIGHT, 1.5, np.zeros(3), None, 4_000_000_000, np.zeros((0, 2)), yaw)
+        assert out.reason == "nudge" and (out.steer < -0.3 if turn_back else out.steer == pytest.approx(0.0, abs=1e-6))
+
+
 def test_stop_sign_stops_then_proceeds():
     ctrl = Controller(CFG)
     sign = np.array([0.0, 0.9, 0.0])
