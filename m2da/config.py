@@ -331,8 +331,9 @@ class ControllerConfig:
     'pid' is InterFuser's turn PID (`turn_pid`) on the angle to it divided by 90 degrees, always
     at `aim_distance`. A red light or stop sign caps the target speed at the speed that stops
     the car, at `stop_decel` m/s^2, past where the heads first said so by `stop_distance` m or,
-    if less, by (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then: the
-    heads learnt where the expert starts to stop (`sim_client.collect`), where its stop cap, at
+    if less and the car stood for a stop within the last `creep_window` s, by
+    (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then: the heads learnt
+    where the expert starts to stop (`sim_client.collect`), where its stop cap, at
     COMFORT_DECEL 2 m/s^2 to 1 m before the line, falls below its speed plus its STOPPING_MARGIN
     of 1.5 m/s: 8.6 m before the line at 4 m/s, 5.0 m at 2.5 m/s. A stop sign's stop counts only
     in the last 6 m before the line. Those outputs count as on until they have been below their
@@ -373,6 +374,7 @@ class ControllerConfig:
     stop_decel: float = 2.0
     stop_distance: float = 6.0
     stop_margin: float = 1.5
+    creep_window: float = 10.0
     signal_hold: float = 2.0
     lidar_obstacle_points: int = 2
     static_gap: float = 2.5
@@ -398,6 +400,7 @@ class ControllerConfig:
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
         _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
         _check(self.stop_margin >= 0, "controller.stop_margin", self.stop_margin, ">= 0 m/s")
+        _check(self.creep_window >= 0, "controller.creep_window", self.creep_window, ">= 0 s")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
         nudge = (self.static_gap, self.nudge_after, self.nudge_max, self.nudge_clear, self.nudge_speed)
         _check(min(nudge[:3]) >= 0 and min(nudge[3:]) > 0, "controller.nudge", nudge,

@@ -30,10 +30,15 @@ few tenths of a metre are 10-15 degrees of steering: with that aim the car left 
 A red light or stop sign stops the car past where the heads first said so, at `stop_decel`
 (2 m/s^2), instead of braking at once as InterFuser does: the target speed is at most
 sqrt(2 stop_decel d) with d the distance still to go, and 0 once the car has stood (its
-plan may stop it sooner, at the line). d starts at `stop_distance` (6 m) or, if less, at
-(v + `stop_margin`)^2 / (2 stop_decel) for the speed v the car had then: the heads learnt
-the expert's stop, which begins where that much is left to 1 m before the line. From
-2.5 m/s that is 5 m before it, and a fixed 6 m took the car over the line. Both outputs are
+plan may stop it sooner, at the line). d starts at `stop_distance` (6 m), or, for a stop
+within `creep_window` s (10) of standing for one and if less, at (v + `stop_margin`)^2 /
+(2 stop_decel) for the speed v the car had then: the heads learnt the expert's stop, which
+begins where that much is left to 1 m before the line. A car that had stood at a red light
+4-6 m back crept on as the output fell, and at the next firing, at 0.7-3 m/s, a fixed 6 m
+took it over the line (three lights on `long10` route 0, bf16). For every stop (session 12)
+the car stood 7.7-7.8 m back on its first approach, where the red light output read
+0.33-0.47 through green and red alike, above its 0.30 threshold, and stood there until the
+run was declared blocked (`long10` route 1). Both outputs are
 held (`Held`): one counts from its first step at its threshold until it has been below it for
 `signal_hold` s (2), and a stop sign, once seen, stops the car whatever its output does next. Near the line
 the sign or light leaves the signal band's view, and the outputs dropped there for a frame
@@ -337,6 +342,7 @@ class Controller:
         self.stop_sign_pending = False  # seen and not yet stood for
         self.stop_sign_cleared = False
         self.stop_left: float | None = None  # metres still to go while a light or sign stops the car
+        self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
@@ -386,7 +392,7 @@ class Controller:
         if self.red_light.step(traffic[0] >= cfg.red_light_threshold, stamp):
             stop = "red_light"
         if stop:
-            target, reason = min(target, self._stop_ramp(speed, dt)), stop
+            target, reason = min(target, self._stop_ramp(speed, dt, stamp)), stop
         else:
             self.stop_left = None
         self.stamp = stamp
@@ -416,20 +422,25 @@ class Controller:
         aim = samples[samples[:, 3] > look - cfg.sweep_step, :2]  # from the last sample within the look-ahead
         return pure_pursuit(aim, cfg.wheelbase, math.radians(cfg.max_steer_angle))
 
-    def _stop_ramp(self, speed: float, dt: float) -> float:
+    def _stop_ramp(self, speed: float, dt: float, stamp: int) -> float:
         """The most target speed (m/s) while stopping: the speed from which stop_decel stops
-        the car in the distance still to go, at the first stopping step the least of
-        stop_distance and the distance the expert's stop from this speed takes (see the
-        module docstring), less what the car has driven since, and none once the car stands
+        the car in the distance still to go, at the first stopping step stop_distance or, for
+        a stop within creep_window s of standing for one, the least of it and the distance the
+        expert's stop from this speed takes (see the module docstring), less what the car has
+        driven since, and none once the car stands
         (< STANDING m/s): a car its plan stopped at the line, with metres of the distance
         left, rolled over the line at a red light (`long10` route 3)."""
         cfg = self.cfg
         if self.stop_left is None:
-            self.stop_left = min(cfg.stop_distance, (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel))
+            since = math.inf if self.stood_stopping is None else (stamp - self.stood_stopping) * 1e-9
+            creep = since <= cfg.creep_window
+            expert = (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel)
+            self.stop_left = min(cfg.stop_distance, expert) if creep else cfg.stop_distance
         else:
             self.stop_left = max(0.0, self.stop_left - speed * dt)
         if speed < STANDING:
             self.stop_left = 0.0
+            self.stood_stopping = stamp
         return math.sqrt(2 * cfg.stop_decel * self.stop_left)
 
     def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:

@@ -154,33 +154,61 @@ def test_standing_at_a_stop_does_not_steer_after_its_plan():
     assert ctrl.step(STRAIGHT, 0.05, np.zeros(3), None, 300_000_000).steer == pytest.approx(0.0, abs=1e-9)
 
 
-def test_a_red_light_stops_the_car_where_the_experts_stop_from_that_speed_ends():
-    ctrl, red = Controller(CFG), np.array([0.9, 0, 0])
-    plan = np.array([[1.5 * (k + 1), 0.0] for k in range(10)])  # 3 m/s
-    first = ctrl.step(plan, 3.0, red, None, 0)  # (3 + 1.5)^2 / 4 = 5.06 m to go: 4.5 m/s, the plan's 3 rules
+def _stood_at_a_light(plan: np.ndarray) -> Controller:
+    """A controller whose car stood for a red light at 0 s and was let go at 2.5 s: a stop
+    that begins within creep_window (10 s) of that is a creep's."""
+    ctrl = Controller(CFG)
+    ctrl.step(plan, 0.0, np.array([0.9, 0, 0]), None, 0)
+    assert ctrl.step(plan, 0.0, np.zeros(3), None, 2_500_000_000).reason == "cruise"
+    return ctrl
+
+
+S = 1_000_000_000  # ns
+
+
+def test_a_red_light_stops_a_creeping_car_where_the_experts_stop_from_that_speed_ends():
+    plan, red = np.array([[1.5 * (k + 1), 0.0] for k in range(10)]), np.array([0.9, 0, 0])  # 3 m/s
+    ctrl = _stood_at_a_light(plan)
+    first = ctrl.step(plan, 3.0, red, None, 5 * S)  # (3 + 1.5)^2 / 4 = 5.06 m to go: 4.5 m/s, the plan's 3 rules
     assert (first.reason, first.target_speed) == ("red_light", pytest.approx(3.0))
-    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven, 0.56 m to go
+    near = ctrl.step(plan, 3.0, red, None, int(6.5 * S))  # 4.5 m driven, 0.56 m to go
     assert near.target_speed == pytest.approx(1.5) and near.brake == 1.0
-    assert ctrl.step(plan, 2.0, red, None, 2_500_000_000).target_speed == 0.0  # 2 m more: there
-    assert ctrl.step(plan, 0.0, red, None, 3_000_000_000).brake == 1.0
-    assert ctrl.step(plan, 0.0, np.zeros(3), None, 4_500_000_000).reason == "red_light"  # held 2 s
-    green = ctrl.step(plan, 0.0, np.zeros(3), None, 5_100_000_000)
+    assert ctrl.step(plan, 2.0, red, None, int(7.5 * S)).target_speed == 0.0  # 2 m more: there
+    assert ctrl.step(plan, 0.0, red, None, 8 * S).brake == 1.0
+    assert ctrl.step(plan, 0.0, np.zeros(3), None, int(9.5 * S)).reason == "red_light"  # held 2 s
+    green = ctrl.step(plan, 0.0, np.zeros(3), None, int(10.1 * S))
     assert green.reason == "cruise" and green.throttle > 0
-    again = ctrl.step(plan, 3.0, red, None, 5_600_000_000)  # a new stop has its whole distance again
+    again = ctrl.step(plan, 3.0, red, None, int(10.6 * S))  # a new stop has its whole distance again
     assert again.target_speed == pytest.approx(3.0)
-    assert ctrl.step(plan, 0.05, red, None, 6_100_000_000).target_speed == 0.0  # stood early: stays
-    assert ctrl.step(plan, 0.0, red, None, 6_600_000_000).brake == 1.0
+    assert ctrl.step(plan, 0.05, red, None, int(11.1 * S)).target_speed == 0.0  # stood early: stays
+    assert ctrl.step(plan, 0.0, red, None, int(11.6 * S)).brake == 1.0
 
 
 @pytest.mark.parametrize("speed, distance", [(4.0, 6.0), (2.5, 4.0), (1.0, 1.5625)])
-def test_the_stop_distance_is_the_experts_from_that_speed_at_most_stop_distance(speed, distance):
+def test_a_creeps_stop_distance_is_the_experts_from_that_speed_at_most_stop_distance(speed, distance):
     """The expert starts to stop (the heads' label) (v + 1.5)^2 / 4 m before 1 m short of the line."""
     plan = np.array([[speed / 2 * (k + 1), 0.0] for k in range(10)])
-    ctrl = Controller(CFG)
-    ctrl.step(plan, speed, np.array([0.9, 0, 0]), None, 0)
+    ctrl = _stood_at_a_light(plan)
+    ctrl.step(plan, speed, np.array([0.9, 0, 0]), None, 5 * S)
     assert ctrl.stop_left == pytest.approx(distance)
     with pytest.raises(ConfigError, match="controller.stop_margin=-1"):
         ControllerConfig(stop_margin=-1)
+
+
+def test_only_a_stop_within_creep_window_of_standing_for_one_starts_at_the_experts_distance():
+    ctrl, red, plan = Controller(CFG), np.array([0.9, 0, 0]), np.array([[1.25 * (k + 1), 0.0] for k in range(10)])
+    ctrl.step(plan, 2.5, red, None, 0)
+    assert ctrl.stop_left == pytest.approx(CFG.stop_distance)  # the first approach: 6 m, not 4
+    ctrl.step(plan, 0.0, red, None, 3 * S)  # stood for it
+    assert ctrl.step(plan, 0.0, np.zeros(3), None, int(5.5 * S)).reason == "cruise"  # the output fell: it creeps
+    ctrl.step(plan, 2.5, red, None, 8 * S)  # and fires again 5 s after standing
+    assert ctrl.stop_left == pytest.approx(4.0)
+    ctrl.step(plan, 0.0, red, None, 9 * S)
+    assert ctrl.step(plan, 0.0, np.zeros(3), None, int(11.5 * S)).reason == "cruise"
+    ctrl.step(plan, 2.5, red, None, int(19.5 * S))  # 10.5 s after it last stood: a stop of its own
+    assert ctrl.stop_left == pytest.approx(CFG.stop_distance)
+    with pytest.raises(ConfigError, match="controller.creep_window=-1"):
+        ControllerConfig(creep_window=-1)
 
 
 def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance():
@@ -189,8 +217,8 @@ def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance(
     ctrl.step(plan, 3.0, red, None, 0)
     flicker = ctrl.step(plan, 3.0, dark, None, 1_000_000_000)  # the light left the band's view
     assert flicker.reason == "red_light"
-    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven of 5.06, not a fresh 5.06
-    assert near.target_speed == pytest.approx(1.5)
+    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven of 6, not a fresh 6
+    assert near.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 1.5))
     unheld = Controller(ControllerConfig(signal_hold=0.0))
     unheld.step(plan, 3.0, red, None, 0)
     assert unheld.step(plan, 3.0, dark, None, 1_000_000_000).reason == "cruise"
