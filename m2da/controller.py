@@ -208,7 +208,7 @@ def shifted(waypoints: np.ndarray, offset: float, ramp: float) -> np.ndarray:
 
 
 class Nudge:
-    """step(waypoints, speed, static, dt) -> the plan (W, 2) to drive, shifted around static obstacles.
+    """step(waypoints, speed, static, dt, yaw) -> the plan (W, 2) to drive, shifted around static obstacles.
 
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
     less than `nudge_clear` m along its plan, and its plan goes on straight (its end at least
