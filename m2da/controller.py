@@ -35,14 +35,14 @@ within `creep_window` s (10) of standing for one and if less, at (v + `stop_marg
 (2 stop_decel) for the speed v the car had then: the heads learnt the expert's stop, which
 begins where that much is left to 1 m before the line. A car that had stood at a red light
 4-6 m back crept on as the output fell, and at the next firing, at 0.7-3 m/s, a fixed 6 m
-took it over the line (three lights on `long10` route 0, bf16). For every stop (session 12)
-the car stood 7.7-7.8 m back on its first approach, where the red light output read
-0.33-0.47 through green and red alike, above its 0.30 threshold, and stood there until the
-run was declared blocked (`long10` route 1). Both outputs are
-held (`Held`): one counts from its first step at its threshold until it has been below it for
-`signal_hold` s (2), and a stop sign, once seen, stops the car whatever its output does next. Near the line
-the sign or light leaves the signal band's view, and the outputs dropped there for a frame
-or two: each drop ended the stop and the next firing began a fresh `stop_distance`, so the
+took it over the line (three lights on `long10` route 0, bf16). With the shorter distance
+for every stop (session 12) the car stood 7.7-7.8 m back on its first approach, where the
+red light output read 0.33-0.47 through green and red alike, above its 0.30 threshold: on a
+run of `long10` route 1 it stood there for over two minutes. Both outputs are held
+(`Held`): one counts from its first step at its threshold until it has been below it for
+`signal_hold` s (2), and a stop sign, once seen, stops the car whatever its output does
+next. Near the line the sign or light leaves the signal band's view, and the outputs
+dropped there for a frame or two: each drop ended the stop and the next firing began a fresh `stop_distance`, so the
 car ran stop signs and a red light (`make demo`, `smoke_0`, 89e68105). Our heads learnt the
 expert's "stopping for it now", which begins 8.6 m before the line at 4 m/s. A full brake
 there (8 m/s^2 here) stood the car outside the stop zone a stop sign must be stopped in (the
@@ -427,9 +427,9 @@ class Controller:
         the car in the distance still to go, at the first stopping step stop_distance or, for
         a stop within creep_window s of standing for one, the least of it and the distance the
         expert's stop from this speed takes (see the module docstring), less what the car has
-        driven since, and none once the car stands
-        (< STANDING m/s): a car its plan stopped at the line, with metres of the distance
-        left, rolled over the line at a red light (`long10` route 3)."""
+        driven since, and none once the car stands (< STANDING m/s): a car its plan stopped at
+        the line, with metres of the distance left, rolled over the line at a red light
+        (`long10` route 3)."""
         cfg = self.cfg
         if self.stop_left is None:
             since = math.inf if self.stood_stopping is None else (stamp - self.stood_stopping) * 1e-9
