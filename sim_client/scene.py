@@ -23,6 +23,7 @@ LAMP = {"red": (255, 30, 20), "yellow": (255, 200, 0), "green": (40, 255, 90)}
 LAMP_OFF = (35, 35, 35)
 STOP_RED = (200, 20, 25)
 POLE = (110, 110, 115)
+POLE_CLEARANCE = LANE_WIDTH / 2 + 0.75  # m from a pole to a lane's centre: 0.75 m beyond its edge
 
 
 @dataclass
@@ -68,6 +69,7 @@ class Ground:
         sidewalks, roads, junctions, white, yellow = (layer[1] for layer in layers)
         self.lights: list[TrafficLight] = []
         self.signs: list[StopSign] = []
+        lanes = _LaneClearance(town)
         for road in town.roads:
             line, hw = road.centerline, road.half_width
             for a, b in ((hw, hw + SIDEWALK_WIDTH), (-hw - SIDEWALK_WIDTH, -hw)):
@@ -88,14 +90,56 @@ class Ground:
                     right = np.array([math.sin(h), -math.cos(h)])
                     if jn.control == "lights":  # far side of the junction, right of the arriving lanes
                         far = jn.center + np.array([math.cos(h), math.sin(h)]) * jn.radius * 0.8 + right * (hw + 1.0)
-                        self.lights.append(TrafficLight(jn.id, road.id, far, h + math.pi))
+                        self.lights.append(TrafficLight(jn.id, road.id, lanes.clear(far, right), h + math.pi))
                     else:
                         near = pts[-1] - np.array([math.cos(h), math.sin(h)]) * STOP_LINE_SETBACK + right * (hw + 0.8)
-                        self.signs.append(StopSign(jn.id, road.id, near, h + math.pi))
+                        self.signs.append(StopSign(jn.id, road.id, lanes.clear(near, right), h + math.pi))
         for jn in town.junctions:
             t = np.linspace(0, 2 * math.pi, 24, endpoint=False)
             junctions.append(jn.center + jn.radius * np.column_stack([np.cos(t), np.sin(t)]))
         self.layers = [(color, polys) for color, polys in layers if polys]
+
+
+class _LaneClearance:
+    """clear(point, away) -> the nearest point to `point`, on grid steps of 0.25 m no nearer the
+    road than it (along `away`, a unit vector), at least POLE_CLEARANCE m from every lane's
+    centre line, connectors included.
+
+    A light's pole stood where the arriving road, carried on across the junction, would end:
+    where the road beyond is wider, or bends, or a connector turns close by, that lay in a
+    lane (41 of the 76 lights of the `long10` town within 2.5 m of a lane's centre, 15 within
+    1.5 m). The expert drove through them; the learnt agent's LiDAR brake stood it in front of
+    one for good (`long10` routes 0 and 1, the turns at (438, 503))."""
+
+    STEP, REACH = 0.25, 8.0  # m
+    CHUNK = 64  # candidates tried at once
+
+    def __init__(self, town: Town):
+        self.a = np.concatenate([lane.points[:-1] for lane in town.lanes])
+        self.b = np.concatenate([lane.points[1:] for lane in town.lanes])
+        k = np.arange(-self.REACH, self.REACH + 1e-9, self.STEP)
+        across, along = np.meshgrid(k[k >= 0], k, indexing="ij")
+        order = np.argsort(np.hypot(across, along).ravel(), kind="stable")
+        self.grid = np.column_stack([across.ravel(), along.ravel()])[order]  # nearest first
+
+    def distance(self, points: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
+        """m from each of `points` (N, 2) to the nearest lane segment (of those in `near`)."""
+        a, b = (self.a, self.b) if near is None else (self.a[near], self.b[near])
+        ab, ap = b - a, points[:, None] - a
+        t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        return np.linalg.norm(ap - t[..., None] * ab, axis=-1).min(1)
+
+    def clear(self, point: np.ndarray, away: np.ndarray) -> np.ndarray:
+        along = np.array([-away[1], away[0]])
+        candidates = point + self.grid[:, :1] * away + self.grid[:, 1:] * along
+        near = np.minimum(np.linalg.norm(self.a - point, axis=1),
+                          np.linalg.norm(self.b - point, axis=1)) < self.REACH * 1.5 + POLE_CLEARANCE + 5.0
+        for start in range(0, len(candidates), self.CHUNK):  # most poles are clear where they are
+            free = np.nonzero(self.distance(candidates[start:start + self.CHUNK], near) >= POLE_CLEARANCE)[0]
+            if len(free):
+                return candidates[start + free[0]]
+        raise ValueError(f"no place for a pole within {self.REACH} m of {point.round(1).tolist()} "
+                         f"clear of the lanes by {POLE_CLEARANCE} m")
 
 
 def _bands(line: np.ndarray, a: float, b: float, chunk: int, dashed: bool = False) -> list[np.ndarray]:

@@ -9,6 +9,7 @@ from sim_client.camera import CAMERAS, camera_pose, project, to_camera
 from sim_client.expert import Expert
 from sim_client.route import RouteError, build_route, load_routes
 from sim_client.run import ExpertAgent, load_suite, make_episode, run_route
+from sim_client.scene import POLE_CLEARANCE, Ground
 from sim_client.scoring import RouteScorer
 from sim_client.sensors import Sensors, truth
 from sim_client.town import Town, TownParams
@@ -40,6 +41,20 @@ def test_town_is_deterministic_and_connected():
     road = [lane.id for lane in a.lanes if not lane.is_connector]
     for start, goal in zip(road[::5], road[3::7]):
         assert a.shortest_path(start, goal)[-1] == goal
+
+
+def test_poles_stand_clear_of_every_lane():
+    """A light's pole once stood in the lane a right turn leaves by, where the road beyond
+    the junction is wider than the arriving one; the LiDAR brake stood the car before it."""
+    town = Town.generate(901, TownParams(two_lanes=0.5))
+    ground = Ground(town)
+    a = np.concatenate([lane.points[:-1] for lane in town.lanes])
+    b = np.concatenate([lane.points[1:] for lane in town.lanes])
+    for pole in ground.lights + ground.signs:
+        ab, ap = b - a, pole.position - a
+        t = np.clip((ap * ab).sum(1) / (ab * ab).sum(1), 0, 1)
+        assert np.linalg.norm(ap - t[:, None] * ab, axis=1).min() >= POLE_CLEARANCE - 1e-9, pole
+    assert ground.lights and ground.signs
 
 
 def test_same_seed_same_drive():
