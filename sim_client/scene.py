@@ -24,6 +24,7 @@ LAMP_OFF = (35, 35, 35)
 STOP_RED = (200, 20, 25)
 POLE = (110, 110, 115)
 POLE_CLEARANCE = LANE_WIDTH / 2 + 0.75  # m from a pole to a lane's centre: 0.75 m beyond its edge
+POLE_SIZE = 0.15  # m: a light's or sign's pole, square
 
 
 @dataclass
@@ -98,6 +99,11 @@ class Ground:
             t = np.linspace(0, 2 * math.pi, 24, endpoint=False)
             junctions.append(jn.center + jn.radius * np.column_stack([np.cos(t), np.sin(t)]))
         self.layers = [(color, polys) for color, polys in layers if polys]
+
+    @property
+    def poles(self) -> np.ndarray:
+        """Boxes (N, 5) [x, y, yaw, length, width] of the lights' poles, then the signs'."""
+        return np.array([[*p.position, 0.0, POLE_SIZE, POLE_SIZE] for p in self.lights + self.signs]).reshape(-1, 5)
 
 
 class _LaneClearance:
@@ -198,7 +204,7 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
             glass = tuple(int(0.5 * c + 40) for c in a.color)
             parts += [(0.25, 0.55 * a.height + 0.2, a.color, kind), (0.55 * a.height + 0.2, a.height, glass, kind)]
     for light in (light for light in world.ground.lights if near(light.position)):
-        boxes += [[*light.position, 0.0, 0.15, 0.15], [*light.position, light.facing, 0.35, 0.45]]
+        boxes += [[*light.position, 0.0, POLE_SIZE, POLE_SIZE], [*light.position, light.facing, 0.35, 0.45]]
         parts += [(0.0, 4.2, POLE, "pole"), (3.4, 4.6, (30, 30, 30), "pole")]
         state = world.town.junctions[light.junction].light_state(light.road, world.time)
         centre = light.position + 0.18 * np.array([math.cos(light.facing), math.sin(light.facing)])
@@ -207,7 +213,7 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
             panels.append(Panel(_disc(centre, light.facing, 4.35 - 0.4 * k, 0.14), LAMP[name] if lit else LAMP_OFF,
                                 emissive=lit))
     for sign in (sign for sign in world.ground.signs if near(sign.position)):
-        boxes.append([*sign.position, 0.0, 0.15, 0.15])
+        boxes.append([*sign.position, 0.0, POLE_SIZE, POLE_SIZE])
         parts.append((0.0, 2.2, POLE, "pole"))
         front = 0.05 * np.array([math.cos(sign.facing), math.sin(sign.facing)])
         panels.append(Panel(_disc(sign.position + front, sign.facing, 2.35, 0.38, n=8), STOP_RED))

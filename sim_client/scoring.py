@@ -5,7 +5,8 @@ leaderboard's rules and ends the route when they say so:
 
 - route completion: 1 m route points passed in order (a point is passed once the ego is
   ahead of it along the route's direction; only the next `window + 1` points are tried);
-- collisions with pedestrians (x0.50), vehicles (x0.60) and static objects (x0.65), as the
+- collisions with pedestrians (x0.50), vehicles (x0.60) and static objects (x0.65: parked
+  cars, props, the poles of lights and signs), as the
   leaderboard's CollisionTest counts them: not the actor of the last one counted within 5 s
   of it, and none while the ego is within 3 m of where one was counted (a place is
   forgotten once the ego is 5 m from it), so a car standing against a prop counts once;
@@ -63,10 +64,11 @@ class StepReport:
     """What the world saw in one step. Positions in the world frame (m).
 
     collisions: (actor_id, kind) pairs touching the ego this step, kind one of
-    'pedestrian', 'vehicle', 'static'; red_lights: ids of lights whose junction the ego
-    entered on red this step; stop_zone: id of the stop-sign zone the ego is in, or None;
-    in_route_lanes: whether the ego is on a lane of its route (not off-road, not on the
-    opposite lane); distance: metres driven this step.
+    'pedestrian', 'vehicle', 'static' (a light's or sign's pole: a negative id);
+    red_lights: ids of lights whose junction the ego entered on red this step; stop_zone: id
+    of the stop-sign zone the ego is in, or None; in_route_lanes: whether the ego is on a
+    lane of its route (not off-road, not on the opposite lane); distance: metres driven this
+    step.
     """
 
     time: float

@@ -104,6 +104,7 @@ class World:
     def __init__(self, town: Town, route: Route, cfg: WorldConfig, ego_params: vehicle.VehicleParams = EGO):
         self.town, self.route, self.cfg, self.ego_params = town, route, cfg, ego_params
         self.ground = Ground(town)
+        self._poles = self.ground.poles  # layout the ego can hit: ids -1, -2, ... (actors count from 1)
         self.rng = np.random.default_rng(cfg.seed)
         self.time = 0.0
         self.step_count = 0
@@ -310,6 +311,10 @@ class World:
         if self.actors:
             hit = boxes_overlap(ego_box[None], np.array([a.box_row for a in self.actors]))[0]
             collisions = [(a.id, a.kind) for a, h in zip(self.actors, hit) if h]
+        near = np.nonzero(np.abs(self._poles[:, :2] - self.ego.position).max(1) < self.ego_params.length)[0]
+        if len(near):
+            hit = boxes_overlap(ego_box[None], self._poles[near])[0]
+            collisions += [(-1 - int(i), "static") for i in near[hit]]
         red, stop_zone, in_lanes = self._ego_traffic_rules()
         return StepReport(self.time, (self.ego.x, self.ego.y), self.ego.speed,
                           float(np.hypot(*(self.ego.position - old))), collisions, red, stop_zone, in_lanes)

@@ -57,6 +57,20 @@ def test_poles_stand_clear_of_every_lane():
     assert ground.lights and ground.signs
 
 
+def test_driving_into_a_pole_is_a_layout_collision():
+    town = Town.generate(3, SMALL)
+    lane = _straight_lane(town)
+    world = _bare_world(town, [lane.id])
+    pole = world.ground.signs[0] if world.ground.signs else world.ground.lights[0]
+    h = float(lane.heading[0])
+    world.ego = vehicle.VehicleState(*(pole.position - 4.0 * np.array([math.cos(h), math.sin(h)])), h, 4.0)
+    scorer = RouteScorer(world.route.points, "pole")
+    for _ in range(int(2 / vehicle.DT)):
+        scorer.step(world.step(0.0, 0.5, 0.0))
+    assert len(scorer.infractions["collisions_layout"]) == 1
+    assert "type=static and id=-" in scorer.infractions["collisions_layout"][0]
+
+
 def test_same_seed_same_drive():
     spec = load_suite("smoke")[0]
     first, second = run_route(spec, ExpertAgent()), run_route(spec, ExpertAgent())
