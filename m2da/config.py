@@ -340,10 +340,12 @@ class ControllerConfig:
     thresholds for `signal_hold` s. A LiDAR BEV cell with at least `lidar_obstacle_points`
     points above the ground is an obstacle for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
-    `nudge_after` s, with a plan that goes on straight (within `nudge_heading` degrees), it
-    steers around them, its plan shifted sideways by at most `nudge_max` m (0: never), or
-    `pass_max` m after `pass_after` s, so that it is free for `nudge_clear` m, at most at
-    `nudge_speed` m/s (`controller.Nudge`), keeping to the heading it began with by the compass.
+    `nudge_after` s, it steers around them, at most at `nudge_speed` m/s, by the least sideways
+    shift (at most `nudge_max` m; 0: never) that frees `nudge_clear` m (`controller.Nudge`).
+    With a plan that goes on straight (its end within `nudge_heading` degrees) it drives straight
+    on, keeping to the heading it began with by the compass, and after `pass_after` s the shift
+    may reach `pass_max` m; with a turning plan it drives that plan, shifted, or with
+    `nudge_turns` false it waits.
     The safety program sweeps a `collision_buffer` (length, width) box along the plan; it was
     3.7 m long, shorter than the car, which let its bumper reach what it stopped for.
     """
@@ -383,6 +385,7 @@ class ControllerConfig:
     nudge_clear: float = 10.0
     nudge_speed: float = 1.5
     nudge_heading: float = 10.0
+    nudge_turns: bool = True
     pass_after: float = 30.0
     pass_max: float = 3.5
 

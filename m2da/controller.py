@@ -211,11 +211,11 @@ class Nudge:
     """step(waypoints, speed, static, dt, yaw) -> the plan (W, 2) to drive, shifted around static obstacles.
 
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
-    less than `nudge_clear` m along its plan, and its plan goes on straight (its end at least
-    `aim_distance` m ahead and within `nudge_heading` degrees of the car's heading), it
-    nudges for the next `nudge_clear` m plus a car length. On each step it drives straight on
-    along the heading it had when the nudge began (by the compass; without one, where it
-    points now), shifted sideways to the side first found (first the side the plan's end
+    less than `nudge_clear` m along its plan, and its plan goes on (its end at least
+    `aim_distance` m ahead), it nudges for the next `nudge_clear` m plus a car length. With a
+    plan that goes on straight (its end within `nudge_heading` degrees of the car's heading),
+    on each step it drives straight on along the heading it had when the nudge began (by the
+    compass; without one, where it points now), shifted sideways to the side first found (first the side the plan's end
     lies on) by the least offset in 0.25 m steps (at most `nudge_max`) that frees the next
     `nudge_clear` m, and two steps more (with one, the turning car's side clipped the parked
     car, `smoke_0`). As the car moves out, the obstacle moves toward its side and the offset
@@ -231,6 +231,11 @@ class Nudge:
     `pass_max`, a lane: a car broken down in its lane, which the expert passes by a lane
     change, needs about 2 m (`long10` route 2 stood behind one for good). Straight on from
     where the car pointed, that pass turned it 34 degrees out and took it 6.9 m across.
+
+    In a turn (with `nudge_turns`) it drives the learnt plan of each step instead, shifted in
+    the same way, by at most `nudge_max`: the plan has the turn that straight on lacks. On
+    `long10` routes 0 and 1 (session 13) the car had cut a junction turn and stood for good
+    before a pole 5 m ahead, its plan turning 16-37 degrees past it.
     """
 
     STEP = 0.25  # m between the offsets tried
@@ -244,6 +249,7 @@ class Nudge:
         self.blocked_for = 0.0  # s stood blocked
         self.reach = cfg.nudge_max  # m: the most offset of this nudge
         self.start_yaw: float | None = None  # rad: the compass when it began
+        self.turning = False  # whether this nudge shifts the learnt plan (in a turn) or drives straight on
         x = np.arange(1.0, cfg.nudge_clear + cfg.aim_distance + 1.0)
         self.ahead = np.column_stack([x, np.zeros_like(x)])  # straight on, 1 m apart
 
@@ -271,19 +277,24 @@ class Nudge:
             if self.left <= 0:
                 self.left = None
         if self.left is None:
-            blocked = (speed < cfg.brake_speed and self.straight(waypoints)
+            x, y = waypoints[-1]
+            blocked = (speed < cfg.brake_speed and math.hypot(x, y) >= cfg.aim_distance
+                       and (cfg.nudge_turns or self.straight(waypoints))
                        and self.free(waypoints, static) < cfg.nudge_clear)  # noisy at a stand
             self.blocked_for = self.blocked_for + dt if blocked else 0.0
             if self.blocked_for < cfg.nudge_after:
                 return waypoints
-            self.reach = cfg.pass_max if self.blocked_for >= cfg.pass_after else cfg.nudge_max
-            lean = 1.0 if waypoints[-1, 1] >= 0 else -1.0
+            self.turning = not self.straight(waypoints)
+            self.reach = cfg.pass_max if self.blocked_for >= cfg.pass_after and not self.turning else cfg.nudge_max
+            lean = 1.0 if y >= 0 else -1.0
             sides = (lean, -lean)
             self.start_yaw = yaw
         else:
             sides = (self.side,)
         ahead = self.ahead
-        if yaw is not None and self.start_yaw is not None:  # the start's heading, in the car's frame now
+        if self.turning:  # the learnt plan itself, shifted
+            ahead = waypoints
+        elif yaw is not None and self.start_yaw is not None:  # the start's heading, in the car's frame now
             turned = (yaw - self.start_yaw + math.pi) % (2 * math.pi) - math.pi
             ahead = ahead[:, :1] * np.array([[math.cos(turned), -math.sin(turned)]])
         steps = int(round(self.reach / self.STEP))

@@ -284,12 +284,27 @@ def test_a_car_blocked_by_a_parked_car_steers_around_it_after_standing_and_not_b
     assert step(2_000_000_000, np.array([[6.0, -2.5]])).reason == "cruise"
     back = step(3_500_000_000, np.array([[6.0, 0.0]]))
     assert back.reason != "nudge" and back.s1 == pytest.approx(1.0, abs=0.25) and ctrl.nudge.left is None
-    # in a turn the nudge would drive straight on off the road: the car waits
-    ctrl = Controller(CFG)
-    turn = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.12], 1)  # its end 31 degrees left
-    assert all(step(k * 1_000_000_000, parked, turn).reason != "nudge" for k in range(6)) and ctrl.nudge.left is None
     with pytest.raises(ConfigError, match="controller.nudge"):
         ControllerConfig(nudge_clear=0)
+
+
+def test_in_a_turn_the_nudge_shifts_the_learnt_plan_instead_of_driving_straight_on():
+    # the plan turns left (its end 31 degrees off) past a pole 5 m ahead, 0.6 m right of it:
+    # straight on would leave the road (`long10` routes 0 and 1 in session 12)
+    turn = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.12], 1)
+    pole = np.array([[5.0, 0.1]])
+    ctrl = Controller(CFG)
+    step = lambda k, plan=turn: ctrl.step(plan, 0.0, np.zeros(3), None, k * 1_000_000_000, pole)  # noqa: E731
+    assert [step(k).reason for k in range(3)] == ["obstacle"] * 3
+    around = step(3)
+    assert around.reason == "nudge" and ctrl.nudge.turning and 0 < ctrl.nudge.offset <= CFG.nudge_max
+    assert around.steer > Controller(CFG).step(turn, 1.0, np.zeros(3), None, 0).steer > 0  # the plan's turn, and more
+    # the next step drives the plan it gets then, shifted by the same side
+    later = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.1], 1)
+    assert step(4, later).reason == "nudge" and ctrl.nudge.offset > 0
+    # with nudge_turns off the car waits in a turn
+    ctrl = Controller(ControllerConfig(nudge_turns=False))
+    assert all(step(k).reason != "nudge" for k in range(6)) and ctrl.nudge.left is None
 
 
 def test_a_car_blocked_in_its_lane_waits_a_red_phase_then_passes_it_on_the_side_its_plan_leans_to():
