@@ -337,7 +337,8 @@ class ControllerConfig:
     COMFORT_DECEL 2 m/s^2 to 1 m before the line, falls below its speed plus its STOPPING_MARGIN
     of 1.5 m/s: 8.6 m before the line at 4 m/s, 5.0 m at 2.5 m/s. A stop sign's stop counts only
     in the last 6 m before the line. Those outputs count as on until they have been below their
-    thresholds for `signal_hold` s. A LiDAR BEV cell with at least `lidar_obstacle_points`
+    thresholds for `signal_hold` s; once on, the red light's stays on while it is at least
+    `signal_release` times its threshold. A LiDAR BEV cell with at least `lidar_obstacle_points`
     points above the ground is an obstacle for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
     `nudge_after` s, it steers around them, at most at `nudge_speed` m/s, by the least sideways
@@ -378,6 +379,7 @@ class ControllerConfig:
     stop_margin: float = 1.5
     creep_window: float = 10.0
     signal_hold: float = 2.0
+    signal_release: float = 0.5
     lidar_obstacle_points: int = 2
     static_gap: float = 2.5
     nudge_after: float = 3.0
@@ -405,6 +407,8 @@ class ControllerConfig:
         _check(self.stop_margin >= 0, "controller.stop_margin", self.stop_margin, ">= 0 m/s")
         _check(self.creep_window >= 0, "controller.creep_window", self.creep_window, ">= 0 s")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
+        _check(0 < self.signal_release <= 1, "controller.signal_release", self.signal_release,
+               "in (0, 1]: a fraction of red_light_threshold")
         nudge = (self.static_gap, self.nudge_after, self.nudge_max, self.nudge_clear, self.nudge_speed)
         _check(min(nudge[:3]) >= 0 and min(nudge[3:]) > 0, "controller.nudge", nudge,
                "static_gap, nudge_after, nudge_max >= 0, nudge_clear and nudge_speed > 0")

@@ -40,10 +40,14 @@ for every stop (session 12) the car stood 7.7-7.8 m back on its first approach, 
 red light output read 0.33-0.47 through green and red alike, above its 0.30 threshold: on a
 run of `long10` route 1 it stood there for over two minutes. Both outputs are held
 (`Held`): one counts from its first step at its threshold until it has been below it for
-`signal_hold` s (2), and a stop sign, once seen, stops the car whatever its output does
-next. Near the line the sign or light leaves the signal band's view, and the outputs
-dropped there for a frame or two: each drop ended the stop and the next firing began a fresh `stop_distance`, so the
-car ran stop signs and a red light (`make demo`, `smoke_0`, 89e68105). Our heads learnt the
+`signal_hold` s (2); once on, the red light's counts while it stays at `signal_release` (half)
+of its threshold: standing 4.7 m back at a red light (`long10` route 1, light 2558) the output
+read 0.16-0.26 under its 0.30, and each end of the stop and fresh firing let the car creep
+0.5 m more, until it stood past the line where the light left the band and it drove on at red.
+A stop sign, once seen, stops the car whatever its output does next. Near the line the sign
+or light leaves the signal band's view, and the outputs dropped there for a frame or two:
+each drop ended the stop and the next firing began a fresh `stop_distance`, so the car ran
+stop signs and a red light (`make demo`, `smoke_0`, 89e68105). Our heads learnt the
 expert's "stopping for it now", which begins 8.6 m before the line at 4 m/s. A full brake
 there (8 m/s^2 here) stood the car outside the stop zone a stop sign must be stopped in (the
 last 6 m before the line), and so did a ramp down at 2 m/s^2 from the speed it found: at
@@ -86,17 +90,22 @@ STANDING = 0.1  # m/s: below this the car stands (as the stop sign rule of the l
 
 
 class Held:
-    """step(on, stamp) -> True from a step with `on` until `hold` s (stamps in ns) after the
-    last such step: a threshold crossing that a frame or two below it does not end."""
+    """step(p, stamp) -> True from a step with p >= `threshold` until `hold` s (stamps in ns)
+    after the last step with p >= `release` (at most `threshold`) while on: a crossing that a
+    frame or two below it does not end, nor an output that sags without falling."""
 
-    def __init__(self, hold: float):
-        self.hold = hold
+    def __init__(self, hold: float, threshold: float, release: float | None = None):
+        self.hold, self.threshold = hold, threshold
+        self.release = threshold if release is None else release
         self.last_on: int | None = None
 
-    def step(self, on: bool, stamp: int) -> bool:
-        if on:
-            self.last_on = stamp
+    def on(self, stamp: int) -> bool:
         return self.last_on is not None and (stamp - self.last_on) * 1e-9 <= self.hold
+
+    def step(self, p: float, stamp: int) -> bool:
+        if p >= self.threshold or (p >= self.release and self.on(stamp)):
+            self.last_on = stamp
+        return self.on(stamp)
 
 
 class PID:
@@ -347,8 +356,9 @@ class Controller:
         self.turn.reset()
         self.speed.reset()
         self.nudge = Nudge(self.cfg)
-        self.red_light = Held(self.cfg.signal_hold)
-        self.stop_sign = Held(self.cfg.signal_hold)
+        cfg = self.cfg
+        self.red_light = Held(cfg.signal_hold, cfg.red_light_threshold, cfg.signal_release * cfg.red_light_threshold)
+        self.stop_sign = Held(cfg.signal_hold, cfg.stop_sign_threshold)
         self.stopped_since: int | None = None
         self.stop_sign_pending = False  # seen and not yet stood for
         self.stop_sign_cleared = False
@@ -398,9 +408,9 @@ class Controller:
             if v_safe < min(target, v_free) - 1e-6:
                 reason = "obstacle"
             target = min(target, v_safe)
-        sign_seen = self.stop_sign.step(traffic[1] >= cfg.stop_sign_threshold, stamp)
+        sign_seen = self.stop_sign.step(traffic[1], stamp)
         stop = "stop_sign" if self._stop_sign(sign_seen, speed, stamp) else None
-        if self.red_light.step(traffic[0] >= cfg.red_light_threshold, stamp):
+        if self.red_light.step(traffic[0], stamp):
             stop = "red_light"
         if stop:
             target, reason = min(target, self._stop_ramp(speed, dt, stamp)), stop

@@ -226,6 +226,26 @@ def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance(
         ControllerConfig(signal_hold=-1)
 
 
+def test_a_red_light_stop_lasts_while_its_output_sags_and_ends_once_it_falls():
+    # long10 route 1, light 2558: standing 4.7 m back at red, the output read 0.16-0.26 under
+    # its 0.30 threshold; each end of the stop and fresh firing let the car creep, and it
+    # crept past the line. With the release at half the threshold it stays
+    cfg = ControllerConfig(red_light_threshold=0.3)
+    ctrl, sec = Controller(cfg), 1_000_000_000
+    assert ctrl.step(STRAIGHT, 0.0, np.array([0.4, 0, 0]), None, 0).reason == "red_light"
+    assert all(ctrl.step(STRAIGHT, 0.0, np.array([0.2, 0, 0]), None, k * sec).reason == "red_light"
+               for k in range(1, 20))
+    assert ctrl.step(STRAIGHT, 0.0, np.array([0.1, 0, 0]), None, 21 * sec).reason == "red_light"  # held 2 s
+    assert ctrl.step(STRAIGHT, 0.0, np.array([0.1, 0, 0]), None, 22 * sec).reason == "cruise"
+    # a sagging output does not start a stop, and without the release it does not keep one
+    assert Controller(cfg).step(STRAIGHT, 3.0, np.array([0.2, 0, 0]), None, 0).reason == "cruise"
+    plain = Controller(ControllerConfig(red_light_threshold=0.3, signal_release=1.0))
+    plain.step(STRAIGHT, 0.0, np.array([0.4, 0, 0]), None, 0)
+    assert plain.step(STRAIGHT, 0.0, np.array([0.2, 0, 0]), None, 3 * sec).reason == "cruise"
+    with pytest.raises(ConfigError, match="controller.signal_release"):
+        ControllerConfig(signal_release=0.0)
+
+
 def test_obstacle_caps_speed_and_close_one_brakes_hard():
     far = Controller(CFG).step(STRAIGHT, 3.0, np.zeros(3), _tracks([[7.8, 0, 0, 4.5, 2]]), 0)  # 3 m apart
     assert far.reason == "obstacle" and far.target_speed < 3.5
