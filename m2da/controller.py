@@ -244,7 +244,9 @@ class Nudge:
     In a turn (with `nudge_turns`) it drives the learnt plan of each step instead, shifted in
     the same way, by at most `nudge_max`: the plan has the turn that straight on lacks. On
     `long10` routes 0 and 1 (session 13) the car had cut a junction turn and stood for good
-    before a pole 5 m ahead, its plan turning 16-37 degrees past it.
+    before a pole 5 m ahead, its plan turning 16-37 degrees past it. A nudge that stands with
+    no offset on its side freeing the way ends, and the next tries both sides: on route 0 one
+    began to the left, moved 0.6 m, and stood there for good with the right side free.
     """
 
     STEP = 0.25  # m between the offsets tried
@@ -314,9 +316,10 @@ class Nudge:
                         self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
                     self.offset = self.side * min(k + self.MARGIN, steps) * self.STEP if k else 0.0
                     return shifted(ahead, self.offset, cfg.aim_distance)
-        if self.left is not None:  # nothing frees it now: the widest, and the safety program brakes
-            self.offset = self.side * steps * self.STEP
+        if self.left is not None and speed >= cfg.brake_speed:  # nothing frees it now: the widest, and
+            self.offset = self.side * steps * self.STEP  # the safety program brakes
             return shifted(ahead, self.offset, cfg.aim_distance)
+        self.left = None  # standing with its side shut: after nudge_after, a fresh nudge tries both
         return waypoints
 
 

@@ -322,6 +322,14 @@ def test_in_a_turn_the_nudge_shifts_the_learnt_plan_instead_of_driving_straight_
     # the next step drives the plan it gets then, shifted by the same side
     later = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.1], 1)
     assert step(4, later).reason == "nudge" and ctrl.nudge.offset > 0
+    # standing with its side shut (a pole now 1 m left of the plan, 4.5 m ahead: 1.5 m left
+    # does not clear it), the nudge ends, and the next, after nudge_after, takes the other side
+    shut = np.array([[4.5, 1.5]])
+    ctrl.step(later, 0.0, np.zeros(3), None, 6 * 1_000_000_000, shut)
+    assert ctrl.nudge.left is None
+    again = [ctrl.step(later, 0.0, np.zeros(3), None, k * 1_000_000_000, shut) for k in range(7, 11)]
+    assert [c.reason for c in again[:2]] == ["obstacle"] * 2 and again[-1].reason == "nudge"
+    assert ctrl.nudge.offset < 0
     # with nudge_turns off the car waits in a turn
     ctrl = Controller(ControllerConfig(nudge_turns=False))
     assert all(step(k).reason != "nudge" for k in range(6)) and ctrl.nudge.left is None
