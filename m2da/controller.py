@@ -224,14 +224,14 @@ class Nudge:
     `aim_distance` m ahead), it nudges for the next `nudge_clear` m plus a car length. With a
     plan that goes on straight (its end within `nudge_heading` degrees of the car's heading),
     on each step it drives straight on along the heading it had when the nudge began (by the
-    compass; without one, where it points now), shifted sideways to the side first found (first the side the plan's end
-    lies on) by the least offset in 0.25 m steps (at most `nudge_max`) that frees the next
-    `nudge_clear` m, and two steps more (with one, the turning car's side clipped the parked
-    car, `smoke_0`). As the car moves out, the obstacle moves toward its side and the offset
-    shrinks. The learnt plan turned back to the kerb it had drifted to and into the parked
-    car, shifted or not (`make demo`, `smoke_0`); so did a path fixed in the world, with the
-    pose's 0.5 m of noise (the compass's is 0.01 rad). A pedestrian crossing moves out of the
-    way within `nudge_after`; a parked car does not.
+    compass; without one, where it points now), shifted sideways to the side first found
+    (first the side the plan's end lies on) by the least offset in 0.25 m steps (at most
+    `nudge_max`) that frees the next `nudge_clear` m, and two steps more (with one, the
+    turning car's side clipped the parked car, `smoke_0`). As the car moves out, the obstacle
+    moves toward its side and the offset shrinks. The learnt plan turned back to the kerb it
+    had drifted to and into the parked car, shifted or not (`make demo`, `smoke_0`); so did a
+    path fixed in the world, with the pose's 0.5 m of noise (the compass's is 0.01 rad). A
+    pedestrian crossing moves out of the way within `nudge_after`; a parked car does not.
 
     A nudge in a turn drove straight on off the road: on `long10` routes 0 and 1 (bf16,
     `f8835ca`) the nudges that left the route began with the plan's end 16-63 degrees off the

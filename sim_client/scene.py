@@ -123,6 +123,9 @@ class _LaneClearance:
     def __init__(self, town: Town):
         self.a = np.concatenate([lane.points[:-1] for lane in town.lanes])
         self.b = np.concatenate([lane.points[1:] for lane in town.lanes])
+        # a segment within POLE_CLEARANCE of some candidate has an end within this of the point
+        self.near_radius = (math.sqrt(2) * self.REACH + POLE_CLEARANCE
+                            + float(np.linalg.norm(self.b - self.a, axis=1).max(initial=0.0)))
         k = np.arange(-self.REACH, self.REACH + 1e-9, self.STEP)
         across, along = np.meshgrid(k[k >= 0], k, indexing="ij")
         order = np.argsort(np.hypot(across, along).ravel(), kind="stable")
@@ -139,7 +142,7 @@ class _LaneClearance:
         along = np.array([-away[1], away[0]])
         candidates = point + self.grid[:, :1] * away + self.grid[:, 1:] * along
         near = np.minimum(np.linalg.norm(self.a - point, axis=1),
-                          np.linalg.norm(self.b - point, axis=1)) < self.REACH * 1.5 + POLE_CLEARANCE + 5.0
+                          np.linalg.norm(self.b - point, axis=1)) <= self.near_radius
         for start in range(0, len(candidates), self.CHUNK):  # most poles are clear where they are
             free = np.nonzero(self.distance(candidates[start:start + self.CHUNK], near) >= POLE_CLEARANCE)[0]
             if len(free):
