@@ -35,9 +35,8 @@ from .training import split_shards
 
 CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
 CALIBRATION_PER_EPISODE = 40  # frames from each validation episode the traffic thresholds are chosen on
-THRESHOLDS = np.round(np.arange(0.3, 0.91, 0.05), 2)
+THRESHOLDS = np.round(np.arange(0.1, 0.91, 0.05), 2)  # stop and detection thresholds tried
 MATCH_M = 2.0  # a detection within this distance of a labelled agent finds it
-OBJECT_THRESHOLDS = np.round(np.arange(0.1, 0.91, 0.05), 2)
 MIN_PRECISION = 0.5  # a calibrated threshold must be right at least as often as wrong: each false
 # detection or stop brakes the car for nothing (an object map at precision 0.01 stood it on 3 of 5 routes)
 TRAFFIC = ("red_light", "stop_sign", "junction")  # the traffic head's outputs, in order
@@ -123,14 +122,14 @@ def best_f1(scores: list[dict]) -> dict | None:
 
 
 def calibrate_objects(outputs: dict[str, np.ndarray], cfg) -> dict:
-    """The detection threshold in OBJECT_THRESHOLDS with the best F1 of `detection_match` on
+    """The detection threshold in THRESHOLDS with the best F1 of `detection_match` on
     these `validation_outputs` among those with a precision of at least MIN_PRECISION, and the
     scores at the config's threshold; without such a threshold the config's stays ('learnt':
     False)."""
     preds, labels = outputs["objects"], outputs["objects_label"]
     at_config = detection_match(preds, labels, cfg.objects)
     best = best_f1([detection_match(preds, labels, dataclasses.replace(cfg.objects, threshold=float(t)))
-                    for t in OBJECT_THRESHOLDS])
+                    for t in THRESHOLDS])
     return {"chosen": best or at_config, "config": at_config, "learnt": best is not None}
 
 
@@ -161,7 +160,7 @@ def object_map_section(c: dict) -> list[str]:
     return ["## Object map", "",
             f"Over {a['frames']} validation frames holding {a['agents']} agents in the map (a detection within "
             f"{MATCH_M:g} m of an agent finds it). The detection threshold is chosen for the best F1 "
-            f"({OBJECT_THRESHOLDS[0]:g} to {OBJECT_THRESHOLDS[-1]:g}) among those with a precision of at least "
+            f"({THRESHOLDS[0]:g} to {THRESHOLDS[-1]:g}) among those with a precision of at least "
             f"{MIN_PRECISION:g}, and stored in the shipped config"
             f"{'' if c['learnt'] else '; no threshold reached that, so the default stays (not learnt)'}. "
             "The tracker and the safety program see only these detections.", "",
@@ -284,6 +283,20 @@ def sensitivity_section(sensitivity: dict) -> list[str]:
     return lines + [""]
 
 
+def imported_from(first: dict, out: Path) -> list[str]:
+    """A line naming the checkpoint the first stage imported its weights from, when that is
+    not a run folder (say, an earlier shipped checkpoint), and its card if one is kept beside
+    `out` as `<out stem>_<digest 8>.md`."""
+    init, digest = first["config"].get("init"), first["meta"].get("init_digest")
+    if not init:
+        return []
+    line = f"The first stage imported its weights from `{init}`" + (f" (digest {digest[:12]})" if digest else "")
+    card = out.with_name(f"{out.stem}_{digest[:8]}.md") if digest else None
+    if card is not None and card.exists():
+        line += f"; how those were trained is in its card, `{card.name}`"
+    return [line + ".", ""]
+
+
 def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: float, data_summaries: list,
                sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict], objects: dict) -> str:
     cfg = drive["config"]
@@ -307,6 +320,7 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
     if len(stages) > 1:
         lines += [f"The driving model was trained in {len(stages)} stages, each starting from the weights "
                   "the one before it ended with (`--init`).", ""]
+    lines += imported_from(stages[0], out)
     for title, run, keys in runs:
         wall = sum(r["seconds"] for r in run["history"])
         lines += [f"### {title}", "", f"`{command_of(run['config'], run['model'])}`", "",

@@ -154,6 +154,7 @@ class Run:
             raise ValueError(f"preset {cfg.preset!r}, variant {cfg.variant!r} has no DA predictor to "
                              f"{'train' if cfg.kind == 'attention' else 'load (drop --da)'}")
         self.notes = []
+        self.init_digest = checkpoint.digest(cfg.init) if cfg.init else None
         if cfg.init:
             self.notes.append(f"imported {len(import_compatible(self.model, cfg.init))} tensors from {cfg.init}")
         if cfg.da:
@@ -325,6 +326,8 @@ class Run:
                 "val_towns": json.dumps(list(self.val_towns)), "validation": json.dumps(row),
                 "train_config": json.dumps(dataclasses.asdict(self.cfg), default=str),
                 "wall_s": f"{sum(r['seconds'] for r in self.history):.0f}"}
+        if self.init_digest:
+            meta["init_digest"] = self.init_digest
         checkpoint.save(self.out / "last.safetensors", self.model, meta)
         torch.save({"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
                     "epoch": self.epoch, "history": json.dumps(self.history)}, self.out / "last.state.pt")

@@ -38,6 +38,7 @@ from .weather import DAYLIGHTS, WEATHERS
 from .world import SCENARIOS
 
 EVALUATION_TOWNS = (LONG10_TOWN, *LONGEST36_TOWNS, SMOKE_TOWN)
+LIGHT_LABEL_M = 10.0  # a light that says stop is a red light label from this far before its line
 LABEL_STEPS = 100  # 10 waypoints x 0.5 s at 20 Hz
 MAX_EMPTY_EPISODES = 5
 DENSITY_CHOICES = ("empty", "light", "normal", "normal", "dense")
@@ -124,12 +125,19 @@ def frame_sample(world, expert: Expert, sensors: Sensors) -> dict:
 
 
 def traffic_label(world, expert: Expert) -> np.ndarray:
-    """(3,) uint8: the expert is stopping for a red or yellow light; stopping at a stop sign; the
-    ego is in a junction. "Stopping" (Expert.stopping_for) is what the controller does with these
-    heads, so the label starts where braking does, not as soon as a light is ahead."""
+    """(3,) uint8: a red or yellow light says stop; the expert is stopping at a stop sign; the
+    ego is in a junction.
+
+    The red light label is on while the expert is stopping for the light (Expert.stopping_for)
+    or the light says stop with its line at most LIGHT_LABEL_M ahead (Expert.light_says_stop).
+    The stopping part alone starts where braking does, which depends on the ego's speed (8.6 m
+    from 4 m/s, 1.6 m standing), but the model reads the red light from the front camera's
+    signal band alone (`heads.signal_only`), which shows the light, not the speed: one picture
+    was labelled both ways, and the head learnt to fire only at the line. The stop sign label
+    keeps the expert's stop: its hold at the line is what the controller copies."""
     why = expert.stopping_for()
-    return np.array([why in ("red_light", "yellow_light"), why == "stop_sign",
-                     world.town.in_junction(world.ego.position) is not None], np.uint8)
+    light = why in ("red_light", "yellow_light") or expert.light_says_stop(LIGHT_LABEL_M)
+    return np.array([light, why == "stop_sign", world.town.in_junction(world.ego.position) is not None], np.uint8)
 
 
 def pose_of(world) -> np.ndarray:

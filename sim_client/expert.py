@@ -43,6 +43,7 @@ class Expert:
         self.light_decision: dict[tuple[int, int], str] = {}  # (junction, road) -> 'stop' or 'go' on yellow
         self.stop_wait_until: float | None = None
         self.junction_limit, self.junction_reason = math.inf, ""  # the next junction's cap (m/s) and why
+        self.junction_distance = math.inf  # m from the front bumper to that junction's stop line
         self.s = world.route.s
         self.path = self._detour(world.route.points.copy())
 
@@ -72,6 +73,12 @@ class Expert:
         throttle = float(np.clip(accel / w.ego_params.max_accel + 0.05, 0.0, 0.75)) if accel > -0.3 else 0.0
         brake = float(np.clip(-accel / w.ego_params.max_brake, 0.0, 1.0)) if accel < -0.5 else 0.0
         return ExpertControl(steer, throttle, brake, target, reason)
+
+    def light_says_stop(self, within: float) -> bool:
+        """A red light, or a yellow one the expert stops for, governs the ego's lane and its
+        stop line is at most `within` m ahead (or just passed, before the junction): what the
+        front camera shows, whatever the ego's speed."""
+        return self.junction_reason in ("red_light", "yellow_light") and self.junction_distance <= within
 
     def stopping_for(self) -> str:
         """'red_light', 'yellow_light' or 'stop_sign' while that junction makes the expert stop now:
@@ -112,10 +119,12 @@ class Expert:
         """Speed cap from the next junction's light or stop sign on the route."""
         w, route = self.world, self.world.route
         entries = np.nonzero(route.in_junction[self.index:])[0]
+        self.junction_distance = math.inf
         if len(entries) == 0 or entries[0] == 0:
             return math.inf, ""
         entry = self.index + int(entries[0])
         distance = self.s[entry] - here - w.ego_params.length / 2 - STOP_LINE_SETBACK  # front bumper to stop line
+        self.junction_distance = distance
         if distance > 40:
             return math.inf, ""
         lane = w.town.lanes[int(route.lanes[entry - 1])]

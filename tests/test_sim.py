@@ -6,6 +6,7 @@ import pytest
 
 from sim_client import vehicle
 from sim_client.camera import CAMERAS, camera_pose, project, to_camera
+from sim_client.collect import LIGHT_LABEL_M, traffic_label
 from sim_client.expert import Expert
 from sim_client.route import RouteError, build_route, load_routes
 from sim_client.run import ExpertAgent, load_suite, make_episode, run_route
@@ -151,6 +152,26 @@ def test_expert_stops_at_a_red_light():
     ahead, stopping, gaps = map(np.array, zip(*labels))
     assert (ahead & ~stopping).any() and stopping[-1]  # seen first, a reason to stop only near the line
     assert gaps[stopping].max() < 4.0 + 9.0  # within 8.6 m of the stop line when braking from 4 m/s
+
+
+def test_red_light_label_starts_at_a_distance_not_a_speed():
+    """The label is on from LIGHT_LABEL_M before the line at cruise speed, before braking begins,
+    and off before that: the same picture gets the same label at any speed."""
+    town = Town.generate(3, SMALL)
+    lane, jn, lanes = _junction_route(town, "lights")
+    jn.groups = ((), ())
+    world = _bare_world(town, lanes)
+    expert = Expert(world)
+    rows = []  # (bumper to stop line in m, expert stopping, label)
+    for _ in range(int(30 / vehicle.DT)):
+        c = expert.act()
+        rows.append((expert.junction_distance, expert.stopping_for() == "red_light", traffic_label(world, expert)[0]))
+        world.step(c.steer, c.throttle, c.brake)
+    distance, stopping, label = map(np.array, zip(*rows))
+    assert not label[distance > LIGHT_LABEL_M + 0.01].any()
+    assert label[distance <= LIGHT_LABEL_M].all()
+    assert (label & ~stopping).any()  # on before the expert brakes
+    assert label[-1]  # and on while it stands at the line
 
 
 def test_expert_brakes_for_a_crossing_pedestrian():

@@ -18,7 +18,7 @@ from zenoh_helpers import free_port
 from m2da import checkpoint
 from m2da.config import ControllerConfig, ObjectMapConfig, override, preset
 from m2da.objects import encode
-from m2da.ship import best_f1, command_of, detection_match, detection_scores, settings_of, ship
+from m2da.ship import best_f1, command_of, detection_match, detection_scores, imported_from, settings_of, ship
 from m2da.training import TrainConfig, frozen_parts, main, split_shards
 from sim_client.collect import CollectConfig, collect
 
@@ -107,6 +107,8 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
                da / "last.safetensors", "--init", tmp_path / "drive" / "last.safetensors",
                "--set", "controller.stop_distance=3.0") == 0
     after, _ = checkpoint.load(tmp_path / "drive2" / "last.safetensors")
+    assert checkpoint.read_metadata(tmp_path / "drive2" / "last.safetensors")["init_digest"] == checkpoint.digest(
+        tmp_path / "drive" / "last.safetensors")
     # shipping it: int8 weights, trained, with a model card that states data, commands and accuracy
     shipped, card = ship(tmp_path / "drive2", tmp_path / "ship" / "m2da_tiny.safetensors", da)
     meta = checkpoint.read_metadata(shipped)
@@ -131,6 +133,16 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     assert objects["chosen"]["frames"] > 0 and "## Object map" in text
     assert shipped_cfg.objects.threshold == objects["chosen"]["threshold"]
     assert shipped_cfg.replace(controller=after.cfg.controller, objects=after.cfg.objects) == after.cfg  # all else
+
+
+def test_the_card_names_the_checkpoint_its_first_stage_imported(tmp_path):
+    out = tmp_path / "m2da_lite.safetensors"
+    first = {"config": {"init": "runs/shipped/old.safetensors"}, "meta": {"init_digest": "ab" * 32}}
+    assert imported_from(first, out) == [
+        "The first stage imported its weights from `runs/shipped/old.safetensors` (digest abababababab).", ""]
+    (tmp_path / "m2da_lite_abababab.md").write_text("# the earlier card")
+    assert imported_from(first, out)[0].endswith("how those were trained is in its card, `m2da_lite_abababab.md`.")
+    assert imported_from({"config": {"init": None}, "meta": {}}, out) == []
 
 
 def test_the_card_gives_the_settings_that_rebuild_a_stage_from_todays_preset():
