@@ -34,7 +34,8 @@ from .probe import COLLAPSED, collapsed, episode_batches, input_sensitivity
 from .training import split_shards
 
 CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
-CALIBRATION_PER_EPISODE = 40  # frames from each validation episode the traffic thresholds are chosen on
+CALIBRATION_PER_EPISODE = 1000  # at most this many frames of each validation episode choose the thresholds: 40
+# left 200 frames with 34 red lights in session 15, too few to tell 0.3 from 0.5 (F1 0.87 and 0.86 on all 463)
 THRESHOLDS = np.round(np.arange(0.1, 0.91, 0.05), 2)  # stop and detection thresholds tried
 MATCH_M = 2.0  # a detection within this distance of a labelled agent finds it
 MIN_PRECISION = 0.5  # a calibrated threshold must be right at least as often as wrong: each false
