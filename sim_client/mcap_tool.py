@@ -5,6 +5,7 @@
     m2da-mcap replay FILE.mcap --connect tcp/127.0.0.1:7447  # through a running service; compare
     m2da-mcap recover CRASHED.mcap --out FIXED.mcap
     m2da-mcap paths A.mcap B.mcap --label A --label B --out paths.png   # driven paths on the route
+    m2da-mcap lights A.mcap [B.mcap ...] --threshold 0.35 --out lights.png  # red light output at lights
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def scan(path: str | Path):
 class Drive:
     """A recording in memory, messages grouped by topic: {topic: [(log_time, data)]} plus
     channels' schemas and the metadata; `truncated` says why reading stopped early.
-    keep: the topics whose messages are kept (all if None); the others are only counted
+    keep: the topics whose messages are kept (all if None; one starting with '/' keeps every
+    topic ending in it, as '/traffic' does 'm2da/ego/traffic'); the others are only counted
     (`counts`, and `span`, the first and last log time of all): a whole `long10` route
     records 2.6-3.6 GB, more than this machine's memory."""
 
@@ -86,7 +88,7 @@ class Drive:
                 self.counts[topic] += 1
                 first, last = self.span or (record.log_time, record.log_time)
                 self.span = (min(first, record.log_time), max(last, record.log_time))
-                if kept is None or topic in kept:
+                if kept is None or topic in kept or topic.endswith(tuple(k for k in kept if k.startswith("/"))):
                     self.messages[topic].append((record.log_time, record.data))
         if not self.channels:
             raise RecordingError(f"recording {str(path)!r} holds no channels (not an MCAP file, or empty)")
@@ -264,6 +266,10 @@ def main(argv: list[str] | None = None) -> int:
     p_paths.add_argument("files", nargs="+")
     p_paths.add_argument("--label", action="append", help="one per file, in order (default: the file names)")
     p_paths.add_argument("--out", type=Path, default=Path("paths.png"))
+    p_lights = sub.add_parser("lights", help="the red light output against the lights' states and distances")
+    p_lights.add_argument("files", nargs="+")
+    p_lights.add_argument("--threshold", type=float, default=0.35, help="the controller's red light threshold")
+    p_lights.add_argument("--out", type=Path, help="also plot it, as a PNG")
     from client.session import ZenohSettings
 
     ZenohSettings.add_arguments(p_replay)
@@ -282,6 +288,15 @@ def main(argv: list[str] | None = None) -> int:
             paths_figure([Drive(f, PATH_TOPICS) for f in args.files], args.label or [Path(f).name for f in args.files],
                          args.out)
             print(f"{args.out}: {len(args.files)} drive(s)")
+            return 0
+        if args.command == "lights":
+            from .mcap_lights import LIGHT_TOPICS, light_frames, light_table, lights_figure
+
+            frames = np.concatenate([light_frames(Drive(f, LIGHT_TOPICS)) for f in args.files])
+            print("\n".join(light_table(frames, args.threshold)))
+            if args.out:
+                lights_figure(frames, args.threshold, ", ".join(Path(f).name for f in args.files), args.out)
+                print(f"{args.out}: {len(frames)} frames")
             return 0
         drive = Drive(args.file, INFO_TOPICS if args.command == "info" else None)
         if args.command == "info":

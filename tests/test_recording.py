@@ -18,7 +18,7 @@ from client.client import M2DAClient
 from client.messages import State
 from client.schema import validate
 from client.session import zenoh_config
-from sim_client import mcap_paths, mcap_tool
+from sim_client import mcap_lights, mcap_paths, mcap_tool
 from sim_client.recording import Recorder
 from sim_client.run import ExpertAgent, Recording, load_suite, run_route
 from sim_client.service_agent import ServiceAgent
@@ -189,3 +189,29 @@ def test_paths_draws_the_drives_of_one_route_and_refuses_two_routes(tmp_path):
     assert mcap_tool.main(["paths", str(first), str(other), "--out", str(png)]) == 2  # smoke_0 and smoke_1
     with pytest.raises(SystemExit):
         mcap_tool.main(["paths", str(first), str(second), "--label", "one", "--out", str(png)])
+
+
+def test_lights_sets_the_red_light_output_beside_the_light_ahead(service_drive, tmp_path, capsys):
+    path, _ = service_drive
+    frames = mcap_lights.light_frames(mcap_tool.Drive(path, mcap_lights.LIGHT_TOPICS))
+    distance, state, prob = frames.T
+    assert len(frames) >= 10 and np.all((prob >= 0) & (prob <= 1)) and set(state) <= {0, 1, 2}
+    assert 60 < distance.min() and distance.max() < 75  # smoke_0's first light, 68 m from the start
+    assert np.all(np.diff(distance) <= 1e-9)  # frames in time order, the car nearing it
+    png = tmp_path / "lights.png"
+    assert mcap_tool.main(["lights", str(path), "--threshold", "0.4", "--out", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "| light | bumper to line (m) | frames | p10 | median | p90 | >= 0.4 |" in out and "50 to inf" in out
+    assert cv2.imread(str(png)).shape[0] > 300
+    expert = tmp_path / "expert.mcap"
+    run_route(load_suite("smoke")[0], ExpertAgent(), time_limit_s=0.5, recording=Recording(expert))
+    assert mcap_tool.main(["lights", str(expert)]) == 2
+    assert "no model answered" in capsys.readouterr().err
+
+
+def test_the_lights_table_bins_by_state_and_distance():
+    frames = np.array([[3.0, 0, 0.9], [3.5, 0, 0.1], [12.0, 2, 0.0]])
+    rows = mcap_lights.light_table(frames, 0.5)
+    assert "| red | 2 to 5 | 2 | 0.18 | 0.50 | 0.82 | 50% |" in rows
+    assert "| green | 10 to 15 | 1 | 0.00 | 0.00 | 0.00 | 0% |" in rows
+    assert len(rows) == 4

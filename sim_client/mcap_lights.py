@@ -1,0 +1,98 @@
+"""How the red light output of a recorded drive met the lights it approached (`m2da-mcap lights`).
+
+    m2da-mcap lights drive.mcap [more.mcap ...] --threshold 0.35 [--out lights.png]
+
+For every frame before a light-controlled junction on the route: the state of the light
+facing the ego's lane (from the town the recording names, `route_spec`), the distance from
+the front bumper to its stop line along the route (m; negative: past the line, not yet in
+the junction) and the model's red light probability (`<vehicle>/traffic`). Printed as a
+table by state and distance; the PNG plots the probability against the distance.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+
+from .mcap_tool import Drive, RecordingError
+from .run import make_episode
+from .town import STOP_LINE_SETBACK
+
+LIGHT_TOPICS = ("truth/ego_pose", "/traffic")  # all the table reads of a drive
+DISTANCE_BINS = (-5.0, 0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 50.0, np.inf)  # m, bumper to stop line
+STATES = ("red", "yellow", "green")
+
+
+def light_frames(drive: Drive) -> np.ndarray:
+    """(F, 3) float: distance to the stop line (m), state index into STATES, red light
+    probability, for each frame whose next junction on the route has lights."""
+    spec = drive.metadata.get("route_spec", {}).get("json")
+    if not spec:
+        raise RecordingError(f"recording {str(drive.path)!r} has no route_spec metadata: not a simulator drive")
+    traffic = drive.topic("traffic")
+    if traffic is None:
+        raise RecordingError(f"recording {str(drive.path)!r} has no <vehicle>/traffic: no model answered in it")
+    episode = make_episode(json.loads(spec))
+    town, route = episode.town, episode.route
+    s = route.s
+    entries = np.nonzero(np.diff(route.in_junction.astype(int)) == 1)[0] + 1
+    half_length = episode.world.ego_params.length / 2
+    rows = []
+    for stamp, data in drive.messages[traffic]:
+        pose = drive.at("truth/ego_pose", stamp)
+        if pose is None:
+            continue
+        p = FrameTransform.FromString(pose).translation
+        k = int(np.argmin(np.hypot(route.points[:, 0] - p.x, route.points[:, 1] - p.y)))
+        ahead = entries[entries > k]
+        if not len(ahead):
+            continue
+        lane = town.lanes[int(route.lanes[ahead[0] - 1])]
+        junction = town.junctions[lane.end_junction] if lane.end_junction is not None else None
+        if junction is None or junction.control != "lights":
+            continue
+        state = junction.light_state(lane.road, stamp * 1e-9)
+        distance = s[ahead[0]] - s[k] - half_length - STOP_LINE_SETBACK
+        rows.append((distance, STATES.index(state), json.loads(data)["red_light"]))
+    return np.array(rows, float).reshape(-1, 3)
+
+
+def light_table(frames: np.ndarray, threshold: float) -> list[str]:
+    """Markdown rows: by light state and distance bin, frames, the 10th / 50th / 90th
+    percentile of the probability and the share of frames at or over `threshold`."""
+    lines = [f"| light | bumper to line (m) | frames | p10 | median | p90 | >= {threshold:g} |",
+             "|---|---|---|---|---|---|---|"]
+    for k, state in enumerate(STATES):
+        for lo, hi in zip(DISTANCE_BINS, DISTANCE_BINS[1:]):
+            p = frames[(frames[:, 1] == k) & (frames[:, 0] >= lo) & (frames[:, 0] < hi), 2]
+            if len(p):
+                q = np.percentile(p, [10, 50, 90])
+                lines.append(f"| {state} | {lo:g} to {hi:g} | {len(p)} | {q[0]:.2f} | {q[1]:.2f} | {q[2]:.2f} | "
+                             f"{np.mean(p >= threshold):.0%} |")
+    return lines
+
+
+def lights_figure(frames: np.ndarray, threshold: float, title: str, out: Path) -> None:
+    """Red light probability against the distance to the stop line, one colour per state."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for k, (state, colour) in enumerate(zip(STATES, ("tab:red", "goldenrod", "tab:green"))):
+        f = frames[frames[:, 1] == k]
+        ax.scatter(f[:, 0], f[:, 2], s=6, alpha=0.35, color=colour, label=f"{state} ({len(f)} frames)")
+    ax.axhline(threshold, color="0.3", ls="--", lw=1, label=f"threshold {threshold:g}")
+    ax.set_xlim(DISTANCE_BINS[0], 50.0)
+    ax.set_xlabel("front bumper to the stop line (m)")
+    ax.set_ylabel("red light probability")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
