@@ -332,10 +332,11 @@ class ControllerConfig:
     at `aim_distance`. A red light or stop sign caps the target speed at the speed that stops
     the car, at `stop_decel` m/s^2, past where the heads first said so by `stop_distance` m or,
     if less and the car stood for a stop within the last `creep_window` s, by
-    (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then: the heads learnt
-    where the expert starts to stop (`sim_client.collect`), where its stop cap, at
+    (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then: the stop sign
+    head learnt where the expert starts to stop (`sim_client.collect`), where its stop cap, at
     COMFORT_DECEL 2 m/s^2 to 1 m before the line, falls below its speed plus its STOPPING_MARGIN
-    of 1.5 m/s: 8.6 m before the line at 4 m/s, 5.0 m at 2.5 m/s. A stop sign's stop counts only
+    of 1.5 m/s: 8.6 m before the line at 4 m/s, 5.0 m at 2.5 m/s; the red light head, from 10 m
+    before a light that says stop (LIGHT_LABEL_M), or that. A stop sign's stop counts only
     in the last 6 m before the line. Those outputs count as on until they have been below their
     thresholds for `signal_hold` s; once on, the red light's stays on while it is at least
     `signal_release` times its threshold. A LiDAR BEV cell with at least `lidar_obstacle_points`
@@ -379,7 +380,7 @@ class ControllerConfig:
     stop_margin: float = 1.5
     creep_window: float = 10.0
     signal_hold: float = 2.0
-    signal_release: float = 0.5
+    signal_release: float = 0.75
     lidar_obstacle_points: int = 2
     static_gap: float = 2.5
     nudge_after: float = 3.0

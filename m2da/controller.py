@@ -40,10 +40,13 @@ for every stop (session 12) the car stood 7.7-7.8 m back on its first approach, 
 red light output read 0.33-0.47 through green and red alike, above its 0.30 threshold: on a
 run of `long10` route 1 it stood there for over two minutes. Both outputs are held
 (`Held`): one counts from its first step at its threshold until it has been below it for
-`signal_hold` s (2); once on, the red light's counts while it stays at `signal_release` (half)
+`signal_hold` s (2); once on, the red light's counts while it stays at `signal_release` (3/4)
 of its threshold: standing 4.7 m back at a red light (`long10` route 1, light 2558) the output
-read 0.16-0.26 under its 0.30, and each end of the stop and fresh firing let the car creep
-0.5 m more, until it stood past the line where the light left the band and it drove on at red.
+of `4b9f73c2` read 0.16-0.26 under its 0.30, and each end of the stop and fresh firing let the
+car creep 0.5 m more, until it stood past the line where the light left the band and it drove
+on at red. Half the threshold was too little for the next weights: standing 4.4 m back at
+`smoke_0`'s light, `4c2ae314` read 0.35-0.38 at red and 0.21 at green, over half its 0.35, and
+the car stood through two green phases.
 A stop sign, once seen, stops the car whatever its output does next. Near the line the sign
 or light leaves the signal band's view, and the outputs dropped there for a frame or two:
 each drop ended the stop and the next firing began a fresh `stop_distance`, so the car ran

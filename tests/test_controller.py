@@ -230,7 +230,7 @@ def test_a_red_light_stop_lasts_while_its_output_sags_and_ends_once_it_falls():
     # long10 route 1, light 2558: standing 4.7 m back at red, the output read 0.16-0.26 under
     # its 0.30 threshold; each end of the stop and fresh firing let the car creep, and it
     # crept past the line. With the release at half the threshold it stays
-    cfg = ControllerConfig(red_light_threshold=0.3)
+    cfg = ControllerConfig(red_light_threshold=0.3, signal_release=0.5)
     ctrl, sec = Controller(cfg), 1_000_000_000
     assert ctrl.step(STRAIGHT, 0.0, np.array([0.4, 0, 0]), None, 0).reason == "red_light"
     assert all(ctrl.step(STRAIGHT, 0.0, np.array([0.2, 0, 0]), None, k * sec).reason == "red_light"
@@ -239,6 +239,12 @@ def test_a_red_light_stop_lasts_while_its_output_sags_and_ends_once_it_falls():
     assert ctrl.step(STRAIGHT, 0.0, np.array([0.1, 0, 0]), None, 22 * sec).reason == "cruise"
     # a sagging output does not start a stop, and without the release it does not keep one
     assert Controller(cfg).step(STRAIGHT, 3.0, np.array([0.2, 0, 0]), None, 0).reason == "cruise"
+    # smoke_0 with 4c2ae314: 0.35-0.38 at red, 0.21 at green; the default release (3/4) lets green go
+    shipped = Controller(ControllerConfig(red_light_threshold=0.35))
+    shipped.step(STRAIGHT, 0.0, np.array([0.37, 0, 0]), None, 0)
+    assert shipped.step(STRAIGHT, 0.0, np.array([0.3, 0, 0]), None, sec).reason == "red_light"
+    assert shipped.step(STRAIGHT, 0.0, np.array([0.21, 0, 0]), None, 3 * sec).reason == "red_light"  # held 2 s
+    assert shipped.step(STRAIGHT, 0.0, np.array([0.21, 0, 0]), None, 3 * sec + 1).reason == "cruise"
     plain = Controller(ControllerConfig(red_light_threshold=0.3, signal_release=1.0))
     plain.step(STRAIGHT, 0.0, np.array([0.4, 0, 0]), None, 0)
     assert plain.step(STRAIGHT, 0.0, np.array([0.2, 0, 0]), None, 3 * sec).reason == "cruise"
