@@ -2,7 +2,7 @@
 
     m2da-mcap lights drive.mcap [more.mcap ...] --threshold 0.35 [--out lights.png]
 
-For every frame before a light-controlled junction on the route: the state of the light
+For every frame before a junction with lights on the route (the next one): the state of the light
 facing the ego's lane (from the town the recording names, `route_spec`), the distance from
 the front bumper to its stop line along the route (m; negative: past the line, not yet in
 the junction) and the model's red light probability (`<vehicle>/traffic`). Printed as a
@@ -28,7 +28,8 @@ STATES = ("red", "yellow", "green")
 
 def light_frames(drive: Drive) -> np.ndarray:
     """(F, 3) float: distance to the stop line (m), state index into STATES, red light
-    probability, for each frame whose next junction on the route has lights."""
+    probability, for each frame with a junction with lights still ahead on the route (the
+    next such; junctions without lights on the way are passed over)."""
     spec = drive.metadata.get("route_spec", {}).get("json")
     if not spec:
         raise RecordingError(f"recording {str(drive.path)!r} has no route_spec metadata: not a simulator drive")
@@ -40,6 +41,12 @@ def light_frames(drive: Drive) -> np.ndarray:
     s = route.s
     entries = np.nonzero(np.diff(route.in_junction.astype(int)) == 1)[0] + 1
     half_length = episode.world.ego_params.length / 2
+    lights = {}  # route index of a junction entry with lights -> (the lane arriving, the junction)
+    for e in entries:
+        lane = town.lanes[int(route.lanes[e - 1])]
+        junction = town.junctions[lane.end_junction] if lane.end_junction is not None else None
+        if junction is not None and junction.control == "lights":
+            lights[int(e)] = (lane, junction)
     rows = []
     for stamp, data in drive.messages[traffic]:
         pose = drive.at("truth/ego_pose", stamp)
@@ -47,15 +54,12 @@ def light_frames(drive: Drive) -> np.ndarray:
             continue
         p = FrameTransform.FromString(pose).translation
         k = int(np.argmin(np.hypot(route.points[:, 0] - p.x, route.points[:, 1] - p.y)))
-        ahead = entries[entries > k]
-        if not len(ahead):
+        light = next((e for e in entries[entries > k] if e in lights), None)
+        if light is None:
             continue
-        lane = town.lanes[int(route.lanes[ahead[0] - 1])]
-        junction = town.junctions[lane.end_junction] if lane.end_junction is not None else None
-        if junction is None or junction.control != "lights":
-            continue
+        lane, junction = lights[light]
         state = junction.light_state(lane.road, stamp * 1e-9)
-        distance = s[ahead[0]] - s[k] - half_length - STOP_LINE_SETBACK
+        distance = s[light] - s[k] - half_length - STOP_LINE_SETBACK
         rows.append((distance, STATES.index(state), json.loads(data)["red_light"]))
     return np.array(rows, float).reshape(-1, 3)
 

@@ -196,7 +196,7 @@ def test_lights_sets_the_red_light_output_beside_the_light_ahead(service_drive, 
     frames = mcap_lights.light_frames(mcap_tool.Drive(path, mcap_lights.LIGHT_TOPICS))
     distance, state, prob = frames.T
     assert len(frames) >= 10 and np.all((prob >= 0) & (prob <= 1)) and set(state) <= {0, 1, 2}
-    assert 60 < distance.min() and distance.max() < 75  # smoke_0's first light, 68 m from the start
+    assert 100 < distance.min() and distance.max() < 117  # smoke_0's first light (a stop sign comes first)
     assert np.all(np.diff(distance) <= 1e-9)  # frames in time order, the car nearing it
     png = tmp_path / "lights.png"
     assert mcap_tool.main(["lights", str(path), "--threshold", "0.4", "--out", str(png)]) == 0
