@@ -330,7 +330,11 @@ class ControllerConfig:
     (`wheelbase` m, and steer 1 is `max_steer_angle` degrees of wheel: the simulator's car);
     'pid' is InterFuser's turn PID (`turn_pid`) on the angle to it divided by 90 degrees, always
     at `aim_distance`. A red light or stop sign caps the target speed at the speed that stops
-    the car, at `stop_decel` m/s^2, past where the heads first said so by `stop_distance` m or,
+    the car, at `stop_decel` m/s^2, past where the heads first said so by `stop_distance` m (a
+    red light: `light_stop_distance`, as its label starts at 10 m, 2 m before the line, where
+    the expert stands; from 6 m the car stood 4.4 m back, where the output at green and at red
+    were 0.21-0.26 and 0.33-0.39 in `make demo`; a firing as late as 4 m still stops it
+    before the junction, 4 m past the line) or,
     if less and the car stood for a stop within the last `creep_window` s, by
     (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then: the stop sign
     head learnt where the expert starts to stop (`sim_client.collect`), where its stop cap, at
@@ -377,6 +381,7 @@ class ControllerConfig:
     stop_sign_hold: float = 1.0
     stop_decel: float = 2.0
     stop_distance: float = 6.0
+    light_stop_distance: float = 8.0
     stop_margin: float = 1.5
     creep_window: float = 10.0
     signal_hold: float = 2.0
@@ -405,6 +410,7 @@ class ControllerConfig:
                (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
         _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
+        _check(self.light_stop_distance >= 0, "controller.light_stop_distance", self.light_stop_distance, ">= 0 m")
         _check(self.stop_margin >= 0, "controller.stop_margin", self.stop_margin, ">= 0 m/s")
         _check(self.creep_window >= 0, "controller.creep_window", self.creep_window, ">= 0 s")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")

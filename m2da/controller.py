@@ -419,7 +419,8 @@ class Controller:
         if self.red_light.step(traffic[0], stamp):
             stop = "red_light"
         if stop:
-            target, reason = min(target, self._stop_ramp(speed, dt, stamp)), stop
+            first = cfg.light_stop_distance if stop == "red_light" else cfg.stop_distance
+            target, reason = min(target, self._stop_ramp(speed, dt, stamp, first)), stop
         else:
             self.stop_left = None
         self.stamp = stamp
@@ -449,9 +450,9 @@ class Controller:
         aim = samples[samples[:, 3] > look - cfg.sweep_step, :2]  # from the last sample within the look-ahead
         return pure_pursuit(aim, cfg.wheelbase, math.radians(cfg.max_steer_angle))
 
-    def _stop_ramp(self, speed: float, dt: float, stamp: int) -> float:
+    def _stop_ramp(self, speed: float, dt: float, stamp: int, first: float) -> float:
         """The most target speed (m/s) while stopping: the speed from which stop_decel stops
-        the car in the distance still to go, at the first stopping step stop_distance or, for
+        the car in the distance still to go, at the first stopping step `first` (m) or, for
         a stop within creep_window s of standing for one, the least of it and the distance the
         expert's stop from this speed takes (see the module docstring), less what the car has
         driven since, and none once the car stands (< STANDING m/s): a car its plan stopped at
@@ -462,7 +463,7 @@ class Controller:
             since = math.inf if self.stood_stopping is None else (stamp - self.stood_stopping) * 1e-9
             creep = since <= cfg.creep_window
             expert = (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel)
-            self.stop_left = min(cfg.stop_distance, expert) if creep else cfg.stop_distance
+            self.stop_left = min(first, expert) if creep else first
         else:
             self.stop_left = max(0.0, self.stop_left - speed * dt)
         if speed < STANDING:

@@ -184,8 +184,8 @@ def test_a_red_light_stops_a_creeping_car_where_the_experts_stop_from_that_speed
     assert ctrl.step(plan, 0.0, red, None, int(11.6 * S)).brake == 1.0
 
 
-@pytest.mark.parametrize("speed, distance", [(4.0, 6.0), (2.5, 4.0), (1.0, 1.5625)])
-def test_a_creeps_stop_distance_is_the_experts_from_that_speed_at_most_stop_distance(speed, distance):
+@pytest.mark.parametrize("speed, distance", [(5.0, 8.0), (4.0, 7.5625), (2.5, 4.0), (1.0, 1.5625)])
+def test_a_creeps_stop_distance_is_the_experts_from_that_speed_at_most_light_stop_distance(speed, distance):
     """The expert starts to stop (the heads' label) (v + 1.5)^2 / 4 m before 1 m short of the line."""
     plan = np.array([[speed / 2 * (k + 1), 0.0] for k in range(10)])
     ctrl = _stood_at_a_light(plan)
@@ -198,7 +198,7 @@ def test_a_creeps_stop_distance_is_the_experts_from_that_speed_at_most_stop_dist
 def test_only_a_stop_within_creep_window_of_standing_for_one_starts_at_the_experts_distance():
     ctrl, red, plan = Controller(CFG), np.array([0.9, 0, 0]), np.array([[1.25 * (k + 1), 0.0] for k in range(10)])
     ctrl.step(plan, 2.5, red, None, 0)
-    assert ctrl.stop_left == pytest.approx(CFG.stop_distance)  # the first approach: 6 m, not 4
+    assert ctrl.stop_left == pytest.approx(CFG.light_stop_distance)  # the first approach: 8 m, not 4
     ctrl.step(plan, 0.0, red, None, 3 * S)  # stood for it
     assert ctrl.step(plan, 0.0, np.zeros(3), None, int(5.5 * S)).reason == "cruise"  # the output fell: it creeps
     ctrl.step(plan, 2.5, red, None, 8 * S)  # and fires again 5 s after standing
@@ -206,9 +206,19 @@ def test_only_a_stop_within_creep_window_of_standing_for_one_starts_at_the_exper
     ctrl.step(plan, 0.0, red, None, 9 * S)
     assert ctrl.step(plan, 0.0, np.zeros(3), None, int(11.5 * S)).reason == "cruise"
     ctrl.step(plan, 2.5, red, None, int(19.5 * S))  # 10.5 s after it last stood: a stop of its own
-    assert ctrl.stop_left == pytest.approx(CFG.stop_distance)
+    assert ctrl.stop_left == pytest.approx(CFG.light_stop_distance)
     with pytest.raises(ConfigError, match="controller.creep_window=-1"):
         ControllerConfig(creep_window=-1)
+
+
+def test_a_red_light_stops_the_car_light_stop_distance_past_its_first_firing_a_stop_sign_stop_distance():
+    plan = np.array([[2.0 * (k + 1), 0.0] for k in range(10)])  # 4 m/s
+    light, sign = Controller(CFG), Controller(CFG)
+    light.step(plan, 4.0, np.array([0.9, 0, 0]), None, 0)
+    sign.step(plan, 4.0, np.array([0, 0.9, 0]), None, 0)
+    assert (light.stop_left, sign.stop_left) == (8.0, 6.0)
+    with pytest.raises(ConfigError, match="controller.light_stop_distance=-1"):
+        ControllerConfig(light_stop_distance=-1)
 
 
 def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance():
@@ -217,8 +227,10 @@ def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance(
     ctrl.step(plan, 3.0, red, None, 0)
     flicker = ctrl.step(plan, 3.0, dark, None, 1_000_000_000)  # the light left the band's view
     assert flicker.reason == "red_light"
-    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven of 6, not a fresh 6
-    assert near.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 1.5))
+    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven of 8, not a fresh 8
+    assert near.reason == "red_light" and ctrl.stop_left == pytest.approx(3.5)
+    nearer = ctrl.step(plan, 3.0, red, None, 2_500_000_000)  # 0.5 m to go
+    assert nearer.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 0.5))
     unheld = Controller(ControllerConfig(signal_hold=0.0))
     unheld.step(plan, 3.0, red, None, 0)
     assert unheld.step(plan, 3.0, dark, None, 1_000_000_000).reason == "cruise"
