@@ -332,7 +332,7 @@ class ControllerConfig:
     at `aim_distance`. A red light or stop sign caps the target speed at the speed that stops
     the car, at `stop_decel` m/s^2, past where the heads first said so by `stop_distance` m (a
     red light: `light_stop_distance`, as its label starts at 10 m, 2 m before the line, where
-    the expert stands; from 6 m the car stood 4.4 m back, where the output at green and at red
+    the expert stands; from 6 m the car stood 2.7 m back, where the output at green and at red
     were 0.21-0.26 and 0.33-0.39 in `make demo`; a firing as late as 4 m still stops it
     before the junction, 4 m past the line) or,
     if less and the car stood for a stop within the last `creep_window` s, by

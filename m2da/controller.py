@@ -44,7 +44,7 @@ run of `long10` route 1 it stood there for over two minutes. Both outputs are he
 of its threshold: standing 4.7 m back at a red light (`long10` route 1, light 2558) the output
 of `4b9f73c2` read 0.16-0.26 under its 0.30, and each end of the stop and fresh firing let the
 car creep 0.5 m more, until it stood past the line where the light left the band and it drove
-on at red. Half the threshold was too little for the next weights: standing 4.4 m back at
+on at red. Half the threshold was too little for the next weights: standing 2.7 m back at
 `smoke_0`'s light, `4c2ae314` read 0.35-0.38 at red and 0.21 at green, over half its 0.35, and
 the car stood through two green phases.
 A stop sign, once seen, stops the car whatever its output does next. Near the line the sign
