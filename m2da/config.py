@@ -342,7 +342,8 @@ class ControllerConfig:
     of 1.5 m/s: 8.6 m before the line at 4 m/s, 5.0 m at 2.5 m/s; the red light head, from 10 m
     before a light that says stop (LIGHT_LABEL_M), or that. A stop sign's stop counts only
     in the last 6 m before the line. Those outputs count as on until they have been below their
-    thresholds for `signal_hold` s; once on, the red light's stays on while it is at least
+    thresholds for `signal_hold` s; the red light's also once it falls under `signal_drop` times
+    the highest it read since it fired (`controller.Held`); once on, the red light's stays on while it is at least
     `signal_release` times its threshold. A LiDAR BEV cell with at least `lidar_obstacle_points`
     points above the ground is an obstacle for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
@@ -386,6 +387,7 @@ class ControllerConfig:
     creep_window: float = 10.0
     signal_hold: float = 2.0
     signal_release: float = 0.75
+    signal_drop: float = 0.6
     lidar_obstacle_points: int = 2
     static_gap: float = 2.5
     nudge_after: float = 3.0
@@ -414,6 +416,7 @@ class ControllerConfig:
         _check(self.stop_margin >= 0, "controller.stop_margin", self.stop_margin, ">= 0 m/s")
         _check(self.creep_window >= 0, "controller.creep_window", self.creep_window, ">= 0 s")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
+        _check(0 <= self.signal_drop < 1, "controller.signal_drop", self.signal_drop, "in [0, 1) (0: off)")
         _check(0 < self.signal_release <= 1, "controller.signal_release", self.signal_release,
                "in (0, 1]: a fraction of red_light_threshold")
         nudge = (self.static_gap, self.nudge_after, self.nudge_max, self.nudge_clear, self.nudge_speed)

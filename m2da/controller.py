@@ -95,19 +95,31 @@ STANDING = 0.1  # m/s: below this the car stands (as the stop sign rule of the l
 class Held:
     """step(p, stamp) -> True from a step with p >= `threshold` until `hold` s (stamps in ns)
     after the last step with p >= `release` (at most `threshold`) while on: a crossing that a
-    frame or two below it does not end, nor an output that sags without falling."""
+    frame or two below it does not end, nor an output that sags without falling.
 
-    def __init__(self, hold: float, threshold: float, release: float | None = None):
-        self.hold, self.threshold = hold, threshold
+    drop (0: off): a fall to below `drop` times the highest p since it last fired also counts
+    as below, and it fires again only over that level, until p has been under `release`
+    (the car has left that light behind). Standing at a line, the red light output read 0.97
+    at red and 0.38-0.40 at green (`long10` route 1), over its 0.35 threshold: the level of the
+    output there says where the car stands as much as what the light shows, its fall says the
+    light changed."""
+
+    def __init__(self, hold: float, threshold: float, release: float | None = None, drop: float = 0.0):
+        self.hold, self.threshold, self.drop = hold, threshold, drop
         self.release = threshold if release is None else release
         self.last_on: int | None = None
+        self.peak = 0.0  # the highest p since it last fired, until p falls under release
 
     def on(self, stamp: int) -> bool:
         return self.last_on is not None and (stamp - self.last_on) * 1e-9 <= self.hold
 
     def step(self, p: float, stamp: int) -> bool:
-        if p >= self.threshold or (p >= self.release and self.on(stamp)):
+        level = self.drop * self.peak
+        if p >= max(self.threshold, level) or (p >= max(self.release, level) and self.on(stamp)):
             self.last_on = stamp
+            self.peak = max(self.peak, p)
+        elif p < self.release:
+            self.peak = 0.0
         return self.on(stamp)
 
 
@@ -363,7 +375,8 @@ class Controller:
         self.speed.reset()
         self.nudge = Nudge(self.cfg)
         cfg = self.cfg
-        self.red_light = Held(cfg.signal_hold, cfg.red_light_threshold, cfg.signal_release * cfg.red_light_threshold)
+        self.red_light = Held(cfg.signal_hold, cfg.red_light_threshold, cfg.signal_release * cfg.red_light_threshold,
+                              cfg.signal_drop)
         self.stop_sign = Held(cfg.signal_hold, cfg.stop_sign_threshold)
         self.stopped_since: int | None = None
         self.stop_sign_pending = False  # seen and not yet stood for

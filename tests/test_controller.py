@@ -242,7 +242,7 @@ def test_a_red_light_stop_lasts_while_its_output_sags_and_ends_once_it_falls():
     # long10 route 1, light 2558: standing 4.7 m back at red, the output read 0.16-0.26 under
     # its 0.30 threshold; each end of the stop and fresh firing let the car creep, and it
     # crept past the line. With the release at half the threshold it stays
-    cfg = ControllerConfig(red_light_threshold=0.3, signal_release=0.5)
+    cfg = ControllerConfig(red_light_threshold=0.3, signal_release=0.5, signal_drop=0.0)
     ctrl, sec = Controller(cfg), 1_000_000_000
     assert ctrl.step(STRAIGHT, 0.0, np.array([0.4, 0, 0]), None, 0).reason == "red_light"
     assert all(ctrl.step(STRAIGHT, 0.0, np.array([0.2, 0, 0]), None, k * sec).reason == "red_light"
@@ -262,6 +262,30 @@ def test_a_red_light_stop_lasts_while_its_output_sags_and_ends_once_it_falls():
     assert plain.step(STRAIGHT, 0.0, np.array([0.2, 0, 0]), None, 3 * sec).reason == "cruise"
     with pytest.raises(ConfigError, match="controller.signal_release"):
         ControllerConfig(signal_release=0.0)
+
+
+def test_a_red_light_stop_ends_when_its_output_falls_well_below_where_it_stood():
+    # long10 route 1, light 2724, standing 1.7 m before the line: 0.97-0.98 at red, 0.38-0.40 at
+    # green, over the 0.35 threshold; the car stood through four green phases
+    ctrl, sec = Controller(ControllerConfig(red_light_threshold=0.35)), 1_000_000_000
+    assert all(ctrl.step(STRAIGHT, 0.0, np.array([p, 0, 0]), None, k * sec).reason == "red_light"
+               for k, p in enumerate([0.5, 0.9, 0.97, 0.98, 0.97]))
+    assert ctrl.step(STRAIGHT, 0.0, np.array([0.39, 0, 0]), None, 6 * sec).reason == "red_light"  # held 2 s
+    green = [ctrl.step(STRAIGHT, 0.0, np.array([0.39, 0, 0]), None, k * sec).reason for k in range(7, 12)]
+    assert green == ["cruise"] * 5  # and 0.39 does not fire it again
+    assert ctrl.step(STRAIGHT, 0.0, np.array([0.97, 0, 0]), None, 12 * sec).reason == "red_light"  # red again
+    # once the output has fallen under the release (the light left behind), the threshold alone counts
+    later = Controller(ControllerConfig(red_light_threshold=0.35))
+    later.step(STRAIGHT, 0.0, np.array([0.97, 0, 0]), None, 0)
+    later.step(STRAIGHT, 3.0, np.array([0.05, 0, 0]), None, 3 * sec)
+    assert later.step(STRAIGHT, 3.0, np.array([0.4, 0, 0]), None, 20 * sec).reason == "red_light"
+    # without the drop, it stands
+    plain = Controller(ControllerConfig(red_light_threshold=0.35, signal_drop=0.0))
+    plain.step(STRAIGHT, 0.0, np.array([0.97, 0, 0]), None, 0)
+    assert all(plain.step(STRAIGHT, 0.0, np.array([0.39, 0, 0]), None, k * sec).reason == "red_light"
+               for k in range(1, 10))
+    with pytest.raises(ConfigError, match="controller.signal_drop"):
+        ControllerConfig(signal_drop=1.0)
 
 
 def test_obstacle_caps_speed_and_close_one_brakes_hard():
