@@ -69,6 +69,7 @@ class Drive:
         self.span: tuple[int, int] | None = None
         self.metadata: dict[str, dict[str, str]] = {}
         kept = None if keep is None else tuple(keep)
+        suffixes = tuple(k for k in kept or () if k.startswith("/"))  # kept topics that end so
         self._times: dict[str, list[int]] = {}  # topic -> sorted log times, made on first lookup
         records = scan(path)
         while True:
@@ -88,7 +89,7 @@ class Drive:
                 self.counts[topic] += 1
                 first, last = self.span or (record.log_time, record.log_time)
                 self.span = (min(first, record.log_time), max(last, record.log_time))
-                if kept is None or topic in kept or topic.endswith(tuple(k for k in kept if k.startswith("/"))):
+                if kept is None or topic in kept or topic.endswith(suffixes):
                     self.messages[topic].append((record.log_time, record.data))
         if not self.channels:
             raise RecordingError(f"recording {str(path)!r} holds no channels (not an MCAP file, or empty)")
