@@ -58,9 +58,11 @@ class Drive:
     keep: the topics whose messages are kept (all if None; one starting with '/' keeps every
     topic ending in it, as '/traffic' does 'm2da/ego/traffic'); the others are only counted
     (`counts`, and `span`, the first and last log time of all): a whole `long10` route
-    records 2.6-3.6 GB, more than this machine's memory."""
+    records 2.6-3.6 GB, more than this machine's memory.
+    until: a log time (ns); if given, each kept topic keeps only its newest message at or
+    before it (or, lacking one, its first), which is all one frame needs (`render --at`)."""
 
-    def __init__(self, path: str | Path, keep: Iterable[str] | None = None):
+    def __init__(self, path: str | Path, keep: Iterable[str] | None = None, until: int | None = None):
         self.path = Path(path)
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
@@ -89,8 +91,12 @@ class Drive:
                 self.counts[topic] += 1
                 first, last = self.span or (record.log_time, record.log_time)
                 self.span = (min(first, record.log_time), max(last, record.log_time))
-                if kept is None or topic in kept or topic.endswith(suffixes):
+                if not (kept is None or topic in kept or topic.endswith(suffixes)):
+                    continue
+                if until is None:
                     self.messages[topic].append((record.log_time, record.data))
+                elif not self.messages[topic] or _nearer(record.log_time, self.messages[topic][0][0], until):
+                    self.messages[topic] = [(record.log_time, record.data)]
         if not self.channels:
             raise RecordingError(f"recording {str(path)!r} holds no channels (not an MCAP file, or empty)")
 
@@ -117,6 +123,14 @@ class Drive:
     def last_json(self, topic: str) -> dict | None:
         messages = self.messages.get(topic)
         return json.loads(messages[-1][1]) if messages else None
+
+
+def _nearer(new: int, old: int, until: int) -> bool:
+    """Whether log time `new` is a better frame for `until` than `old`: the newest at or
+    before it, else the first after it."""
+    if new <= until:
+        return old > until or new >= old
+    return old > until and new < old
 
 
 # ---- info --------------------------------------------------------------------------------
@@ -299,7 +313,10 @@ def main(argv: list[str] | None = None) -> int:
                 lights_figure(frames, args.threshold, ", ".join(Path(f).name for f in args.files), args.out)
                 print(f"{args.out}: {len(frames)} frames")
             return 0
-        drive = Drive(args.file, INFO_TOPICS if args.command == "info" else None)
+        until = None  # one frame needs the newest message of each topic; a video needs all
+        if args.command == "render" and not args.video:
+            until = int(args.at * 1e9)
+        drive = Drive(args.file, INFO_TOPICS if args.command == "info" else None, until)
         if args.command == "info":
             summary = info(drive)
             if args.json:

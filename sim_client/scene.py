@@ -25,6 +25,7 @@ STOP_RED = (200, 20, 25)
 POLE = (110, 110, 115)
 POLE_CLEARANCE = LANE_WIDTH / 2 + 0.75  # m from a pole to a lane's centre: 0.75 m beyond its edge
 POLE_SIZE = 0.15  # m: a light's or sign's pole, square
+VISOR_DEG = 45.0  # a lamp's hood (0.3 m deep, round a 0.14 m lamp) hides it seen further off its axis
 
 
 @dataclass
@@ -185,7 +186,13 @@ def _crosswalk(pts: np.ndarray, hw: float) -> list[np.ndarray]:
 
 def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
     """The 3D bodies within `radius` m of the ego at the world's current time: actors,
-    light and sign poles, lamps."""
+    light and sign poles, lamps.
+
+    A lamp shows its colour only to a viewer within VISOR_DEG of the direction its light
+    faces (seen from the ego, in plan), as a real light's hood does; beyond that it is dark.
+    Without the hood a junction's cross-road lights, red while the ego's is green, face the
+    ego's stop line at 50-60 degrees, and a model read their red as its own (`long10` route 1,
+    the light at 675 m)."""
     prisms, panels = [], []
     ego = world.ego.position
     near = lambda xy: np.hypot(*(xy - ego)) < radius  # noqa: E731
@@ -211,8 +218,9 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
         parts += [(0.0, 4.2, POLE, "pole"), (3.4, 4.6, (30, 30, 30), "pole")]
         state = world.town.junctions[light.junction].light_state(light.road, world.time)
         centre = light.position + 0.18 * np.array([math.cos(light.facing), math.sin(light.facing)])
+        seen = _off_axis_deg(light.facing, ego - light.position) <= VISOR_DEG
         for k, name in enumerate(("red", "yellow", "green")):
-            lit = state == name
+            lit = seen and state == name
             panels.append(Panel(_disc(centre, light.facing, 4.35 - 0.4 * k, 0.14), LAMP[name] if lit else LAMP_OFF,
                                 emissive=lit))
     for sign in (sign for sign in world.ground.signs if near(sign.position)):
@@ -224,6 +232,12 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
         corners = box_corners(np.array(boxes, dtype=float))
         prisms = [Prism(c, z0, z1, color, kind) for c, (z0, z1, color, kind) in zip(corners, parts)]
     return prisms, panels
+
+
+def _off_axis_deg(facing: float, towards: np.ndarray) -> float:
+    """Degrees (0-180) between yaw `facing` and the plan direction `towards` (2,)."""
+    delta = math.atan2(towards[1], towards[0]) - facing
+    return abs(math.degrees(math.atan2(math.sin(delta), math.cos(delta))))
 
 
 def _disc(centre: np.ndarray, facing: float, z: float, radius: float, n: int = 10) -> np.ndarray:

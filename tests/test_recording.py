@@ -215,3 +215,14 @@ def test_the_lights_table_bins_by_state_and_distance():
     assert "| red | 2 to 5 | 2 | 0.18 | 0.50 | 0.82 | 50% |" in rows
     assert "| green | 10 to 15 | 1 | 0.00 | 0.00 | 0.00 | 0% |" in rows
     assert len(rows) == 4
+
+
+def test_drive_until_keeps_one_message_per_topic_nearest_the_time(service_drive):
+    path, _ = service_drive
+    whole = mcap_tool.Drive(path)
+    stamps = whole.stamps()
+    middle = stamps[len(stamps) // 2]
+    one = mcap_tool.Drive(path, until=middle)
+    assert all(len(m) == 1 for m in one.messages.values()) and set(one.messages) == set(whole.messages)
+    assert one.stamps() == [middle] and one.at("state", middle) == whole.at("state", middle)
+    assert mcap_tool.Drive(path, until=-1).stamps() == [stamps[0]]  # before the first frame: the first

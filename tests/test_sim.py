@@ -10,7 +10,7 @@ from sim_client.collect import LIGHT_LABEL_M, traffic_label
 from sim_client.expert import Expert
 from sim_client.route import RouteError, build_route, load_routes
 from sim_client.run import ExpertAgent, load_suite, make_episode, run_route
-from sim_client.scene import POLE_CLEARANCE, Ground
+from sim_client.scene import LAMP, LAMP_OFF, POLE_CLEARANCE, VISOR_DEG, Ground, bodies
 from sim_client.scoring import RouteScorer
 from sim_client.sensors import Sensors, truth
 from sim_client.town import Town, TownParams
@@ -70,6 +70,26 @@ def test_driving_into_a_pole_is_a_layout_collision():
         scorer.step(world.step(0.0, 0.5, 0.0))
     assert len(scorer.infractions["collisions_layout"]) == 1
     assert "type=static and id=-" in scorer.infractions["collisions_layout"][0]
+
+
+def test_a_lamp_shows_its_colour_only_within_its_hood_s_angle():
+    """Without the hood the cross road's red lamps, facing the ego's stop line at 50-60
+    degrees, read as the ego's own light."""
+    town = Town.generate(3, SMALL)
+    world = _bare_world(town, [_straight_lane(town).id])
+    light = world.ground.lights[0]
+    state = town.junctions[light.junction].light_state(light.road, world.time)
+
+    def lamps_seen_from(degrees: float) -> list:
+        yaw = light.facing + math.radians(degrees)
+        place = light.position + 20.0 * np.array([math.cos(yaw), math.sin(yaw)])
+        world.ego = vehicle.VehicleState(*place, yaw + math.pi, 0.0)
+        near = [p for p in bodies(world)[1] if np.hypot(*(p.points[:, :2].mean(0) - light.position)) < 0.5]
+        return [p.color for p in near]
+
+    assert sorted(lamps_seen_from(VISOR_DEG - 5)) == sorted([LAMP[state], LAMP_OFF, LAMP_OFF])
+    assert lamps_seen_from(-(VISOR_DEG - 5)).count(LAMP[state]) == 1
+    assert lamps_seen_from(VISOR_DEG + 5) == [LAMP_OFF] * 3 == lamps_seen_from(-(VISOR_DEG + 5))
 
 
 def test_same_seed_same_drive():
