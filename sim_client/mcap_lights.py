@@ -54,7 +54,7 @@ def light_frames(drive: Drive) -> np.ndarray:
             continue
         p = FrameTransform.FromString(pose).translation
         k = int(np.argmin(np.hypot(route.points[:, 0] - p.x, route.points[:, 1] - p.y)))
-        light = next((e for e in entries[entries > k] if e in lights), None)
+        light = next((e for e in lights if e > k), None)  # entries in route order
         if light is None:
             continue
         lane, junction = lights[light]
