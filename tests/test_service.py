@@ -18,9 +18,11 @@ MS = 1_000_000
 
 @pytest.fixture(scope="module")
 def service(tiny_checkpoint):
+    # the deadline is far above a loaded machine's delay between one frame's parts (150 ms was
+    # missed once in CI on the first frame), yet short enough for the missing-LiDAR test to wait out
     port = free_port()
     with running(["service", "--listen", endpoint(port), "--checkpoint", str(tiny_checkpoint), "--precision", "fp32",
-                  "--threads", "1", "--deadline-ms", "150", "--service-id", "test-svc"]) as proc:
+                  "--threads", "1", "--deadline-ms", "2000", "--service-id", "test-svc"]) as proc:
         yield port, proc
 
 
