@@ -58,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     col.add_argument("--towns", type=int, nargs="+", default=list(TRAINING_TOWNS), help="training town seeds")
     col.add_argument("--frames", type=int, default=1000, help="frames in all (2 Hz)")
     col.add_argument("--seed", type=int, default=0)
+    col.add_argument("--late-stop-share", type=float, default=0.0,
+                     help="share of lights the expert stands for in the crosswalk, past the line (0-1)")
     rel = sub.add_parser("relabel", help="recompute a collect folder's traffic labels by replaying its drives")
     rel.add_argument("folder", type=Path)
     rel.add_argument("--seed", type=int, help="the collect run's --seed (only for folders whose manifest lacks it)")
@@ -71,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "collect":
         try:
-            cfg = CollectConfig(args.out, tuple(args.towns), args.frames, args.seed)
+            cfg = CollectConfig(args.out, tuple(args.towns), args.frames, args.seed,
+                                late_stop_share=args.late_stop_share)
         except ValueError as exc:
             parser.error(str(exc))
         try:

@@ -33,7 +33,7 @@ from .route import random_route
 from .run import make_episode
 from .scoring import RouteScorer
 from .sensors import Sensors, future_waypoints, truth
-from .town import Town, TownParams
+from .town import STOP_LINE_SETBACK, Town, TownParams
 from .weather import DAYLIGHTS, WEATHERS
 from .world import SCENARIOS
 
@@ -48,7 +48,9 @@ DENSITY_CHOICES = ("empty", "light", "normal", "normal", "dense")
 class CollectConfig:
     """towns: town seeds (training towns only); frames: how many to collect in all; every:
     simulation steps between frames (10 = 2 Hz); max_episode_s: an episode's longest drive;
-    perturb_*: the pushes (seconds between, seconds long, steering offset)."""
+    perturb_*: the pushes (seconds between, seconds long, steering offset); late_stop_share:
+    the share of lights the expert stands for late_stop_m m (uniform) past the line instead of
+    at it, in the crosswalk (labelled red light, as the light still says stop there)."""
 
     out: Path
     towns: tuple[int, ...] = TRAINING_TOWNS
@@ -59,6 +61,8 @@ class CollectConfig:
     perturb_every_s: tuple[float, float] = (6.0, 12.0)
     perturb_length_s: tuple[float, float] = (0.5, 1.0)
     perturb_steer: tuple[float, float] = (0.2, 0.5)
+    late_stop_share: float = 0.0
+    late_stop_m: tuple[float, float] = (1.0, 3.5)
 
     def __post_init__(self):
         bad = [t for t in self.towns if t in EVALUATION_TOWNS]
@@ -68,6 +72,10 @@ class CollectConfig:
         if not self.towns or self.frames < 1 or self.every < 1:
             raise ValueError(f"towns={self.towns}, frames={self.frames}, every={self.every}: expected at least one "
                              "town, frames >= 1, every >= 1")
+        low, high = self.late_stop_m
+        if not (0 <= self.late_stop_share <= 1 and 0 <= low <= high < STOP_LINE_SETBACK):
+            raise ValueError(f"late_stop_share={self.late_stop_share}, late_stop_m={self.late_stop_m}: expected a "
+                             f"share in [0, 1] and 0 <= low <= high < {STOP_LINE_SETBACK} m (the crosswalk's length)")
 
 
 def episode_spec(town_seed: int, index: int, rng: np.random.Generator) -> dict:
@@ -84,7 +92,7 @@ def drive_episode(spec: dict, cfg: CollectConfig, rng: np.random.Generator, samp
     dict (default frame_sample: every input and label); the drive does not depend on it."""
     sample = sample or frame_sample
     world = make_episode(spec).world
-    expert, sensors = Expert(world), Sensors(world)
+    expert, sensors = Expert(world, late_stops(cfg, spec["seed"])), Sensors(world)
     scorer = RouteScorer(world.route.points, spec["route_id"])
     poses, pending, pushes = [], [], []  # pushes: (first step, last step)
     next_push = rng.uniform(*cfg.perturb_every_s)
@@ -112,6 +120,20 @@ def drive_episode(spec: dict, cfg: CollectConfig, rng: np.random.Generator, samp
         sample["waypoints"] = future_waypoints(poses, step)
         frames.append(sample)
     return frames
+
+
+def late_stops(cfg: CollectConfig, seed: int):
+    """late_stop(junction, road) for the Expert: for cfg.late_stop_share of the lights, drawn
+    once per light from their own generator (the pushes' draws stay as they were), the metres
+    past the line to stand at; 0 for the rest."""
+    rng, drawn = np.random.default_rng([seed, 1]), {}
+
+    def late_stop(junction: int, road: int) -> float:
+        if (junction, road) not in drawn:
+            late = rng.random() < cfg.late_stop_share
+            drawn[junction, road] = float(rng.uniform(*cfg.late_stop_m)) if late else 0.0
+        return drawn[junction, road]
+    return late_stop
 
 
 def frame_sample(world, expert: Expert, sensors: Sensors) -> dict:
@@ -199,8 +221,9 @@ def _config_of(folder: Path, manifest: dict, seed: int | None) -> CollectConfig:
         return CollectConfig(folder, towns=towns, seed=seed)
     if seed is not None and seed != stored["seed"]:
         raise DataError(f"{str(folder)!r} was collected with seed {stored['seed']}, not {seed}")
-    return CollectConfig(folder, **{**stored, "towns": tuple(stored["towns"]), **{
-        k: tuple(stored[k]) for k in ("perturb_every_s", "perturb_length_s", "perturb_steer")}})
+    pairs = ("perturb_every_s", "perturb_length_s", "perturb_steer", "late_stop_m")
+    return CollectConfig(folder, **{**stored, "towns": tuple(stored["towns"]),
+                                    **{k: tuple(stored[k]) for k in pairs if k in stored}})
 
 
 def _replay_fields(cfg: CollectConfig) -> dict:
@@ -215,8 +238,10 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict:
     manifest_path = out / "manifest.json"
     manifest = _read_manifest(out) if manifest_path.exists() else {"episodes": []}
     fields = json.loads(json.dumps(_replay_fields(cfg)))  # tuples as lists, as JSON keeps them
-    if manifest.setdefault("config", fields) != fields:
-        diff = {k: (manifest["config"].get(k), v) for k, v in fields.items() if manifest["config"].get(k) != v}
+    stored = manifest.setdefault("config", fields)
+    defaults = json.loads(json.dumps(_replay_fields(CollectConfig(out))))  # for settings newer than the folder
+    diff = {k: (stored.get(k), v) for k, v in fields.items() if stored.get(k, defaults[k]) != v}
+    if diff:
         raise ValueError(f"{str(out)!r} was collected with other settings (stored, now): {diff}; resume with the "
                          "same ones or collect into a new folder")
     done = sum(e["frames"] for e in manifest["episodes"])

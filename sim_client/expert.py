@@ -11,6 +11,7 @@ Deterministic: it reads only the world's state.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,8 +37,13 @@ class ExpertControl:
 
 
 class Expert:
-    def __init__(self, world: World):
+    """late_stop(junction id, road) -> m past its stop line to stand at that light (default
+    none): `collect` moves some stops forward, so that the data holds frames standing in the
+    crosswalk at red, where a learnt stop that began late leaves the car."""
+
+    def __init__(self, world: World, late_stop: Callable[[int, int], float] | None = None):
         self.world = world
+        self.late_stop = late_stop or (lambda junction, road: 0.0)
         self.index = 0  # progress along the route's points
         self.stopped_signs: set[int] = set()  # route indices of the junction entries it has stopped for
         self.light_decision: dict[tuple[int, int], str] = {}  # (junction, road) -> 'stop' or 'go' on yellow
@@ -140,7 +146,8 @@ class Expert:
                 self.light_decision[key] = "stop" if w.ego.speed ** 2 / (2 * 4.0) < distance else "go"
             going = self.light_decision.get(key) == "go" and (state == "yellow" or distance < 0.5)
             if state != "green" and not going:
-                return self._stop_speed(distance - 1.0), f"{state}_light"  # 1 m for the speed loop's lag
+                past = self.late_stop(jn.id, lane.road)
+                return self._stop_speed(distance + past - 1.0), f"{state}_light"  # 1 m for the speed loop's lag
         elif jn.control == "stop" and entry not in self.stopped_signs:  # a route may pass one sign twice
             if w.ego.speed < 0.1 and distance < 3.0:
                 if self.stop_wait_until is None:

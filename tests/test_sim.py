@@ -174,6 +174,32 @@ def test_expert_stops_at_a_red_light():
     assert gaps[stopping].max() < 4.0 + 9.0  # within 8.6 m of the stop line when braking from 4 m/s
 
 
+def test_a_late_stop_stands_the_expert_in_the_crosswalk_at_red_labelled_red_light():
+    town = Town.generate(3, SMALL)
+    lane, jn, lanes = _junction_route(town, "lights")
+    jn.groups = ((), ())
+    world = _bare_world(town, lanes)
+    asked = []
+    expert = Expert(world, late_stop=lambda junction, road: asked.append((junction, road)) or 2.5)
+    scorer = RouteScorer(world.route.points, "late")
+    for _ in range(int(30 / vehicle.DT)):
+        c = expert.act()
+        scorer.step(world.step(c.steer, c.throttle, c.brake))
+    assert world.ego.speed < 0.05 and (jn.id, lane.road) in asked
+    assert -3.5 < expert.junction_distance < -1.0  # its bumper past the line, short of the junction
+    assert town.in_junction(world.ego.position) is None and scorer.infractions["red_light"] == []
+    assert traffic_label(world, expert)[0] == 1
+
+
+def test_collect_draws_late_stops_per_light_and_checks_its_settings(tmp_path):
+    from sim_client.collect import CollectConfig, late_stops
+    every = late_stops(CollectConfig(tmp_path, late_stop_share=1.0), seed=4)
+    assert 1.0 <= every(1, 2) <= 3.5 and every(1, 2) == every(1, 2)  # drawn once per light
+    assert late_stops(CollectConfig(tmp_path), seed=4)(1, 2) == 0.0
+    with pytest.raises(ValueError, match="late_stop_m=.1.0, 4.5."):
+        CollectConfig(tmp_path, late_stop_share=0.5, late_stop_m=(1.0, 4.5))
+
+
 def test_red_light_label_starts_at_a_distance_not_a_speed():
     """The label is on from LIGHT_LABEL_M before the line at cruise speed, before braking begins,
     and off before that: the same picture gets the same label at any speed."""
