@@ -347,7 +347,8 @@ class ControllerConfig:
     `signal_release` times its threshold. A LiDAR BEV cell with at least `lidar_obstacle_points`
     points above the ground is an obstacle for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
-    `nudge_after` s, it steers around them, at most at `nudge_speed` m/s, by the least sideways
+    `nudge_after` s (longer than a light's 18 s from yellow to green, so that a car queued at
+    a red light is waited for), it steers around them, at most at `nudge_speed` m/s, by the least sideways
     shift (at most `nudge_max` m; 0: never) that frees `nudge_clear` m (`controller.Nudge`).
     With a plan that goes on straight (its end within `nudge_heading` degrees) it drives straight
     on, keeping to the heading it began with by the compass, and after `pass_after` s the shift
@@ -390,7 +391,7 @@ class ControllerConfig:
     signal_drop: float = 0.6
     lidar_obstacle_points: int = 2
     static_gap: float = 2.5
-    nudge_after: float = 3.0
+    nudge_after: float = 22.0
     nudge_max: float = 1.5
     nudge_clear: float = 10.0
     nudge_speed: float = 1.5

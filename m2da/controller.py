@@ -246,7 +246,11 @@ class Nudge:
     moves toward its side and the offset shrinks. The learnt plan turned back to the kerb it
     had drifted to and into the parked car, shifted or not (`make demo`, `smoke_0`); so did a
     path fixed in the world, with the pose's 0.5 m of noise (the compass's is 0.01 rad). A
-    pedestrian crossing moves out of the way within `nudge_after`; a parked car does not.
+    pedestrian crossing moves out of the way within `nudge_after`; a parked car does not; nor
+    does a car queued at a red light until it turns green, up to 18 s after it turned yellow.
+    With `nudge_after` 3 s the car nudged round one that stood 0.8 m left of its lane's centre,
+    went on off the road once it had left at green, and entered the junction at red (`long10`
+    route 1, light 4037, session 16); at 22 s a parked car costs 19 s more.
 
     A nudge in a turn drove straight on off the road: on `long10` routes 0 and 1 (bf16,
     `f8835ca`) the nudges that left the route began with the plan's end 16-63 degrees off the

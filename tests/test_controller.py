@@ -10,6 +10,7 @@ from m2da.geometry import box_corners, boxes_overlap
 from m2da.tracking import Tracks
 
 CFG = ControllerConfig()
+NUDGE = ControllerConfig(nudge_after=3.0)  # the nudge tests' times: stood 3 s
 STRAIGHT = np.stack([np.arange(1, 11) * 2.0, np.zeros(10)], 1)  # 4 m/s plan
 
 
@@ -322,7 +323,7 @@ def test_a_shifted_plan_moves_square_to_itself_from_nothing_at_the_car():
 def test_a_car_blocked_by_a_parked_car_steers_around_it_after_standing_and_not_before():
     # a parked car's side, 1.2 m right of the plan's line, 5-9.5 m ahead: in the 2.3 m swept box
     parked = np.array([[x, y] for x in np.arange(5.0, 9.6, 0.25) for y in (-0.2, -1.2, -2.1)])
-    ctrl = Controller(CFG)
+    ctrl = Controller(NUDGE)
     step = lambda k, static, plan=STRAIGHT, v=0.0: ctrl.step(plan, v, np.zeros(3), None, k, static)  # noqa: E731
     first = step(0, parked)
     assert first.reason == "obstacle" and first.target_speed == 0.0  # 5 m ahead, 2.5 m kept: blocked
@@ -341,7 +342,7 @@ def test_a_car_blocked_by_a_parked_car_steers_around_it_after_standing_and_not_b
     assert step(12_500_000_000, np.zeros((0, 2)), STRAIGHT, 1.5).reason == "nudge"
     assert step(14_500_000_000, np.zeros((0, 2)), STRAIGHT, 1.5).reason == "cruise"
     # a crossing pedestrian that walks on within nudge_after is waited for, not driven around
-    ctrl = Controller(CFG)
+    ctrl = Controller(NUDGE)
     step(0, np.array([[6.0, 0.0]]))
     assert step(2_000_000_000, np.array([[6.0, -2.5]])).reason == "cruise"
     back = step(3_500_000_000, np.array([[6.0, 0.0]]))
@@ -355,12 +356,12 @@ def test_in_a_turn_the_nudge_shifts_the_learnt_plan_instead_of_driving_straight_
     # straight on would leave the road (`long10` routes 0 and 1 in session 12)
     turn = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.12], 1)
     pole = np.array([[5.0, 0.1]])
-    ctrl = Controller(CFG)
+    ctrl = Controller(NUDGE)
     step = lambda k, plan=turn: ctrl.step(plan, 0.0, np.zeros(3), None, k * 1_000_000_000, pole)  # noqa: E731
     assert [step(k).reason for k in range(3)] == ["obstacle"] * 3
     around = step(3)
     assert around.reason == "nudge" and ctrl.nudge.turning and 0 < ctrl.nudge.offset <= CFG.nudge_max
-    assert around.steer > Controller(CFG).step(turn, 1.0, np.zeros(3), None, 0).steer > 0  # the plan's turn, and more
+    assert around.steer > Controller(NUDGE).step(turn, 1.0, np.zeros(3), None, 0).steer > 0  # the plan's turn, and more
     # the next step drives the plan it gets then, shifted by the same side
     later = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.1], 1)
     assert step(4, later).reason == "nudge" and ctrl.nudge.offset > 0
@@ -373,7 +374,7 @@ def test_in_a_turn_the_nudge_shifts_the_learnt_plan_instead_of_driving_straight_
     assert [c.reason for c in again[:2]] == ["obstacle"] * 2 and again[-1].reason == "nudge"
     assert ctrl.nudge.offset < 0
     # with nudge_turns off the car waits in a turn
-    ctrl = Controller(ControllerConfig(nudge_turns=False))
+    ctrl = Controller(ControllerConfig(nudge_after=3.0, nudge_turns=False))
     assert all(step(k).reason != "nudge" for k in range(6)) and ctrl.nudge.left is None
 
 
@@ -387,6 +388,12 @@ def test_a_car_blocked_in_its_lane_waits_a_red_phase_then_passes_it_on_the_side_
     passing = step(30)
     assert passing.reason == "nudge" and passing.steer < 0
     assert -CFG.pass_max <= ctrl.nudge.offset <= -2.3
+    # one queued 0.8 m left of the lane's centre (1.5 m frees it) is waited for through a red
+    # phase, 18 s from yellow to green, then nudged round
+    queued = lead + [0.0, 0.8]
+    ctrl = Controller(CFG)
+    waits = [ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, k * 1_000_000_000, queued).reason for k in range(23)]
+    assert "nudge" not in waits[:19] and waits[-1] == "nudge" and ctrl.nudge.offset < 0
     with pytest.raises(ConfigError, match="controller.pass"):
         ControllerConfig(pass_max=1.0)
 
@@ -394,7 +401,7 @@ def test_a_car_blocked_in_its_lane_waits_a_red_phase_then_passes_it_on_the_side_
 def test_a_nudge_keeps_to_the_heading_it_began_with_by_the_compass():
     parked = np.array([[x, y] for x in np.arange(5.0, 9.6, 0.25) for y in (-0.2, -1.2, -2.1)])
     for yaw, turn_back in ((None, False), (0.6, True)):
-        ctrl = Controller(CFG)
+        ctrl = Controller(NUDGE)
         for k in range(4):  # stood 3 s, then nudges at compass 0
             c = ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, k * 1_000_000_000, parked, 0.0 if yaw else None)
         assert c.reason == "nudge" and c.steer > 0
