@@ -86,7 +86,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ControllerConfig
-from .geometry import boxes_overlap
+from .geometry import boxes_overlap, wrap_angle
 from .tracking import Tracks
 
 STANDING = 0.1  # m/s: below this the car stands (as the stop sign rule of the leaderboard counts it)
@@ -325,7 +325,7 @@ class Nudge:
         if self.turning:  # the learnt plan itself, shifted
             ahead = waypoints
         elif yaw is not None and self.start_yaw is not None:  # the start's heading, in the car's frame now
-            turned = (yaw - self.start_yaw + math.pi) % (2 * math.pi) - math.pi
+            turned = wrap_angle(yaw - self.start_yaw)
             ahead = ahead[:, :1] * np.array([[math.cos(turned), -math.sin(turned)]])
         steps = int(round(self.reach / self.STEP))
         for k in range(0 if self.left is not None else 1, steps + 1):

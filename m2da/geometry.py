@@ -1,8 +1,18 @@
-"""Oriented boxes in the plane (numpy only): [x, y, yaw, length, width] rows, metres and radians."""
+"""Oriented boxes in the plane (numpy only): [x, y, yaw, length, width] rows, metres and radians;
+and angles wrapped to one turn."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+
+def wrap_angle(angle):
+    """An angle (rad, float or array) wrapped to [-pi, pi); a float stays a float."""
+    if isinstance(angle, (int, float)):
+        return (angle + math.pi) % (2 * math.pi) - math.pi
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
 def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -11,6 +11,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter
 
 from .config import ObjectMapConfig
+from .geometry import wrap_angle
 
 AGENT_COLUMNS = ("x", "y", "yaw", "length", "width", "speed")
 DETECTION_COLUMNS = (*AGENT_COLUMNS, "score")
@@ -40,7 +41,7 @@ def encode(agents: np.ndarray, cfg: ObjectMapConfig) -> np.ndarray:
         dist = np.hypot(dx, dy)
         if dist < best[r, c]:
             best[r, c] = dist
-            out[r, c] = (1.0, dx, dy, _wrap(yaw), length, width, speed)
+            out[r, c] = (1.0, dx, dy, wrap_angle(yaw), length, width, speed)
     return out
 
 
@@ -59,10 +60,8 @@ def decode(object_map: np.ndarray, cfg: ObjectMapConfig, threshold: float | None
     rows, cols = np.nonzero(peaks)
     xs, ys = cell_centers(cfg)
     cells = object_map[rows, cols]
-    det = np.stack([xs[rows] + cells[:, 1], ys[cols] + cells[:, 2], _wrap(cells[:, 3]),
+    det = np.stack([xs[rows] + cells[:, 1], ys[cols] + cells[:, 2], wrap_angle(cells[:, 3]),
                     np.abs(cells[:, 4]), np.abs(cells[:, 5]), cells[:, 6], cells[:, 0]], axis=1)
     return det[np.argsort(-det[:, 6], kind="stable")].astype(np.float32)
 
 
-def _wrap(angle):
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi

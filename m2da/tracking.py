@@ -18,6 +18,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
 
 from .config import TrackerConfig
+from .geometry import wrap_angle
 
 
 @dataclass
@@ -130,7 +131,7 @@ class AgentTracker:
         vel = state[:, 2:] @ rot
         horizons = np.array(self.cfg.horizons)
         future = to_ego((state[:, None, :2] + horizons[None, :, None] * state[:, None, 2:]).reshape(-1, 2))
-        yaw = (shape[:, 0] - ego_yaw + np.pi) % (2 * np.pi) - np.pi
+        yaw = wrap_angle(shape[:, 0] - ego_yaw)
         return Tracks(ids=np.array([t.id for t in live]),
                       boxes=np.column_stack([xy, yaw, shape[:, 1], shape[:, 2]]),
                       velocity=vel, predicted=future.reshape(n, h, 2),

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from m2da.geometry import wrap_angle
+
 from .scene import GRASS, Ground, Panel, Prism
 from .weather import Look
 
@@ -144,7 +146,7 @@ class Renderer:
         for p in prisms:
             rel = p.footprint.mean(0) - pos[:2]
             dist = float(np.hypot(*rel))
-            off_axis = abs((math.atan2(rel[1], rel[0]) - yaw + math.pi) % (2 * math.pi) - math.pi)
+            off_axis = abs(wrap_angle(math.atan2(rel[1], rel[0]) - yaw))
             if dist > FAR or (dist > 4.0 and off_axis > half_fov):
                 continue
             fp = p.footprint

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from m2da.geometry import boxes_overlap
+from m2da.geometry import boxes_overlap, wrap_angle
 
 from .town import STOP_LINE_SETBACK, advance_along
 from .world import World
@@ -70,7 +70,7 @@ class Expert:
         look = max(3.0, 1.2 * ego.speed)
         aim = self.path[min(np.searchsorted(self.s, here + look), len(self.path) - 1)]
         d = aim - ego.position
-        alpha = (math.atan2(d[1], d[0]) - ego.yaw + math.pi) % (2 * math.pi) - math.pi
+        alpha = wrap_angle(math.atan2(d[1], d[0]) - ego.yaw)
         wheel = math.atan2(2 * w.ego_params.wheelbase * math.sin(alpha), max(np.hypot(*d), 1e-3))
         steer = float(np.clip(wheel / w.ego_params.max_steer, -1.0, 1.0))
         accel = 1.5 * (target - ego.speed)

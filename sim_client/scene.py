@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from m2da.geometry import box_corners
+from m2da.geometry import box_corners, wrap_angle
 
 from .town import LANE_WIDTH, SIDEWALK_WIDTH, STOP_LINE_SETBACK, Town, offset_polyline
 
@@ -236,8 +236,7 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
 
 def _off_axis_deg(facing: float, towards: np.ndarray) -> float:
     """Degrees (0-180) between yaw `facing` and the plan direction `towards` (2,)."""
-    delta = math.atan2(towards[1], towards[0]) - facing
-    return abs(math.degrees(math.atan2(math.sin(delta), math.cos(delta))))
+    return abs(math.degrees(wrap_angle(math.atan2(towards[1], towards[0]) - facing)))
 
 
 def _disc(centre: np.ndarray, facing: float, z: float, radius: float, n: int = 10) -> np.ndarray:

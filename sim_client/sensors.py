@@ -16,6 +16,7 @@ import numpy as np
 
 from m2da import objects
 from m2da.config import ObjectMapConfig
+from m2da.geometry import wrap_angle
 
 from .camera import CAMERAS, Renderer
 from .lidar import Lidar, LidarSpec
@@ -98,7 +99,7 @@ def truth(world: World, cfg: ObjectMapConfig = OBJECT_MAP) -> dict:
     ids; light states by (junction, road); junction flag; object-map target (G, G, 7)."""
     boxes, kinds, vel, ids = world.actor_arrays()
     rel = world.to_ego(boxes[:, :2]) if len(boxes) else np.zeros((0, 2))
-    yaw = (boxes[:, 2] - world.ego.yaw + math.pi) % (2 * math.pi) - math.pi if len(boxes) else np.zeros(0)
+    yaw = wrap_angle(boxes[:, 2] - world.ego.yaw) if len(boxes) else np.zeros(0)
     c, s = math.cos(world.ego.yaw), math.sin(world.ego.yaw)
     vel_ego = np.column_stack([c * vel[:, 0] + s * vel[:, 1], -s * vel[:, 0] + c * vel[:, 1]]) if len(vel) \
         else np.zeros((0, 2))

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from m2da.geometry import wrap_angle
+
 LANE_WIDTH = 3.5
 SIDEWALK_WIDTH = 2.5
 STOP_LINE_SETBACK = 4.0  # m from a road's end to its stop line; the crosswalk lies in between
@@ -198,7 +200,7 @@ class Town:
         """((lane, index, lateral), distance) of the nearest candidate point, or None."""
         d = np.linalg.norm(self._pts[cand] - xy, axis=1)
         if heading is not None:
-            diff = np.abs((self._hdg[cand] - heading + math.pi) % (2 * math.pi) - math.pi)
+            diff = np.abs(wrap_angle(self._hdg[cand] - heading))
             d = np.where(diff <= max_heading_diff, d, np.inf)
         j = int(np.argmin(d))
         if not np.isfinite(d[j]):
@@ -368,7 +370,7 @@ def _lane_rule(src: Lane, dst: Lane, turn: str, roads: list[Road]) -> bool:
 
 
 def _turn(h_in: float, h_out: float) -> str:
-    delta = (h_out - h_in + math.pi) % (2 * math.pi) - math.pi
+    delta = wrap_angle(h_out - h_in)
     if abs(delta) < math.radians(35):
         return "straight"
     return "left" if delta > 0 else "right"

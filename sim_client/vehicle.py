@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from m2da.geometry import wrap_angle
+
 DT = 0.05  # s, 20 Hz
 
 
@@ -71,5 +73,5 @@ def step(state: VehicleState, steer: float, throttle: float, brake: float, param
     yaw = state.yaw + yaw_rate * dt
     mid = (state.yaw + yaw) / 2
     return VehicleState(state.x + mean_speed * math.cos(mid) * dt, state.y + mean_speed * math.sin(mid) * dt,
-                        (yaw + math.pi) % (2 * math.pi) - math.pi, speed, delta, (speed - state.speed) / dt,
+                        wrap_angle(yaw), speed, delta, (speed - state.speed) / dt,
                         yaw_rate)

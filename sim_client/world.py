@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from m2da.geometry import boxes_overlap
+from m2da.geometry import boxes_overlap, wrap_angle
 
 from . import vehicle
 from .route import Route
@@ -282,7 +282,7 @@ class World:
                           and ln.road != before.road]
             if not candidates:
                 return
-            diff = [abs(abs((ln.heading[-1] - before.heading[-1] + math.pi) % (2 * math.pi) - math.pi) - want)
+            diff = [abs(abs(wrap_angle(ln.heading[-1] - before.heading[-1])) - want)
                     for ln in candidates]
             src = candidates[int(np.argmin(diff))]
             a = self._spawn_npc(src.id, max(len(src.points) - 25, 0), name, cruise=7.0, prefer="straight")
@@ -356,7 +356,7 @@ class World:
         near = self.town.locate(self.ego.position)  # nearest lane whatever its direction
         on_road = near is not None and abs(near[2]) <= LANE_WIDTH / 2 + 0.3
         lane_heading = self.town.lanes[near[0]].heading[near[1]] if near is not None else self.ego.yaw
-        against = abs((lane_heading - self.ego.yaw + math.pi) % (2 * math.pi) - math.pi) > math.pi / 2
+        against = abs(wrap_angle(lane_heading - self.ego.yaw)) > math.pi / 2
         wrong_way = on_road and abs(near[2]) <= LANE_WIDTH / 2 and against
         return red, stop_zone, on_road and not wrong_way
 
@@ -379,7 +379,7 @@ class World:
         target = path[min(a.progress + int(look), len(path) - 1)]
         d = target - pos
         alpha = math.atan2(d[1], d[0]) - a.state.yaw
-        alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
+        alpha = wrap_angle(alpha)
         params = a.params
         wheel = math.atan2(2 * params.wheelbase * math.sin(alpha), max(np.hypot(*d), 1e-3))
         steer = min(max(wheel / params.max_steer, -1.0), 1.0)
@@ -486,7 +486,7 @@ class World:
         `a` waits at the junction's mouth instead of entering, which keeps junctions clear."""
         inside = self._vehicle & (np.linalg.norm(self._pos - jn.center, axis=1) < jn.radius)
         inside &= self._ids != a.id
-        diff = np.abs((self._yaw[inside] - heading + math.pi) % (2 * math.pi) - math.pi)
+        diff = np.abs(wrap_angle(self._yaw[inside] - heading))
         return bool((diff > math.radians(30)).any())
 
     def _walk(self, a: Actor) -> None:
