@@ -331,9 +331,11 @@ class ControllerConfig:
     'pid' is InterFuser's turn PID (`turn_pid`) on the angle to it divided by 90 degrees, always
     at `aim_distance`. A red light or stop sign caps the target speed at the speed that stops
     the car, at `stop_decel` m/s^2, past where the heads first said so by `stop_distance` m (a
-    red light: `light_stop_distance`, as its label starts at 10 m, 2 m before the line, where
-    the expert stands; from 6 m the car stood 2.7 m back, where the output at green and at red
-    were 0.21-0.26 and 0.33-0.39 in `make demo`; a firing as late as 4 m still stops it
+    stop sign: 6 m stood the car 4.7 m back from a firing 10.7 m out, short of the stop
+    zone, on `long10` route 0 in session 16; a red light: `light_stop_distance`, as its
+    label starts at 10 m, 2 m before the line, where the expert stands; from 6 m the car
+    stood 2.7 m back, where the output at green and at red were 0.21-0.26 and 0.33-0.39 in
+    `make demo`; a firing as late as 4 m still stops it
     before the junction, 4 m past the line) or,
     if less and the car stood for a stop within the last `creep_window` s, by
     (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then: the stop sign
@@ -382,7 +384,7 @@ class ControllerConfig:
     stop_sign_threshold: float = 0.5
     stop_sign_hold: float = 1.0
     stop_decel: float = 2.0
-    stop_distance: float = 6.0
+    stop_distance: float = 8.0
     light_stop_distance: float = 8.0
     stop_margin: float = 1.5
     creep_window: float = 10.0

@@ -30,7 +30,7 @@ few tenths of a metre are 10-15 degrees of steering: with that aim the car left 
 A red light or stop sign stops the car past where the heads first said so, at `stop_decel`
 (2 m/s^2), instead of braking at once as InterFuser does: the target speed is at most
 sqrt(2 stop_decel d) with d the distance still to go, and 0 once the car has stood (its
-plan may stop it sooner, at the line). d starts at `stop_distance` (6 m), or, for a stop
+plan may stop it sooner, at the line). d starts at `stop_distance` (8 m), or, for a stop
 within `creep_window` s (10) of standing for one and if less, at (v + `stop_margin`)^2 /
 (2 stop_decel) for the speed v the car had then: the heads learnt the expert's stop, which
 begins where that much is left to 1 m before the line. A car that had stood at a red light

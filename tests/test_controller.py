@@ -214,10 +214,11 @@ def test_only_a_stop_within_creep_window_of_standing_for_one_starts_at_the_exper
 
 def test_a_red_light_stops_the_car_light_stop_distance_past_its_first_firing_a_stop_sign_stop_distance():
     plan = np.array([[2.0 * (k + 1), 0.0] for k in range(10)])  # 4 m/s
-    light, sign = Controller(CFG), Controller(CFG)
+    cfg = ControllerConfig(light_stop_distance=8.0, stop_distance=7.0)
+    light, sign = Controller(cfg), Controller(cfg)
     light.step(plan, 4.0, np.array([0.9, 0, 0]), None, 0)
     sign.step(plan, 4.0, np.array([0, 0.9, 0]), None, 0)
-    assert (light.stop_left, sign.stop_left) == (8.0, 6.0)
+    assert (light.stop_left, sign.stop_left) == (8.0, 7.0)
     with pytest.raises(ConfigError, match="controller.light_stop_distance=-1"):
         ControllerConfig(light_stop_distance=-1)
 
@@ -414,7 +415,7 @@ def test_stop_sign_stops_then_proceeds():
     ctrl = Controller(CFG)
     sign = np.array([0.0, 0.9, 0.0])
     assert ctrl.step(STRAIGHT, 3.0, sign, None, 0).reason == "stop_sign"
-    there = ctrl.step(STRAIGHT, 3.0, sign, None, 2_000_000_000)  # 6 m driven
+    there = ctrl.step(STRAIGHT, 3.0, sign, None, 2_700_000_000)  # 8.1 m driven
     assert (there.reason, there.target_speed, there.brake) == ("stop_sign", 0.0, 1.0)
     assert ctrl.step(STRAIGHT, 0.0, sign, None, 2_500_000_000).reason == "stop_sign"
     assert ctrl.step(STRAIGHT, 0.0, sign, None, 3_600_000_000).reason == "cruise"  # stood 1.1 s
