@@ -4,6 +4,9 @@
     bottom: the predicted attention over the front camera | BEV (ego frame, forward up:
             route, ground truth, detections, tracks with their predicted boxes, planned
             waypoints, the ego) | the frame's numbers (stamp, control, traffic, scores)
+
+A frame is drawn from a `Drive` (in memory) or, for a video, a `DriveStream` (read as it
+goes): both answer `at(topic, stamp)`, `last_json` and `metadata`.
 """
 
 from __future__ import annotations
@@ -15,12 +18,13 @@ import cv2
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from tqdm import tqdm
 
 from client import foxglove
 from client.messages import Control, Plan, State, Traffic
 from m2da.geometry import box_corners
 
-from .mcap_tool import Drive, RecordingError
+from .mcap_tool import Drive, DriveStream, RecordingError
 
 WIDTH, HEIGHT = 1200, 700
 BEV_SCALE = 10.0  # px per m
@@ -43,16 +47,17 @@ def render_at(drive: Drive, seconds: float, out: Path) -> tuple[int, int]:
     return image.shape[1], image.shape[0]
 
 
-def render_video(drive: Drive, out: Path, fps: float = 20.0) -> int:
-    """Every frame of the drive into an MP4 (OpenCV's mp4v codec)."""
+def render_video(stream: DriveStream, out: Path, fps: float = 20.0) -> int:
+    """Every frame of the drive into an MP4 (OpenCV's mp4v codec), read as it goes; the frame count."""
     writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (WIDTH, HEIGHT))
     if not writer.isOpened():
         raise RecordingError(f"OpenCV cannot write the video {str(out)!r}")
-    stamps = drive.stamps()
-    for stamp in stamps:
-        writer.write(cv2.cvtColor(frame_image(drive, stamp), cv2.COLOR_RGB2BGR))
+    frames = 0
+    for stamp in tqdm(stream.frames(), desc="video", unit="frame"):
+        writer.write(cv2.cvtColor(frame_image(stream, stamp), cv2.COLOR_RGB2BGR))
+        frames += 1
     writer.release()
-    return len(stamps)
+    return frames
 
 
 def frame_image(drive: Drive, stamp: int) -> np.ndarray:

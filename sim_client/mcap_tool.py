@@ -14,8 +14,8 @@ import argparse
 import bisect
 import json
 import sys
-from collections import Counter, defaultdict
-from collections.abc import Iterable
+from collections import Counter, defaultdict, deque
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -102,8 +102,7 @@ class Drive:
 
     def topic(self, suffix: str) -> str | None:
         """The topic ending in `suffix` (the vehicle's keys carry namespace and id)."""
-        found = [t for t in self.messages if t == suffix or t.endswith("/" + suffix.lstrip("/"))]
-        return found[0] if found else None
+        return _ending_in(self.messages, suffix)
 
     def at(self, suffix: str, stamp: int) -> bytes | None:
         """The message of a topic with the newest log time <= stamp."""
@@ -123,6 +122,70 @@ class Drive:
     def last_json(self, topic: str) -> dict | None:
         messages = self.messages.get(topic)
         return json.loads(messages[-1][1]) if messages else None
+
+
+class DriveStream:
+    """A recording read once, in file order, frame after frame, holding only the messages a
+    frame still needs: for `render --video` of a whole route (2-4 GB, more than this
+    machine's memory as a Drive). `frames()` yields each frame's stamp (its `state`'s log
+    time) once the file has gone `lag` ns past it, as one frame's outputs may be written
+    after the next frame's sensors; then `at` answers as a Drive's would. `metadata` and
+    `last_json` (the route, the results written at the end) come from `small`, a Drive of
+    those topics read first."""
+
+    def __init__(self, path: str | Path, small: Drive, lag: int = 1_000_000_000):
+        self.path, self.small, self.lag = Path(path), small, lag
+        self.metadata = small.metadata
+        self.times: dict[str, list[int]] = defaultdict(list)  # topic -> sorted log times of what is held
+        self.data: dict[str, list[bytes]] = defaultdict(list)
+
+    def topic(self, suffix: str) -> str | None:
+        return _ending_in(self.times, suffix)
+
+    def at(self, suffix: str, stamp: int) -> bytes | None:
+        topic = self.topic(suffix)
+        if topic is None:
+            return None
+        i = bisect.bisect_right(self.times[topic], stamp)
+        return self.data[topic][i - 1] if i else None
+
+    def last_json(self, topic: str) -> dict | None:
+        return self.small.last_json(topic)
+
+    def frames(self) -> Iterator[int]:
+        channels: dict[int, str] = {}
+        pending: deque[int] = deque()  # stamps of frames read, not yet yielded
+        records = scan(self.path)
+        for record in records:
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+            if not isinstance(record, Message) or record.channel_id not in channels:
+                continue
+            topic = channels[record.channel_id]
+            i = bisect.bisect_right(self.times[topic], record.log_time)
+            self.times[topic].insert(i, record.log_time)
+            self.data[topic].insert(i, record.data)
+            if topic.endswith("/state"):
+                bisect.insort(pending, record.log_time)
+            while pending and record.log_time > pending[0] + self.lag:
+                yield self._next(pending)
+        while pending:
+            yield self._next(pending)
+
+    def _next(self, pending: deque[int]) -> int:
+        """The oldest pending frame's stamp, having dropped what no frame from it on needs:
+        of each topic, everything before its newest message at or before that stamp."""
+        stamp = pending.popleft()
+        for topic, times in self.times.items():
+            keep = max(bisect.bisect_right(times, stamp) - 1, 0)
+            del times[:keep], self.data[topic][:keep]
+        return stamp
+
+
+def _ending_in(topics: Iterable[str], suffix: str) -> str | None:
+    """The topic ending in `suffix` (the vehicle's keys carry namespace and id)."""
+    found = [t for t in topics if t == suffix or t.endswith("/" + suffix.lstrip("/"))]
+    return found[0] if found else None
 
 
 def _nearer(new: int, old: int, until: int) -> bool:
@@ -313,9 +376,7 @@ def main(argv: list[str] | None = None) -> int:
                 lights_figure(frames, args.threshold, ", ".join(Path(f).name for f in args.files), args.out)
                 print(f"{args.out}: {len(frames)} frames")
             return 0
-        until = None  # one frame needs the newest message of each topic; a video needs all
-        if args.command == "render" and not args.video:
-            until = int(args.at * 1e9)
+        until = int(args.at * 1e9) if args.command == "render" else None  # one frame needs a message a topic
         drive = Drive(args.file, INFO_TOPICS if args.command == "info" else None, until)
         if args.command == "info":
             summary = info(drive)
@@ -330,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
             size = render_at(drive, args.at, args.out)
             print(f"{args.out}: {size[0]}x{size[1]}")
             if args.video:
-                frames = render_video(drive, args.video)
+                frames = render_video(DriveStream(args.file, Drive(args.file, INFO_TOPICS)), args.video)
                 print(f"{args.video}: {frames} frames")
             return 0
         return run_replay(args, drive)

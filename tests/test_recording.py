@@ -217,6 +217,25 @@ def test_the_lights_table_bins_by_state_and_distance():
     assert len(rows) == 4
 
 
+def test_a_video_streams_every_frame_as_the_whole_drive_draws_it(service_drive, tmp_path):
+    from sim_client.mcap_render import frame_image
+
+    path, _ = service_drive
+    whole = mcap_tool.Drive(path)
+    stream = mcap_tool.DriveStream(path, mcap_tool.Drive(path, mcap_tool.INFO_TOPICS), lag=100_000_000)
+    held, stamps = [], []
+    for stamp in stream.frames():
+        stamps.append(stamp)
+        held.append(max(len(t) for t in stream.times.values()))
+        assert np.array_equal(frame_image(stream, stamp), frame_image(whole, stamp)), stamp
+    assert stamps == whole.stamps() and max(held) <= 4  # a frame's messages and the next two's, not the drive
+    video = tmp_path / "drive.mp4"
+    assert mcap_tool.main(["render", str(path), "--at", "0.3", "--out", str(tmp_path / "f.png"),
+                           "--video", str(video)]) == 0
+    capture = cv2.VideoCapture(str(video))
+    assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == len(stamps)
+
+
 def test_drive_until_keeps_one_message_per_topic_nearest_the_time(service_drive):
     path, _ = service_drive
     whole = mcap_tool.Drive(path)
