@@ -64,11 +64,8 @@ def attention_target(world: World, route_index: int) -> np.ndarray:
 
 def _junction_spots(world: World, route_index: int, here: float) -> list:
     route, town = world.route, world.town
-    entries = np.nonzero(route.in_junction[route_index:])[0]
-    if len(entries) == 0 or entries[0] == 0:
-        return []
-    entry = route_index + int(entries[0])
-    if route.s[entry] - here > SIGN_RANGE:
+    entry = route.next_junction_entry(route_index)
+    if entry is None or route.s[entry] - here > SIGN_RANGE:
         return []
     lane = town.lanes[int(route.lanes[entry - 1])]
     if lane.is_connector:

@@ -124,11 +124,10 @@ class Expert:
     def _junction_limit(self, here: float) -> tuple[float, str]:
         """Speed cap from the next junction's light or stop sign on the route."""
         w, route = self.world, self.world.route
-        entries = np.nonzero(route.in_junction[self.index:])[0]
+        entry = route.next_junction_entry(self.index)
         self.junction_distance = math.inf
-        if len(entries) == 0 or entries[0] == 0:
+        if entry is None:
             return math.inf, ""
-        entry = self.index + int(entries[0])
         distance = self.s[entry] - here - w.ego_params.length / 2 - STOP_LINE_SETBACK  # front bumper to stop line
         self.junction_distance = distance
         if distance > 40:

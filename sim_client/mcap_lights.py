@@ -39,10 +39,9 @@ def light_frames(drive: Drive) -> np.ndarray:
     episode = make_episode(json.loads(spec))
     town, route = episode.town, episode.route
     s = route.s
-    entries = np.nonzero(np.diff(route.in_junction.astype(int)) == 1)[0] + 1
     half_length = episode.world.ego_params.length / 2
     lights = {}  # route index of a junction entry with lights -> (the lane arriving, the junction)
-    for e in entries:
+    for e in route.junction_entries:
         lane = town.lanes[int(route.lanes[e - 1])]
         junction = town.junctions[lane.end_junction] if lane.end_junction is not None else None
         if junction is not None and junction.control == "lights":

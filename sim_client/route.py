@@ -49,6 +49,19 @@ class Route:
     def length(self) -> float:
         return float(self.s[-1])
 
+    @cached_property
+    def junction_entries(self) -> np.ndarray:
+        """(J,) indices of the points where the route enters a junction, in route order."""
+        return np.nonzero(np.diff(self.in_junction.astype(int)) == 1)[0] + 1
+
+    def next_junction_entry(self, index: int) -> int | None:
+        """The index of the point where the route next enters a junction after point `index`;
+        None while that point is in one, or with none ahead."""
+        if self.in_junction[index]:
+            return None
+        k = int(np.searchsorted(self.junction_entries, index, side="right"))
+        return int(self.junction_entries[k]) if k < len(self.junction_entries) else None
+
 
 def build_route(town: Town, lane_ids: list[int], route_id: str = "route") -> Route:
     """Dense route along consecutive lanes (each a successor or neighbor of the one before)."""
