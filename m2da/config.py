@@ -345,6 +345,8 @@ class ControllerConfig:
     before a light that says stop (LIGHT_LABEL_M), or that. A stop sign's stop counts only
     in the last 6 m before the line. Those outputs count as on until they have been below their
     thresholds for `signal_hold` s; the red light's also once it falls under `signal_drop` times
+    (after the car has stood for it `red_light_patience` s, longer than a light's 18 s from
+    yellow to green, `patience_drop` times)
     the highest it read since it fired (`controller.Held`); once on, the red light's stays on while it is at least
     `signal_release` times its threshold. A LiDAR BEV cell with at least `lidar_obstacle_points`
     points above the ground is an obstacle for the safety program (0: the tracks alone); the car
@@ -391,6 +393,8 @@ class ControllerConfig:
     signal_hold: float = 2.0
     signal_release: float = 0.75
     signal_drop: float = 0.6
+    red_light_patience: float = 20.0
+    patience_drop: float = 0.95
     lidar_obstacle_points: int = 2
     static_gap: float = 2.5
     nudge_after: float = 22.0
@@ -420,6 +424,9 @@ class ControllerConfig:
         _check(self.creep_window >= 0, "controller.creep_window", self.creep_window, ">= 0 s")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
         _check(0 <= self.signal_drop < 1, "controller.signal_drop", self.signal_drop, "in [0, 1) (0: off)")
+        _check(self.red_light_patience >= 0 and self.signal_drop <= self.patience_drop < 1,
+               "controller.red_light_patience, patience_drop", (self.red_light_patience, self.patience_drop),
+               f">= 0 s, and in [signal_drop, 1) = [{self.signal_drop}, 1)")
         _check(0 < self.signal_release <= 1, "controller.signal_release", self.signal_release,
                "in (0, 1]: a fraction of red_light_threshold")
         nudge = (self.static_gap, self.nudge_after, self.nudge_max, self.nudge_clear, self.nudge_speed)

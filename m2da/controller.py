@@ -387,6 +387,7 @@ class Controller:
         self.stop_sign_cleared = False
         self.stop_left: float | None = None  # metres still to go while a light or sign stops the car
         self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
+        self.red_stand_since: int | None = None  # stamp (ns) from which the car has stood for a red light
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
@@ -433,7 +434,7 @@ class Controller:
             target = min(target, v_safe)
         sign_seen = self.stop_sign.step(traffic[1], stamp)
         stop = "stop_sign" if self._stop_sign(sign_seen, speed, stamp) else None
-        if self.red_light.step(traffic[0], stamp):
+        if self._red_light(traffic[0], speed, stamp):
             stop = "red_light"
         if stop:
             first = cfg.light_stop_distance if stop == "red_light" else cfg.stop_distance
@@ -487,6 +488,24 @@ class Controller:
             self.stop_left = 0.0
             self.stood_stopping = stamp
         return math.sqrt(2 * cfg.stop_decel * self.stop_left)
+
+    def _red_light(self, p: float, speed: float, stamp: int) -> bool:
+        """Whether the red light output `p` stops the car (`Held`). Once the car has stood for
+        it `red_light_patience` s, longer than any red phase, a fall to `patience_drop` of the
+        highest it read ends the stop: standing at `long10` route 0's first light, 0.7 m back,
+        `a9e04aef` read 1.00 at red and 0.86-0.88 at green, over signal_drop's 0.60, and the
+        car stood there until the route was declared blocked (session 17)."""
+        cfg = self.cfg
+        if self.red_stand_since is not None and (stamp - self.red_stand_since) * 1e-9 >= cfg.red_light_patience:
+            self.red_light.drop = cfg.patience_drop  # until the output falls under its release (the light is behind)
+        on = self.red_light.step(p, stamp)
+        if self.red_light.peak == 0.0:
+            self.red_light.drop = cfg.signal_drop
+        if not on or speed >= cfg.brake_speed:
+            self.red_stand_since = None
+        elif self.red_stand_since is None:
+            self.red_stand_since = stamp
+        return on
 
     def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: from when it is first seen

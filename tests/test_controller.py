@@ -240,6 +240,28 @@ def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance(
         ControllerConfig(signal_hold=-1)
 
 
+def test_after_standing_longer_than_a_red_phase_a_small_fall_of_the_red_light_output_ends_the_stop():
+    # long10 route 0's first light (session 17): 1.00 at red, 0.88 at green, standing 0.7 m back
+    plan = np.array([[0.2 * (k + 1), 0.0] for k in range(10)])
+    s = 1_000_000_000
+    ctrl = Controller(CFG)
+    reasons = [ctrl.step(plan, 0.0, np.array([1.0, 0, 0]), None, k * s // 2).reason for k in range(2 * 15)]
+    assert set(reasons) == {"red_light"}
+    # green within the patience: 0.88 is over 0.6 of 1.00, the car keeps standing
+    assert ctrl.step(plan, 0.0, np.array([0.88, 0, 0]), None, 15 * s).reason == "red_light"
+    assert ctrl.step(plan, 0.0, np.array([0.88, 0, 0]), None, 18 * s).reason == "red_light"
+    for k in range(36, 50):  # red again, to 25 s standing
+        ctrl.step(plan, 0.0, np.array([1.0, 0, 0]), None, k * s // 2)
+    # green after 25 s standing: the fall ends the stop (after signal_hold), and it stays ended
+    later = [ctrl.step(plan, 0.2 * (k > 56), np.array([0.88, 0, 0]), None, k * s // 2).reason for k in range(50, 60)]
+    assert later[0] == "red_light" and later[-1] == "cruise" and "red_light" not in later[later.index("cruise"):]
+    # moving on, a fresh firing counts from the usual drop once the output has fallen under release
+    ctrl.step(plan, 3.0, np.zeros(3), None, 31 * s)
+    assert ctrl.red_light.drop == CFG.signal_drop
+    with pytest.raises(ConfigError, match="controller.red_light_patience"):
+        ControllerConfig(patience_drop=0.5)
+
+
 def test_a_red_light_stop_lasts_while_its_output_sags_and_ends_once_it_falls():
     # long10 route 1, light 2558: standing 4.7 m back at red, the output read 0.16-0.26 under
     # its 0.30 threshold; each end of the stop and fresh firing let the car creep, and it
