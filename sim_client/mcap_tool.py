@@ -130,8 +130,8 @@ class DriveStream:
     machine's memory as a Drive). `frames()` yields each frame's stamp (its `state`'s log
     time) once the file has gone `lag` ns past it, as one frame's outputs may be written
     after the next frame's sensors; then `at` answers as a Drive's would. `metadata` and
-    `last_json` (the route, the results written at the end) come from `small`, a Drive of
-    those topics read first."""
+    `last_json` (the route, the results written at the end) come from `small`, a Drive that
+    holds those topics, read first (`render` passes the one it read for `--at`)."""
 
     def __init__(self, path: str | Path, small: Drive, lag: int = 1_000_000_000):
         self.path, self.small, self.lag = Path(path), small, lag
@@ -391,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
             size = render_at(drive, args.at, args.out)
             print(f"{args.out}: {size[0]}x{size[1]}")
             if args.video:
-                frames = render_video(DriveStream(args.file, Drive(args.file, INFO_TOPICS)), args.video)
+                frames = render_video(DriveStream(args.file, drive), args.video)  # its route and results
                 print(f"{args.video}: {frames} frames")
             return 0
         return run_replay(args, drive)
