@@ -102,13 +102,16 @@ class Held:
     (the car has left that light behind). Standing at a line, the red light output read 0.97
     at red and 0.38-0.40 at green (`long10` route 1), over its 0.35 threshold: the level of the
     output there says where the car stands as much as what the light shows, its fall says the
-    light changed."""
+    light changed. `relax(drop)` uses another drop until p has been under `release`."""
 
     def __init__(self, hold: float, threshold: float, release: float | None = None, drop: float = 0.0):
-        self.hold, self.threshold, self.drop = hold, threshold, drop
+        self.hold, self.threshold, self.drop, self.base_drop = hold, threshold, drop, drop
         self.release = threshold if release is None else release
         self.last_on: int | None = None
         self.peak = 0.0  # the highest p since it last fired, until p falls under release
+
+    def relax(self, drop: float) -> None:
+        self.drop = drop
 
     def on(self, stamp: int) -> bool:
         return self.last_on is not None and (stamp - self.last_on) * 1e-9 <= self.hold
@@ -119,7 +122,7 @@ class Held:
             self.last_on = stamp
             self.peak = max(self.peak, p)
         elif p < self.release:
-            self.peak = 0.0
+            self.peak, self.drop = 0.0, self.base_drop
         return self.on(stamp)
 
 
@@ -497,10 +500,8 @@ class Controller:
         car stood there until the route was declared blocked (session 17)."""
         cfg = self.cfg
         if self.red_stand_since is not None and (stamp - self.red_stand_since) * 1e-9 >= cfg.red_light_patience:
-            self.red_light.drop = cfg.patience_drop  # until the output falls under its release (the light is behind)
+            self.red_light.relax(cfg.patience_drop)  # until the output falls under its release (the light is behind)
         on = self.red_light.step(p, stamp)
-        if self.red_light.peak == 0.0:
-            self.red_light.drop = cfg.signal_drop
         if not on or speed >= cfg.brake_speed:
             self.red_stand_since = None
         elif self.red_stand_since is None:
