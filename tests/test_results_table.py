@@ -5,6 +5,8 @@ import json
 import pytest
 
 from m2da.config import preset
+from sim_client.merge_results import main as merge_main
+from sim_client.merge_results import merge
 from sim_client.results_table import ResultsError, main, table
 from sim_client.scoring import INFRACTIONS, STATUS_COMPLETED, results
 
@@ -18,10 +20,12 @@ def record(route: str, rc: float, red_lights: int = 0) -> dict:
             "meta": {"route_length": 1000.0, "duration_game": 100.0, "duration_system": 10.0}}
 
 
-def write(path, repetitions, model=None):
+def write(path, repetitions, model=None, evaluation=None, digest="abcdef0123456789"):
     out = results(repetitions)
     if model is not None:
-        out["service"] = [{"model": model.to_dict(), "checkpoint": {"digest": "abcdef0123456789"}}]
+        out["service"] = [{"model": model.to_dict(), "checkpoint": {"digest": digest}}]
+    if evaluation is not None:
+        out["evaluation"] = evaluation
     path.write_text(json.dumps(out))
     return path
 
@@ -58,3 +62,52 @@ def test_files_that_do_not_compare_are_named(tmp_path, capsys):
     junk.write_text("[1, 2]")
     assert main([str(expert), str(junk)]) == 2
     assert "junk.json: not an m2da-sim results file" in capsys.readouterr().err
+
+
+def suite_part(path, routes, rcs, model=None, code="c0", **kw):
+    """A part of a long10 evaluation: one repetition per list in rcs."""
+    reps = [[record(r, rc) for r, rc in zip(routes, rep)] for rep in rcs]
+    setup = {"suite": "long10", "routes": routes, "repetitions": len(rcs), "time_limit_s": None, "code": code}
+    return write(path, reps, model, setup, **kw)
+
+
+def test_parts_of_a_suite_merge_in_its_route_order_and_score_again(tmp_path, capsys):
+    lite = preset("lite")
+    late = suite_part(tmp_path / "late.json", ["long10_3"], [[20.0], [40.0]], lite, code="c1")
+    early = suite_part(tmp_path / "early.json", ["long10_1", "long10_0"], [[50.0, 100.0], [70.0, 100.0]], lite)
+    out = merge([late, early])
+    assert [r["route_id"] for r in out["_checkpoint"]["records"]] == ["long10_0", "long10_1", "long10_3"] * 2
+    assert [r["index"] for r in out["_checkpoint"]["records"]] == [0, 1, 2] * 2
+    # DS per repetition: (100 + 50 + 20) / 3 and (100 + 70 + 40) / 3
+    assert out["repetitions"]["scores"]["score_composed"]["mean"] == pytest.approx((170 + 210) / 6)
+    assert out["repetitions"]["scores"]["score_composed"]["std"] == pytest.approx(20 / 3)
+    ev = out["evaluation"]
+    assert ev["routes"] == ["long10_0", "long10_1", "long10_3"] and ev["checkpoint_digest"] == "abcdef0123456789"
+    assert [(p["routes"], p["code"]) for p in ev["parts"]] == [(["long10_3"], "c1"), (["long10_1", "long10_0"], "c0")]
+    experts = [suite_part(tmp_path / f"expert{i}.json", routes, [[100.0] * len(routes)] * 2)
+               for i, routes in enumerate((["long10_0", "long10_1"], ["long10_3"]))]
+    assert merge_main([*map(str, experts), "--out", str(tmp_path / "e.json")]) == 0
+    assert merge_main([str(late), str(early), "--out", str(tmp_path / "m.json")]) == 0
+    assert "3 routes (long10_0, long10_1, long10_3), 2 repetition(s), DS 63.3 +- 6.7" in capsys.readouterr().out
+    assert "| 63% |" in table([tmp_path / "e.json", tmp_path / "m.json"]).splitlines()[3]
+
+
+def test_parts_that_do_not_merge_are_named(tmp_path, capsys):
+    lite = preset("lite")
+    a = suite_part(tmp_path / "a.json", ["long10_0"], [[50.0]], lite)
+    with pytest.raises(ResultsError, match="differ in agent: .*a.json: abcdef.*other.json: 9999"):
+        merge([a, suite_part(tmp_path / "other.json", ["long10_1"], [[50.0]], lite, digest="9999")])
+    with pytest.raises(ResultsError, match="differ in agent: .*a.json: abcdef.*expert.json: expert"):
+        merge([a, suite_part(tmp_path / "expert.json", ["long10_1"], [[50.0]])])
+    with pytest.raises(ResultsError, match="differ in repetitions"):
+        merge([a, suite_part(tmp_path / "two.json", ["long10_1"], [[50.0], [60.0]], lite)])
+    with pytest.raises(ResultsError, match="route long10_0 is in both .*a.json and .*again.json"):
+        merge([a, suite_part(tmp_path / "again.json", ["long10_0"], [[60.0]], lite)])
+    with pytest.raises(ResultsError, match="routes \\['smoke_0'\\] .* are not in suite long10"):
+        merge([a, suite_part(tmp_path / "smoke.json", ["smoke_0"], [[60.0]], lite)])
+    cut = write(tmp_path / "cut.json", [[record("long10_1", 50.0)]], lite,
+                {"suite": "long10", "time_limit_s": 30.0}, digest="abcdef0123456789")
+    with pytest.raises(ResultsError, match="differ in time_limit_s: .*a.json: None.*cut.json: 30.0"):
+        merge([a, cut])
+    assert merge_main([str(a), str(tmp_path / "missing.json"), "--out", str(tmp_path / "m.json")]) == 2
+    assert "missing.json: unreadable" in capsys.readouterr().err and not (tmp_path / "m.json").exists()
