@@ -57,6 +57,12 @@ def nss(pred: np.ndarray, fixations: np.ndarray) -> float:
     return float(((p[mask] - p.mean()) / std).mean())
 
 
+def scores(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    """KLD, CC and SIM of a predicted map against a density map, and NSS at its fixations,
+    taken as the cells at half its peak or more (the synthetic target has no fixation points)."""
+    return {"KLD": kld(pred, gt), "CC": cc(pred, gt), "SIM": sim(pred, gt), "NSS": nss(pred, gt >= 0.5 * np.max(gt))}
+
+
 def auc_judd(pred: np.ndarray, fixations: np.ndarray) -> float:
     """AUC-Judd: thresholds at the map's values at fixations; TPR over fixations, FPR over other pixels.
 

@@ -22,6 +22,7 @@ import json
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
@@ -41,6 +42,7 @@ MATCH_M = 2.0  # a detection within this distance of a labelled agent finds it
 MIN_PRECISION = 0.5  # a calibrated threshold must be right at least as often as wrong: each false
 # detection or stop brakes the car for nothing (an object map at precision 0.01 stood it on 3 of 5 routes)
 TRAFFIC = ("red_light", "stop_sign", "junction")  # the traffic head's outputs, in order
+SALIENCY = ("KLD", "CC", "SIM", "NSS")  # `saliency.scores`, in the card's order
 
 
 def compare(reference: torch.nn.Module, other: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict:
@@ -86,8 +88,10 @@ def label_frequency_bce(shards: list[Path]) -> dict[str, float]:
 def validation_outputs(model: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict[str, np.ndarray]:
     """One pass of the model over these frames: 'traffic' (F, 3) and the object maps 'objects'
     (F, G, G, 7) with channel 0 as probabilities, beside their labels 'traffic_label' (bool)
-    and 'objects_label'."""
+    and 'objects_label'; with DA, 'attention' (F, 4): each frame's `saliency.scores` against
+    the attention target, in SALIENCY order (else (0, 4))."""
     out = {"traffic": [], "traffic_label": [], "objects": [], "objects_label": []}
+    attention = []
     with torch.no_grad():
         for inputs, targets in batches:
             pred = model(inputs)
@@ -97,7 +101,10 @@ def validation_outputs(model: torch.nn.Module, batches: list[tuple[dict, dict]])
             out["traffic_label"].append(targets["traffic"].numpy() > 0.5)
             out["objects"].append(maps)
             out["objects_label"].append(targets["objects"].numpy())
-    return {k: np.concatenate(v) for k, v in out.items()}
+            if "attention" in pred and "attention" in targets:
+                attention += [[saliency.scores(p, g)[k] for k in SALIENCY] for p, g in
+                              zip(pred["attention"].exp()[:, 0].numpy(), targets["attention"][:, 0].numpy())]
+    return {**{k: np.concatenate(v) for k, v in out.items()}, "attention": np.array(attention).reshape(-1, 4)}
 
 
 def calibrate_stops(outputs: dict[str, np.ndarray], cfg) -> dict[str, dict]:
@@ -170,6 +177,60 @@ def object_map_section(c: dict) -> list[str]:
             f"| {b['threshold']:.2f} (default) | {b['detections']} | {b['precision']:.2f} | {b['recall']:.2f} |", "",
             f"Mean occupancy probability {a['occupied_prob']:.2f} in cells with an agent, {a['empty_prob']:.3f} in "
             "empty ones.", ""]
+
+
+def attention_section(scores: np.ndarray, stages: list[dict], figure: Path | None) -> list[str]:
+    """The DA predictor against the synthetic target: scores (F, 4) in SALIENCY order."""
+    if not len(scores):
+        return []
+    lines = ["## Driver attention", "",
+             f"The DA predictor's map against the synthetic attention target on {len(scores)} validation frames "
+             "(held-out towns); NSS at the target's cells of half its peak or more. The project asks CC >= 0.6 "
+             "and KLD <= 1.0.", "",
+             "| over frames | " + " | ".join(SALIENCY) + " |", "|---|" + "---|" * len(SALIENCY)]
+    for name, value in (("mean", scores.mean(0)), ("median", np.median(scores, 0))):
+        lines.append(f"| {name} | " + " | ".join(f"{v:.3f}" for v in value) + " |")
+    if all("attention." in run["config"].get("freeze", []) or run["config"].get("da") for run in stages):
+        lines += ["", "It was frozen in every stage above (`--freeze attention.` or `--da`): the driving stages did "
+                  "not change it."]
+    if figure is not None:
+        lines += ["", f"`{figure.name}`: the front camera of four validation frames, the target over it, and the "
+                  "prediction over it."]
+    return [*lines, ""]
+
+
+def attention_figure(model: torch.nn.Module, batches: list[tuple[dict, dict]], path: Path) -> Path | None:
+    """A PNG of one frame from each of the first four batches (rows): the front camera, the
+    attention target over it and the prediction over it. None without DA."""
+    frames = []
+    with torch.no_grad():
+        for inputs, targets in batches[:4]:
+            pred = model(inputs)
+            if "attention" not in pred or "attention" not in targets:
+                return None
+            k = len(targets["traffic"]) // 2
+            frames.append((inputs["front"][k].permute(1, 2, 0).numpy(), targets["attention"][k, 0].numpy(),
+                           pred["attention"][k, 0].exp().numpy()))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(frames), 3, figsize=(9, 3 * len(frames)), squeeze=False)
+    for row, (image, target, prediction) in zip(axes, frames):
+        row[0].imshow(image)
+        row[0].set_title("front camera")
+        for ax, heat, title in ((row[1], target, "synthetic target"),
+                                (row[2], prediction, f"prediction (CC {saliency.cc(prediction, target):.2f})")):
+            ax.imshow(image)
+            ax.imshow(cv2.resize(heat.astype(np.float32), image.shape[1::-1]), cmap="jet", alpha=0.5)
+            ax.set_title(title)
+        for ax in row:
+            ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
 
 
 def calibration_section(calibration: dict[str, dict]) -> list[str]:
@@ -299,7 +360,8 @@ def imported_from(first: dict, out: Path) -> list[str]:
 
 
 def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: float, data_summaries: list,
-               sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict], objects: dict) -> str:
+               sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict], objects: dict,
+               attention: list[str]) -> str:
     cfg = drive["config"]
     lines = [f"# Model card: `{out.name}`", "",
              f"M2DA `{cfg['preset']}` trained here by imitation of the simulator's privileged expert "
@@ -329,7 +391,8 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
     lines += ["Always predicting the validation label frequency gives a BCE of " + ", ".join(
         f"{prior[name]:.3f} ({name.replace('_', ' ')})" for name in TRAFFIC) + ": a traffic head at or above "
         "that has not learnt its label.", ""]
-    lines += [*sensitivity_section(sensitivity), *calibration_section(calibration), *object_map_section(objects),
+    lines += [*sensitivity_section(sensitivity), *attention, *calibration_section(calibration),
+              *object_map_section(objects),
               "## What int8 storage and bf16 inference cost", "",
               f"Largest differences over {CARD_FRAMES} validation frames, against the fp32 weights run in fp32:", "",
               "| run as | waypoints (m) | traffic prob. | occupancy prob. | attention CC (min) |",
@@ -377,9 +440,11 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
             else {}
         summaries.append({"folder": folder, "frames": s.get("frames", "?"), "shards": s.get("shards", "?"),
                           "towns": ", ".join(sorted(s.get("frames_by_town", {}))) or "?"})
+    figure = attention_figure(shipped, batches, out.with_name(f"{out.stem}_attention.png"))
+    attention = attention_section(outputs["attention"], lineage(drive), figure)
     card = out.with_suffix(".md")
     card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries, sensitivity, prior,
-                                calibration, json.loads(meta["object_map"])))
+                                calibration, json.loads(meta["object_map"]), attention))
     return out, card
 
 

@@ -360,12 +360,10 @@ class Run:
 
 
 def _add_saliency(metrics: dict[str, list], log_prob: torch.Tensor, target: torch.Tensor) -> None:
-    """Append each sample's KLD, CC, SIM and NSS (fixations: the target's top half)."""
+    """Append each sample's KLD, CC, SIM and NSS (`saliency.scores`)."""
     for pred, gt in zip(log_prob.exp().cpu().numpy()[:, 0], target.cpu().numpy()[:, 0]):
-        metrics["KLD"].append(saliency.kld(pred, gt))
-        metrics["CC"].append(saliency.cc(pred, gt))
-        metrics["SIM"].append(saliency.sim(pred, gt))
-        metrics["NSS"].append(saliency.nss(pred, gt >= 0.5 * gt.max()))
+        for name, value in saliency.scores(pred, gt).items():
+            metrics[name].append(value)
 
 
 def _cycle(loader):

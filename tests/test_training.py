@@ -129,6 +129,10 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
         ControllerConfig(), red_light_threshold=shipped_cfg.controller.red_light_threshold,
         stop_sign_threshold=shipped_cfg.controller.stop_sign_threshold)
     assert "## Stop thresholds" in text and "| red light" in text
+    # the DA predictor against the attention target, in figures and in a picture
+    assert "## Driver attention" in text and "frozen in every stage above" in text
+    assert re.search(r"\| mean \| \d+\.\d{3} \| -?0\.\d{3} \| 0\.\d{3} \| -?\d+\.\d{3} \|", text)
+    assert (shipped.parent / "m2da_tiny_attention.png").stat().st_size > 1000 and "m2da_tiny_attention.png" in text
     objects = json.loads(meta["object_map"])
     assert objects["chosen"]["frames"] > 0 and "## Object map" in text
     assert shipped_cfg.objects.threshold == objects["chosen"]["threshold"]
