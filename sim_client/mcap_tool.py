@@ -6,6 +6,7 @@
     m2da-mcap recover CRASHED.mcap --out FIXED.mcap
     m2da-mcap paths A.mcap B.mcap --label A --label B --out paths.png   # driven paths on the route
     m2da-mcap lights A.mcap [B.mcap ...] --threshold 0.35 --out lights.png  # red light output at lights
+    m2da-mcap timeline FILE.mcap --from 90 --to 130 --every 0.5   # step by step: pose, reason, outputs
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import json
+import math
 import sys
 from collections import Counter, defaultdict, deque
 from collections.abc import Iterable, Iterator
@@ -348,6 +350,11 @@ def main(argv: list[str] | None = None) -> int:
     p_lights.add_argument("files", nargs="+")
     p_lights.add_argument("--threshold", type=float, default=0.35, help="the controller's red light threshold")
     p_lights.add_argument("--out", type=Path, help="also plot it, as a PNG")
+    p_timeline = sub.add_parser("timeline", help="the drive step by step: where the car was, what it did and why")
+    p_timeline.add_argument("file")
+    p_timeline.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
+    p_timeline.add_argument("--to", dest="end", type=float, default=math.inf, metavar="SECONDS")
+    p_timeline.add_argument("--every", type=float, default=0.5, metavar="SECONDS", help="a line every so many s")
     from client.session import ZenohSettings
 
     ZenohSettings.add_arguments(p_replay)
@@ -375,6 +382,12 @@ def main(argv: list[str] | None = None) -> int:
             if args.out:
                 lights_figure(frames, args.threshold, ", ".join(Path(f).name for f in args.files), args.out)
                 print(f"{args.out}: {len(frames)} frames")
+            return 0
+        if args.command == "timeline":
+            from .mcap_timeline import TIMELINE_TOPICS, timeline
+
+            for line in timeline(Drive(args.file, TIMELINE_TOPICS), args.start, args.end, args.every):
+                print(line)
             return 0
         until = int(args.at * 1e9) if args.command == "render" else None  # one frame needs a message a topic
         drive = Drive(args.file, INFO_TOPICS if args.command == "info" else None, until)

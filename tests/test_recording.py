@@ -18,7 +18,7 @@ from client.client import M2DAClient
 from client.messages import State
 from client.schema import validate
 from client.session import zenoh_config
-from sim_client import mcap_lights, mcap_paths, mcap_tool
+from sim_client import mcap_lights, mcap_paths, mcap_timeline, mcap_tool
 from sim_client.recording import Recorder
 from sim_client.run import ExpertAgent, Recording, load_suite, run_route
 from sim_client.service_agent import ServiceAgent
@@ -207,6 +207,27 @@ def test_lights_sets_the_red_light_output_beside_the_light_ahead(service_drive, 
     run_route(load_suite("smoke")[0], ExpertAgent(), time_limit_s=0.5, recording=Recording(expert))
     assert mcap_tool.main(["lights", str(expert)]) == 2
     assert "no model answered" in capsys.readouterr().err
+
+
+def test_the_timeline_says_where_the_car_was_and_what_it_did(service_drive, tmp_path, capsys):
+    path, _ = service_drive
+    assert mcap_tool.main(["timeline", str(path), "--every", "0.1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == mcap_timeline.HEADER and len(lines) - 1 in (5, 6)  # 0.5 s of driving, a line every 0.1 s
+    for line in lines[1:]:
+        t, route_m, offset, heading, speed, reason, target, red, stop, junction, line_m, there = line.split()[:12]
+        assert 0 <= float(t) <= 0.5 and 0 <= float(route_m) < 5 and abs(float(offset)) < 1 and abs(float(heading)) < 10
+        assert reason in ("cruise", "obstacle", "plan_stop", "emergency")
+        assert all(0 <= float(p) <= 1 for p in (red, stop, junction))
+        assert there == "stop" and 0 < float(line_m) < 117  # smoke_0 meets a stop sign first
+    lines = list(mcap_timeline.timeline(mcap_tool.Drive(path, mcap_timeline.TIMELINE_TOPICS), 0.2, 0.3, 0.1))
+    assert [float(line.split()[0]) for line in lines[1:]] == [0.2, 0.3]
+    expert = tmp_path / "expert.mcap"
+    run_route(load_suite("smoke")[0], ExpertAgent(), time_limit_s=0.3, recording=Recording(expert))
+    rows = list(mcap_timeline.timeline(mcap_tool.Drive(expert, mcap_timeline.TIMELINE_TOPICS), every=0.1))
+    assert len(rows) == 4 and rows[1].split()[5:10] == ["-", "nan", "-", "-", "-"]  # no model answered
+    assert mcap_tool.main(["timeline", str(path), "--every", "0"]) == 2
+    assert "--every 0.0: expected a positive number of seconds" in capsys.readouterr().err
 
 
 def test_the_lights_table_bins_by_state_and_distance():
