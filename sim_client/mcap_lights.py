@@ -6,7 +6,10 @@ For every frame before a junction with lights on the route (the next one): the s
 facing the ego's lane (from the town the recording names, `route_spec`), the distance from
 the front bumper to its stop line along the route (m; negative: past the line, not yet in
 the junction) and the model's red light probability (`<vehicle>/traffic`). Printed as a
-table by state and distance; the PNG plots the probability against the distance.
+table by state and distance; the PNG plots the probability against the distance. Frames in
+a junction are left out: the light "ahead" there is the next junction's, which the car, in
+one junction still, does not face yet (they made most of route 1's red frames 50 m or more
+out that read over the threshold, session 17).
 """
 
 from __future__ import annotations
@@ -28,8 +31,8 @@ STATES = ("red", "yellow", "green")
 
 def light_frames(drive: Drive) -> np.ndarray:
     """(F, 3) float: distance to the stop line (m), state index into STATES, red light
-    probability, for each frame with a junction with lights still ahead on the route (the
-    next such; junctions without lights on the way are passed over)."""
+    probability, for each frame outside junctions with a junction with lights still ahead on
+    the route (the next such; junctions without lights on the way are passed over)."""
     spec = drive.metadata.get("route_spec", {}).get("json")
     if not spec:
         raise RecordingError(f"recording {str(drive.path)!r} has no route_spec metadata: not a simulator drive")
@@ -54,7 +57,7 @@ def light_frames(drive: Drive) -> np.ndarray:
         p = FrameTransform.FromString(pose).translation
         k = int(np.argmin(np.hypot(route.points[:, 0] - p.x, route.points[:, 1] - p.y)))
         light = next((e for e in lights if e > k), None)  # entries in route order
-        if light is None:
+        if light is None or route.in_junction[k]:  # in a junction the light ahead is not the next one's
             continue
         lane, junction = lights[light]
         state = junction.light_state(lane.road, stamp * 1e-9)
