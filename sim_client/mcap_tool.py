@@ -128,10 +128,11 @@ class Drive:
 
 class DriveStream:
     """A recording read once, in file order, frame after frame, holding only the messages a
-    frame still needs: for `render --video` of a whole route (2-4 GB, more than this
-    machine's memory as a Drive). `frames()` yields each frame's stamp (its `state`'s log
+    frame still needs: for `render --video` and `replay` of a whole route (2-4 GB, more than
+    this machine's memory as a Drive). `frames()` yields each frame's stamp (its `state`'s log
     time) once the file has gone `lag` ns past it, as one frame's outputs may be written
-    after the next frame's sensors; then `at` answers as a Drive's would. `metadata` and
+    after the next frame's sensors; then `at` answers as a Drive's would, and `exact` gives a
+    topic's message of that very stamp. `metadata` and
     `last_json` (the route, the results written at the end) come from `small`, a Drive that
     holds those topics, read first (`render` passes the one it read for `--at`)."""
 
@@ -150,6 +151,14 @@ class DriveStream:
             return None
         i = bisect.bisect_right(self.times[topic], stamp)
         return self.data[topic][i - 1] if i else None
+
+    def exact(self, suffix: str, stamp: int) -> bytes | None:
+        """The held message of a topic logged at exactly `stamp`, if any."""
+        topic = self.topic(suffix)
+        if topic is None:
+            return None
+        i = bisect.bisect_left(self.times[topic], stamp)
+        return self.data[topic][i] if i < len(self.times[topic]) and self.times[topic][i] == stamp else None
 
     def last_json(self, topic: str) -> dict | None:
         return self.small.last_json(topic)
@@ -240,19 +249,16 @@ def print_info(summary: dict) -> None:
 
 # ---- replay ------------------------------------------------------------------------------
 
-def replay(drive: Drive, client, timeout: float) -> dict:
+def replay(stream: DriveStream, client, timeout: float) -> dict:
     """Republish every recorded frame into the service (in order, one answer at a time) and
-    compare its answers with the recorded ones."""
-    parts = {suffix: dict(drive.messages.get(drive.topic(suffix), [])) for suffix in SENSOR_SUFFIXES}
-    plans = dict(drive.messages.get(drive.topic("plan"), []))
-    controls = dict(drive.messages.get(drive.topic("control"), []))
-    if not controls:
-        raise RecordingError(f"recording {str(drive.path)!r} has no service answers to compare with "
+    compare its answers with the recorded ones, reading the file as it goes."""
+    if not any(topic.endswith("/control") for topic in stream.small.counts):
+        raise RecordingError(f"recording {str(stream.path)!r} has no service answers to compare with "
                              "(was it driven by the expert?)")
     stats = {"frames": 0, "compared": 0, "no_answer": 0, "max_waypoint_diff_m": 0.0, "max_steer_diff": 0.0,
              "max_throttle_diff": 0.0, "max_brake_diff": 0.0, "reason_mismatches": 0}
-    for stamp in drive.stamps():
-        payloads = {suffix.lstrip("/"): parts[suffix].get(stamp) for suffix in SENSOR_SUFFIXES}
+    for stamp in stream.frames():
+        payloads = {suffix.lstrip("/"): stream.exact(suffix, stamp) for suffix in SENSOR_SUFFIXES}
         if any(p is None for p in payloads.values()):
             continue
         client.publish(payloads)
@@ -261,16 +267,18 @@ def replay(drive: Drive, client, timeout: float) -> dict:
         if answer is None or answer.control is None:
             stats["no_answer"] += 1
             continue
-        if stamp not in controls:
+        recorded = stream.exact("control", stamp)
+        if recorded is None:
             continue
         stats["compared"] += 1
-        old = Control.decode(controls[stamp])
+        old = Control.decode(recorded)
         for name in ("steer", "throttle", "brake"):
             key = f"max_{name}_diff"
             stats[key] = max(stats[key], abs(getattr(old, name) - getattr(answer.control, name)))
         stats["reason_mismatches"] += old.reason != answer.control.reason
-        if stamp in plans and answer.plan is not None:
-            diff = np.abs(np.array(Plan.decode(plans[stamp]).waypoints) - np.array(answer.plan.waypoints))
+        plan = stream.exact("plan", stamp)
+        if plan is not None and answer.plan is not None:
+            diff = np.abs(np.array(Plan.decode(plan).waypoints) - np.array(answer.plan.waypoints))
             stats["max_waypoint_diff_m"] = max(stats["max_waypoint_diff_m"], float(diff.max()))
     return stats
 
@@ -390,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(line)
             return 0
         until = int(args.at * 1e9) if args.command == "render" else None  # one frame needs a message a topic
-        drive = Drive(args.file, INFO_TOPICS if args.command == "info" else None, until)
+        drive = Drive(args.file, INFO_TOPICS if args.command in ("info", "replay") else None, until)
         if args.command == "info":
             summary = info(drive)
             if args.json:
@@ -421,7 +429,7 @@ def run_replay(args, drive: Drive) -> int:
         if not client.wait_for_service(30):
             print("m2da-mcap: no M2DA service answered", file=sys.stderr)
             return 3
-        stats = replay(drive, client, args.timeout)
+        stats = replay(DriveStream(args.file, drive), client, args.timeout)
     print(json.dumps(stats, indent=1))
     worst = max(stats["max_waypoint_diff_m"], stats["max_steer_diff"], stats["max_throttle_diff"],
                 stats["max_brake_diff"])

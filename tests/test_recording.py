@@ -159,6 +159,14 @@ def test_replay_through_the_service_matches(service_drive, capsys):
     assert stats["compared"] == stats["frames"] >= 10 and stats["max_waypoint_diff_m"] == 0.0
 
 
+def test_replaying_an_expert_drive_says_it_has_nothing_to_compare(tmp_path):
+    expert = tmp_path / "expert.mcap"
+    run_route(load_suite("smoke")[0], ExpertAgent(), time_limit_s=0.3, recording=Recording(expert))
+    stream = mcap_tool.DriveStream(expert, mcap_tool.Drive(expert, mcap_tool.INFO_TOPICS))
+    with pytest.raises(mcap_tool.RecordingError, match="no service answers to compare with"):
+        mcap_tool.replay(stream, None, 1.0)
+
+
 def test_render_draws_every_panel(service_drive, tmp_path):
     path, _ = service_drive
     png = tmp_path / "frame.png"
