@@ -4,14 +4,18 @@
         ...  # client: an M2DAClient peered with the service; info: its `info` answer
 
 The service runs in a subprocess in peer mode on a free port; it is stopped with SIGTERM at
-the end, so it closes its Zenoh session.
+the end, so it closes its Zenoh session. So is it when this process is sent SIGTERM (`kill`,
+`timeout`) while the service runs: without that, the service outlived an evaluation killed
+that way, holding its memory and port.
 """
 
 from __future__ import annotations
 
+import signal
 import socket
 import subprocess
 import sys
+import threading
 from contextlib import contextmanager
 
 from client.client import M2DAClient
@@ -37,6 +41,8 @@ def local_service(checkpoint: str, init_untrained: str | None = None, extra_args
     cmd = [sys.executable, "-m", "service", "--listen", f"tcp/127.0.0.1:{service_port}", "--checkpoint", checkpoint,
            *(["--init-untrained", init_untrained] if init_untrained else []), *extra_args]
     service = subprocess.Popen(cmd)
+    on_main = threading.current_thread() is threading.main_thread()  # only there may signals be handled
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if on_main else None
     try:
         config = zenoh_config(listen=[f"tcp/127.0.0.1:{vehicle_port}"], connect=[f"tcp/127.0.0.1:{service_port}"])
         with M2DAClient(vehicle, config, block=True) as client:  # lockstep: every frame gets through
@@ -48,3 +54,10 @@ def local_service(checkpoint: str, init_untrained: str | None = None, extra_args
     finally:
         service.terminate()
         service.wait(30)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _exit_on_sigterm(signum, frame):
+    """SIGTERM as SystemExit, so that the `finally` above stops the service."""
+    raise SystemExit(128 + signum)

@@ -1,7 +1,14 @@
 """Closed-loop evaluation: the expert and a checkpoint served on loopback drive the same
 routes; results files are reused only for the same setup and weights; the table compares them."""
 
+import contextlib
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -55,3 +62,30 @@ def test_the_code_version_sees_a_new_source_file():
     finally:
         new.unlink()
     assert code_version() == before
+
+
+def test_a_local_service_ends_with_the_process_that_started_it(tiny_checkpoint, tmp_path):
+    """SIGTERM to a process inside `local_service` stops the service too (it outlived a killed evaluation)."""
+    script = ("import sys, time\n"
+              "from sim_client.local_service import local_service\n"
+              "with local_service(sys.argv[1]) as (client, info):\n"
+              "    print('service', info['service_id'], flush=True)\n"
+              "    time.sleep(120)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script, str(tiny_checkpoint)], stdout=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parents[1])
+    service_pid = None
+    try:
+        line = next(line for line in proc.stdout if line.startswith("service "))
+        service_pid = int(line.strip().rsplit("-", 1)[1])
+        os.kill(service_pid, 0)  # it runs
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 128 + signal.SIGTERM
+        with pytest.raises(ProcessLookupError):
+            for _ in range(100):
+                os.kill(service_pid, 0)
+                time.sleep(0.1)
+    finally:
+        proc.kill()
+        if service_pid is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(service_pid, signal.SIGKILL)  # an orphan of a failed run would hold its port
