@@ -29,24 +29,34 @@ DISTANCE_BINS = (-5.0, 0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 50.0, np.inf)  # m
 STATES = ("red", "yellow", "green")
 
 
+def episode_of(drive: Drive):
+    """The episode (town, route, world) of the route spec the recording names."""
+    spec = drive.metadata.get("route_spec", {}).get("json")
+    if not spec:
+        raise RecordingError(f"recording {str(drive.path)!r} has no route_spec metadata: not a simulator drive")
+    return make_episode(json.loads(spec))
+
+
+def junction_at(town, route, entry: int):
+    """(the lane arriving, its junction or None) at route point `entry`, where the route enters a junction."""
+    lane = town.lanes[int(route.lanes[entry - 1])]
+    return lane, town.junctions[lane.end_junction] if lane.end_junction is not None else None
+
+
 def light_frames(drive: Drive) -> np.ndarray:
     """(F, 3) float: distance to the stop line (m), state index into STATES, red light
     probability, for each frame outside junctions with a junction with lights still ahead on
     the route (the next such; junctions without lights on the way are passed over)."""
-    spec = drive.metadata.get("route_spec", {}).get("json")
-    if not spec:
-        raise RecordingError(f"recording {str(drive.path)!r} has no route_spec metadata: not a simulator drive")
+    episode = episode_of(drive)
     traffic = drive.topic("traffic")
     if traffic is None:
         raise RecordingError(f"recording {str(drive.path)!r} has no <vehicle>/traffic: no model answered in it")
-    episode = make_episode(json.loads(spec))
     town, route = episode.town, episode.route
     s = route.s
     half_length = episode.world.ego_params.length / 2
     lights = {}  # route index of a junction entry with lights -> (the lane arriving, the junction)
     for e in route.junction_entries:
-        lane = town.lanes[int(route.lanes[e - 1])]
-        junction = town.junctions[lane.end_junction] if lane.end_junction is not None else None
+        lane, junction = junction_at(town, route, int(e))
         if junction is not None and junction.control == "lights":
             lights[int(e)] = (lane, junction)
     rows = []

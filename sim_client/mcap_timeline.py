@@ -23,8 +23,8 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 
 from m2da.geometry import wrap_angle
 
+from .mcap_lights import episode_of, junction_at
 from .mcap_tool import Drive, RecordingError
-from .run import make_episode
 from .town import STOP_LINE_SETBACK
 
 TIMELINE_TOPICS = ("truth/ego_pose", "events/infraction", "/state", "/control", "/traffic", "/plan")
@@ -52,13 +52,10 @@ def timeline(drive: Drive, start: float = 0.0, end: float = math.inf, every: flo
     """The lines of `m2da-mcap timeline` for simulated times start..end (s), the header first."""
     if every <= 0:
         raise RecordingError(f"--every {every}: expected a positive number of seconds")
-    spec = drive.metadata.get("route_spec", {}).get("json")
-    if not spec:
-        raise RecordingError(f"recording {str(drive.path)!r} has no route_spec metadata: not a simulator drive")
+    episode = episode_of(drive)
     poses = drive.messages.get("truth/ego_pose", [])
     if not poses:
         raise RecordingError(f"recording {str(drive.path)!r} has no truth/ego_pose")
-    episode = make_episode(json.loads(spec))
     town, route = episode.town, episode.route
     s, points = route.s, route.points
     tangent = np.gradient(points, axis=0)
@@ -86,8 +83,7 @@ def timeline(drive: Drive, start: float = 0.0, end: float = math.inf, every: flo
         line, there = math.nan, "-"
         if entry is not None:
             line = s[entry] - s[k] - half_length - STOP_LINE_SETBACK
-            lane = town.lanes[int(route.lanes[entry - 1])]
-            junction = town.junctions[lane.end_junction] if lane.end_junction is not None else None
+            lane, junction = junction_at(town, route, entry)
             there = "none" if junction is None else \
                 junction.light_state(lane.road, t) if junction.control == "lights" else junction.control
         state, control = _json(drive, "/state", stamp), _json(drive, "/control", stamp)
