@@ -38,6 +38,7 @@ SCENARIOS = ("pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in", "
 DENSITIES = {"empty": (0, 0), "light": (8, 10), "normal": (20, 25), "dense": (40, 50)}
 NPC_CRUISE = (5.0, 8.0)  # m/s range of NPC desired speeds
 EGO = vehicle.VehicleParams()
+GAP_MARGIN = 0.3  # m an NPC keeps clear of the boxes in its path
 LOD_DISTANCE, LOD_EVERY = 70.0, 4  # NPCs this far from the ego re-plan their speed every 4th step
 
 
@@ -421,7 +422,13 @@ class World:
     def _gap_ahead(self, a: Actor, i: int):
         """Distance (m, bumper to obstacle) and speed of the nearest thing in the NPC's path
         within 40 m: an actor, the ego, or a stop line it must stop at. Two NPCs blocking each
-        other (a junction standoff) resolve by id: the lower one goes."""
+        other (a junction standoff) resolve by id: the lower one goes.
+
+        A path point blocks where the NPC's body there (half its width round the point, and
+        GAP_MARGIN) would touch an actor's box. A disc of the two widths round each actor's
+        centre (about 2.2 m for two cars) missed a car's corners, 2.5 m from its centre: on
+        `long10` route 9 the `cut_in` NPC drove into the rear corner of the ego standing at
+        a red light (session 18)."""
         ahead = a.path[a.progress:a.progress + 40]
         if len(ahead) < 2:
             return None, 0.0
@@ -432,8 +439,7 @@ class World:
         idx = np.nonzero(near)[0]
         a.blocker = None
         if len(idx):
-            d = np.linalg.norm(ahead[:, None] - self._pos[None, idx], axis=2)  # (K, M)
-            inside = d < (a.width + self._width[idx]) / 2 + 0.3
+            inside = self._touches(ahead, idx, a.width / 2 + GAP_MARGIN)  # (K, M)
             inside[0] = False
             rows = np.nonzero(inside.any(1))[0]
             if len(rows):
@@ -443,12 +449,20 @@ class World:
                 if other is not None and other.blocker == a.id and a.id < other.id and a.state.speed < 0.5:
                     return self._stop_line_ahead(a, ahead, s), 0.0
                 a.blocker = int(self._ids[m])
-                best = max(s[k] - a.length / 2 - self._length[m] / 2, 0.0)
+                best = max(s[k] - a.length / 2, 0.0)
                 best_v = float(self._speed[m])
         stop = self._stop_line_ahead(a, ahead, s)
         if stop is not None and (best is None or stop < best):
             best, best_v = stop, 0.0
         return best, best_v
+
+    def _touches(self, points: np.ndarray, idx: np.ndarray, reach: float) -> np.ndarray:
+        """(K, M) bool: whether each of `points` (K, 2) lies within `reach` m of the box of
+        each actor in `idx` (M,)."""
+        d = points[:, None] - self._pos[None, idx]
+        c, s = np.cos(self._yaw[idx]), np.sin(self._yaw[idx])
+        along, across = d[..., 0] * c + d[..., 1] * s, d[..., 1] * c - d[..., 0] * s
+        return (np.abs(along) < self._length[idx] / 2 + reach) & (np.abs(across) < self._width[idx] / 2 + reach)
 
     def _stop_line_ahead(self, a: Actor, ahead: np.ndarray, s: np.ndarray):
         """Distance to the end of the current lane when its junction says stop."""

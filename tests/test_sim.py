@@ -327,3 +327,23 @@ def test_cut_in_npc_moves_into_the_ego_lane_and_the_expert_keeps_clear():
     hit = town.locate(npc.state.position, npc.state.yaw)
     assert hit[0] == lane.id and world.to_ego(npc.state.position)[0, 0] > 0  # in the ego's lane, ahead
     assert scorer.infractions["collisions_vehicle"] == []
+
+
+def test_npc_stops_for_the_corner_of_a_standing_car():
+    """An NPC path across the ego's rear, 3 m behind its centre: the NPC's body reaches the
+    ego's box (2.3 m back) there, though no path point comes within the two half widths of
+    the centre (the old check's disc, `long10` route 9's cut-in)."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=70.0)
+    world = _bare_world(town, [lane.id])
+    forward = np.array([math.cos(world.ego.yaw), math.sin(world.ego.yaw)])
+    left = np.array([-forward[1], forward[0]])
+    path = world.ego.position - 3.0 * forward + np.arange(-25.0, 10.0)[:, None] * left
+    npc = world._spawn_npc(lane.id, 0, cruise=6.0)
+    npc.path, npc.path_lanes, npc.progress = path, np.full(len(path), lane.id), 0
+    npc.state = vehicle.VehicleState(*path[0], math.atan2(left[1], left[0]), 6.0)
+    scorer = RouteScorer(world.route.points, "corner")
+    for _ in range(int(12 / vehicle.DT)):
+        scorer.step(world.step(0.0, 0.0, 1.0))
+    assert npc.blocker == 0 and npc.state.speed < 0.1  # it stands for the ego
+    assert scorer.infractions["collisions_vehicle"] == []
