@@ -39,6 +39,7 @@ DENSITIES = {"empty": (0, 0), "light": (8, 10), "normal": (20, 25), "dense": (40
 NPC_CRUISE = (5.0, 8.0)  # m/s range of NPC desired speeds
 EGO = vehicle.VehicleParams()
 GAP_MARGIN = 0.3  # m an NPC keeps clear of the boxes in its path
+WALKER_MARGIN = 0.3  # m a walker keeps clear of a vehicle's box
 LOD_DISTANCE, LOD_EVERY = 70.0, 4  # NPCs this far from the ego re-plan their speed every 4th step
 
 
@@ -459,10 +460,15 @@ class World:
     def _touches(self, points: np.ndarray, idx: np.ndarray, reach: float) -> np.ndarray:
         """(K, M) bool: whether each of `points` (K, 2) lies within `reach` m of the box of
         each actor in `idx` (M,)."""
+        return self._box_gap(points, idx) < reach
+
+    def _box_gap(self, points: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """(K, M) m: how far each of `points` (K, 2) lies outside the box of each actor in
+        `idx` (M,), along or across it, whichever is more (negative inside)."""
         d = points[:, None] - self._pos[None, idx]
         c, s = np.cos(self._yaw[idx]), np.sin(self._yaw[idx])
         along, across = d[..., 0] * c + d[..., 1] * s, d[..., 1] * c - d[..., 0] * s
-        return (np.abs(along) < self._length[idx] / 2 + reach) & (np.abs(across) < self._width[idx] / 2 + reach)
+        return np.maximum(np.abs(along) - self._length[idx] / 2, np.abs(across) - self._width[idx] / 2)
 
     def _stop_line_ahead(self, a: Actor, ahead: np.ndarray, s: np.ndarray):
         """Distance to the end of the current lane when its junction says stop."""
@@ -517,12 +523,24 @@ class World:
         d = target - a.state.position
         dist = float(np.hypot(*d))
         step = a.cruise * vehicle.DT
+        heading = math.atan2(d[1], d[0])
+        position = a.state.position + min(step, dist) * np.array([math.cos(heading), math.sin(heading)])
+        if self._walks_into_vehicle(a, position):
+            a.state = vehicle.VehicleState(a.state.x, a.state.y, heading, 0.0)
+            return
         if dist <= step:
             a.progress += 1
-        heading = math.atan2(d[1], d[0])
-        move = min(step, dist)
-        a.state = vehicle.VehicleState(a.state.x + move * math.cos(heading), a.state.y + move * math.sin(heading),
-                                       heading, a.cruise)
+        a.state = vehicle.VehicleState(float(position[0]), float(position[1]), heading, a.cruise)
+
+    def _walks_into_vehicle(self, a: Actor, position: np.ndarray) -> bool:
+        """Whether a step of the walker to `position` (2,) would take it closer to a vehicle's
+        box (the ego's too) that it is within WALKER_MARGIN of there. A walker waits rather than
+        walk into a car's side: one that began to cross beside the ego standing at a stop sign
+        walked on into the ego as it drove off (`long10` routes 1 and 5, sessions 17 and 18).
+        A car can still drive into a walker."""
+        idx = np.nonzero(self._vehicle)[0]
+        gaps = self._box_gap(np.stack([a.state.position, position]), idx) - a.width / 2
+        return bool(((gaps[1] < WALKER_MARGIN) & (gaps[1] < gaps[0])).any())
 
     def _next_leg(self, a: Actor) -> bool:
         """At a sidewalk's end: cross at the crosswalk (half the time, when no vehicle is

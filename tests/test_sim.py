@@ -347,3 +347,26 @@ def test_npc_stops_for_the_corner_of_a_standing_car():
         scorer.step(world.step(0.0, 0.0, 1.0))
     assert npc.blocker == 0 and npc.state.speed < 0.1  # it stands for the ego
     assert scorer.infractions["collisions_vehicle"] == []
+
+
+def test_a_walker_waits_beside_a_car_instead_of_walking_into_its_side():
+    """A walker whose path runs into the standing ego's right side stops short of it and
+    walks on once the car has driven off (routes 1 and 5: walkers walked into the car)."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=70.0)
+    world = _bare_world(town, [lane.id])
+    forward = np.array([math.cos(world.ego.yaw), math.sin(world.ego.yaw)])
+    left = np.array([-forward[1], forward[0]])
+    path = world.ego.position + np.arange(-4.0, 4.5, 0.5)[:, None] * left  # from 4 m right to 4 m left
+    walker = Actor(world._next_id(), "pedestrian", 0.5, 0.5, 1.7, vehicle.VehicleState(*path[0], 0.0, 0.0),
+                   (200, 50, 50), "pedestrian_step_out", path, None, 0, 1.4)
+    world.actors.append(walker)
+    scorer = RouteScorer(world.route.points, "walker")
+    for _ in range(int(6 / vehicle.DT)):
+        scorer.step(world.step(0.0, 0.0, 1.0))
+    across = world.to_ego(walker.state.position)[0, 1]
+    assert -0.95 - 0.25 - 0.35 < across < -0.95 - 0.25 and walker.state.speed == 0.0  # waits 0.3 m off the side
+    for _ in range(int(12 / vehicle.DT)):
+        scorer.step(world.step(0.0, 0.5, 0.0))
+    assert walker.progress == len(path) - 1  # crossed behind the car
+    assert scorer.infractions["collisions_pedestrian"] == []
