@@ -352,12 +352,14 @@ class ControllerConfig:
     points above the ground is an obstacle for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
     `nudge_after` s (longer than a light's 18 s from yellow to green, so that a car queued at
-    a red light is waited for), it steers around them, at most at `nudge_speed` m/s, by the least sideways
+    a red light is waited for; the count restarts while the red light output holds the car),
+    it steers around them, at most at `nudge_speed` m/s, by the least sideways
     shift (at most `nudge_max` m; 0: never) that frees `nudge_clear` m (`controller.Nudge`).
     With a plan that goes on straight (its end within `nudge_heading` degrees) it drives straight
-    on, keeping to the heading it began with by the compass, and after `pass_after` s the shift
-    may reach `pass_max` m; with a turning plan it drives that plan, shifted, or with
-    `nudge_turns` false it waits.
+    on, keeping to the heading it began with by the compass; with a turning plan it drives that
+    plan, shifted, or with `nudge_turns` false it waits. After `pass_after` s the shift may
+    reach `pass_max` m. A standing car moves off only once its free distance is at least
+    `start_gap` m.
     The safety program sweeps a `collision_buffer` (length, width) box along the plan; it was
     3.7 m long, shorter than the car, which let its bumper reach what it stopped for.
     """
@@ -405,6 +407,7 @@ class ControllerConfig:
     nudge_turns: bool = True
     pass_after: float = 30.0
     pass_max: float = 3.5
+    start_gap: float = 1.0
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -436,6 +439,7 @@ class ControllerConfig:
         _check(self.pass_after >= self.nudge_after and self.pass_max >= self.nudge_max, "controller.pass",
                (self.pass_after, self.pass_max),
                f">= (nudge_after, nudge_max) = ({self.nudge_after}, {self.nudge_max})")
+        _check(self.start_gap >= 0, "controller.start_gap", self.start_gap, ">= 0 m")
         _check(self.lidar_obstacle_points >= 0, "controller.lidar_obstacle_points", self.lidar_obstacle_points,
                ">= 0 points (0: no LiDAR obstacles)")
 

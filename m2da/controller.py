@@ -65,7 +65,13 @@ such that some v2 keeps
 
 where s1 and s2 are the free distances along the planned path before the ego box would
 touch a tracked agent's box (now or predicted at t, resp. up to 2t) or a static obstacle.
-It is a linear program in (v1, v2) and `safe_speed` solves it in closed form.
+It is a linear program in (v1, v2) and `safe_speed` solves it in closed form. From a stand
+the car moves off only once s1 is at least `start_gap` (1 m): standing at the edge of a
+static obstacle's gap, where the free distance flips between 0 and a sweep step or two as
+LiDAR cells come and go, the program allowed a first step now and then among full brakes,
+and each one-step throttle pulse (about 0.15 m/s) restarted the scorer's 180 s of standing
+before a route is declared blocked (`long10` route 3 stood 465 s before it was; route 7 never
+was, session 18).
 
 Static obstacles are the LiDAR's occupied cells (`preprocess.bev_obstacles`: at least
 `lidar_obstacle_points` points above the ground in a BEV cell). The tracks alone come
@@ -235,7 +241,7 @@ def shifted(waypoints: np.ndarray, offset: float, ramp: float) -> np.ndarray:
 
 
 class Nudge:
-    """step(waypoints, speed, static, dt, yaw) -> the plan (W, 2) to drive, shifted around static obstacles.
+    """step(waypoints, speed, static, dt, yaw, held) -> the plan (W, 2) to drive, shifted around static obstacles.
 
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
     less than `nudge_clear` m along its plan, and its plan goes on (its end at least
@@ -263,8 +269,16 @@ class Nudge:
     change, needs about 2 m (`long10` route 2 stood behind one for good). Straight on from
     where the car pointed, that pass turned it 34 degrees out and took it 6.9 m across.
 
+    While a red light holds the car (`Controller._red_light`) the count of standing blocked
+    restarts, whatever the light's phase: on `long10` route 3 (session 18) the car stood
+    behind an NPC that stood at the line through a whole green phase, nudged round it after
+    22 s into the junction's corner, and stood there for good.
+
     In a turn (with `nudge_turns`) it drives the learnt plan of each step instead, shifted in
-    the same way, by at most `nudge_max`: the plan has the turn that straight on lacks. On
+    the same way, by at most `nudge_max`, or `pass_max` after `pass_after`: the plan has the
+    turn that straight on lacks. At 1.5 m the car stood for good behind `long10` route 7's
+    broken-down car in the exit of a left turn (session 18), which the expert passes by a lane
+    change. On
     `long10` routes 0 and 1 (session 13) the car had cut a junction turn and stood for good
     before a pole 5 m ahead, its plan turning 16-37 degrees past it. A nudge that stands with
     no offset on its side freeing the way ends, and the next tries both sides: on route 0 one
@@ -298,9 +312,10 @@ class Nudge:
         return math.hypot(x, y) >= self.cfg.aim_distance and angle <= self.cfg.nudge_heading
 
     def step(self, waypoints: np.ndarray, speed: float, static: np.ndarray, dt: float,
-             yaw: float | None = None) -> np.ndarray:
+             yaw: float | None = None, held: bool = False) -> np.ndarray:
         """dt: s since the last step; yaw: the compass (rad, world), to keep to the heading
-        the nudge began with (None: straight on from where the car points now)."""
+        the nudge began with (None: straight on from where the car points now); held: a red
+        light holds the car, which restarts the count of standing blocked."""
         cfg = self.cfg
         self.offset = 0.0
         if cfg.nudge_max <= 0:
@@ -311,14 +326,14 @@ class Nudge:
                 self.left = None
         if self.left is None:
             x, y = waypoints[-1]
-            blocked = (speed < cfg.brake_speed and math.hypot(x, y) >= cfg.aim_distance
+            blocked = (not held and speed < cfg.brake_speed and math.hypot(x, y) >= cfg.aim_distance
                        and (cfg.nudge_turns or self.straight(waypoints))
                        and self.free(waypoints, static) < cfg.nudge_clear)  # noisy at a stand
             self.blocked_for = self.blocked_for + dt if blocked else 0.0
             if self.blocked_for < cfg.nudge_after:
                 return waypoints
             self.turning = not self.straight(waypoints)
-            self.reach = cfg.pass_max if self.blocked_for >= cfg.pass_after and not self.turning else cfg.nudge_max
+            self.reach = cfg.pass_max if self.blocked_for >= cfg.pass_after else cfg.nudge_max
             lean = 1.0 if y >= 0 else -1.0
             sides = (lean, -lean)
             self.start_yaw = yaw
@@ -412,7 +427,8 @@ class Controller:
         fixed = np.zeros((0, 2)) if static is None else np.asarray(static, dtype=float).reshape(-1, 2)
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
-        waypoints = self.nudge.step(waypoints, speed, fixed, dt, yaw)
+        red_light = self._red_light(traffic[0], speed, stamp)
+        waypoints = self.nudge.step(waypoints, speed, fixed, dt, yaw, held=red_light)
         nudging = self.nudge.left is not None
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
         s1 = s2 = static_free(samples, fixed, cfg)
@@ -435,9 +451,11 @@ class Controller:
             if v_safe < min(target, v_free) - 1e-6:
                 reason = "obstacle"
             target = min(target, v_safe)
+            if speed < STANDING and s1 < cfg.start_gap and target > 0:  # no pulses at the gap's edge
+                target, reason = 0.0, "obstacle"
         sign_seen = self.stop_sign.step(traffic[1], stamp)
         stop = "stop_sign" if self._stop_sign(sign_seen, speed, stamp) else None
-        if self._red_light(traffic[0], speed, stamp):
+        if red_light:
             stop = "red_light"
         if stop:
             first = cfg.light_stop_distance if stop == "red_light" else cfg.stop_distance

@@ -470,3 +470,45 @@ def test_bad_plan_is_rejected():
 def test_box_corners():
     corners = box_corners(np.array([[1.0, 2.0, np.pi / 2, 4.0, 2.0]]))[0]
     assert corners == pytest.approx(np.array([[0.0, 4.0], [0.0, 0.0], [2.0, 0.0], [2.0, 4.0]]))
+
+
+def test_a_car_queued_at_a_red_light_is_not_nudged_round_while_the_light_holds_the_car():
+    # a car queued 0.8 m left of the lane's centre, which a nudge of 1.5 m clears (`long10`
+    # route 3: the NPC ahead stood on through a whole green phase)
+    queued = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-0.1, 0.8, 1.7)])
+    ctrl = Controller(CFG)
+    red = np.array([0.9, 0.0, 0.0])
+    step = lambda k, traffic: ctrl.step(STRAIGHT, 0.0, traffic, None, k * 1_000_000_000, queued)  # noqa: E731
+    held = [step(k, red if k % 28 < 15 else np.zeros(3)).reason for k in range(60)]
+    assert "nudge" not in held  # red for 15 s of each 28: never nudge_after blocked without it
+    assert held[0] == "red_light" and held[20] == "obstacle"
+    later = [step(k, np.zeros(3)).reason for k in range(60, 85)]
+    assert later[-1] == "nudge" and ctrl.nudge.offset < 0  # no light: nudged round after nudge_after
+
+
+def test_in_a_turn_the_nudge_may_pass_a_broken_down_car_after_pass_after():
+    # a left-turning plan (its end 31 degrees off) into a car standing across it 6-10.5 m
+    # ahead (`long10` route 7): 1.5 m does not clear it, a lane does
+    turn = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.12], 1)
+    car = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in np.arange(-1.0, 2.0, 0.5)])
+    ctrl = Controller(CFG)
+    step = lambda k: ctrl.step(turn, 0.0, np.zeros(3), None, k * 1_000_000_000, car)  # noqa: E731
+    waits = [step(k).reason for k in range(int(CFG.pass_after))]
+    assert "nudge" not in waits and ctrl.nudge.left is None  # at nudge_after no 1.5 m shift frees it
+    passing = step(int(CFG.pass_after))
+    assert passing.reason == "nudge" and ctrl.nudge.turning and CFG.nudge_max < abs(ctrl.nudge.offset) <= CFG.pass_max
+
+
+def test_a_standing_car_moves_off_only_once_its_free_distance_reaches_start_gap():
+    # standing at the edge of a parked car's gap, the free distance flips between 0 and a
+    # sweep step or two as LiDAR cells come and go (`long10` routes 3 and 7: throttle pulses)
+    parked = np.array([[x, 0.0] for x in np.arange(5.1, 6.5, 0.25)])  # the 5 m box free 2.5 m, 0 past the gap
+    for edge in (0.0, 0.25, 0.5, 0.75):
+        c = Controller(CFG).step(STRAIGHT, 0.0, np.zeros(3), None, 0, parked + [edge, 0.0])
+        assert c.s1 == pytest.approx(edge) and c.reason == "obstacle" and c.throttle == 0.0 and c.brake == 1.0
+    go = Controller(CFG).step(STRAIGHT, 0.0, np.zeros(3), None, 0, parked + [1.0, 0.0])
+    assert go.reason == "cruise" and go.throttle > 0
+    rolling = Controller(CFG).step(STRAIGHT, 0.5, np.zeros(3), None, 0, parked + [0.5, 0.0])
+    assert rolling.reason == "obstacle" and 0 < rolling.target_speed == pytest.approx(rolling.safe_speed)
+    with pytest.raises(ConfigError, match="controller.start_gap"):
+        ControllerConfig(start_gap=-1.0)
