@@ -22,6 +22,7 @@ WHITE, YELLOW = (225, 225, 220), (220, 180, 40)
 LAMP = {"red": (255, 30, 20), "yellow": (255, 200, 0), "green": (40, 255, 90)}
 LAMP_OFF = (35, 35, 35)
 STOP_RED = (200, 20, 25)
+SIGN_BACK = (150, 150, 155)  # a sign's bare metal back, seen by a car leaving the junction
 POLE = (110, 110, 115)
 POLE_CLEARANCE = LANE_WIDTH / 2 + 0.75  # m from a pole to a lane's centre: 0.75 m beyond its edge
 POLE_SIZE = 0.15  # m: a light's or sign's pole, square
@@ -188,6 +189,9 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
     """The 3D bodies within `radius` m of the ego at the world's current time: actors,
     light and sign poles, lamps.
 
+    A stop sign is red on its face only: leaving a stop junction the car saw the red back of
+    the sign for the traffic coming the other way.
+
     A lamp shows its colour only to a viewer within VISOR_DEG of the direction its light
     faces (seen from the ego, in plan), as a real light's hood does; beyond that it is dark.
     Without the hood a junction's cross-road lights, red while the ego's is green, face the
@@ -227,7 +231,8 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
         boxes.append([*sign.position, 0.0, POLE_SIZE, POLE_SIZE])
         parts.append((0.0, 2.2, POLE, "pole"))
         front = 0.05 * np.array([math.cos(sign.facing), math.sin(sign.facing)])
-        panels.append(Panel(_disc(sign.position + front, sign.facing, 2.35, 0.38, n=8), STOP_RED))
+        face = STOP_RED if _off_axis_deg(sign.facing, ego - sign.position) < 90 else SIGN_BACK
+        panels.append(Panel(_disc(sign.position + front, sign.facing, 2.35, 0.38, n=8), face))
     if boxes:
         corners = box_corners(np.array(boxes, dtype=float))
         prisms = [Prism(c, z0, z1, color, kind) for c, (z0, z1, color, kind) in zip(corners, parts)]

@@ -10,7 +10,7 @@ from sim_client.collect import LIGHT_LABEL_M, traffic_label
 from sim_client.expert import Expert
 from sim_client.route import RouteError, build_route, load_routes
 from sim_client.run import ExpertAgent, load_suite, make_episode, run_route
-from sim_client.scene import LAMP, LAMP_OFF, POLE_CLEARANCE, VISOR_DEG, Ground, bodies
+from sim_client.scene import LAMP, LAMP_OFF, POLE_CLEARANCE, SIGN_BACK, STOP_RED, VISOR_DEG, Ground, bodies
 from sim_client.scoring import RouteScorer
 from sim_client.sensors import Sensors, truth
 from sim_client.town import Town, TownParams
@@ -90,6 +90,21 @@ def test_a_lamp_shows_its_colour_only_within_its_hood_s_angle():
     assert sorted(lamps_seen_from(VISOR_DEG - 5)) == sorted([LAMP[state], LAMP_OFF, LAMP_OFF])
     assert lamps_seen_from(-(VISOR_DEG - 5)).count(LAMP[state]) == 1
     assert lamps_seen_from(VISOR_DEG + 5) == [LAMP_OFF] * 3 == lamps_seen_from(-(VISOR_DEG + 5))
+
+
+def test_a_stop_sign_is_red_on_its_face_only():
+    town = Town.generate(3, SMALL)
+    world = _bare_world(town, [_straight_lane(town).id])
+    sign = world.ground.signs[0]
+
+    def seen_from(degrees: float) -> tuple:
+        yaw = sign.facing + math.radians(degrees)
+        world.ego = vehicle.VehicleState(*(sign.position + 15.0 * np.array([math.cos(yaw), math.sin(yaw)])), 0.0, 0.0)
+        near = [p for p in bodies(world)[1] if np.hypot(*(p.points[:, :2].mean(0) - sign.position)) < 0.5]
+        return tuple(p.color for p in near)
+
+    assert seen_from(0) == seen_from(60) == (STOP_RED,)
+    assert seen_from(180) == seen_from(120) == (SIGN_BACK,)
 
 
 def test_same_seed_same_drive():
