@@ -343,8 +343,11 @@ class ControllerConfig:
     COMFORT_DECEL 2 m/s^2 to 1 m before the line, falls below its speed plus its STOPPING_MARGIN
     of 1.5 m/s: 8.6 m before the line at 4 m/s, 5.0 m at 2.5 m/s; the red light head, from 10 m
     before a light that says stop (LIGHT_LABEL_M), or that. A stop sign's stop counts only
-    in the last 6 m before the line. Those outputs count as on until they have been below their
-    thresholds for `signal_hold` s; the red light's also once it falls under `signal_drop` times
+    in the last 6 m before the line (the car's centre), so a stand more than `stop_sign_slack`
+    m short of where that expert's stop would end (and of the distance still to go) does not
+    count: the car goes on when its plan does and stops again. Those outputs count as on until
+    they have been below their thresholds for `signal_hold` s; the red light's also once it
+    falls under `signal_drop` times
     (after the car has stood for it `red_light_patience` s, longer than a light's 18 s from
     yellow to green, `patience_drop` times)
     the highest it read since it fired (`controller.Held`); once on, the red light's stays on while it is at least
@@ -387,6 +390,7 @@ class ControllerConfig:
     red_light_threshold: float = 0.5
     stop_sign_threshold: float = 0.5
     stop_sign_hold: float = 1.0
+    stop_sign_slack: float = 2.0
     stop_decel: float = 2.0
     stop_distance: float = 8.0
     light_stop_distance: float = 8.0
@@ -420,6 +424,7 @@ class ControllerConfig:
         _check(0 < self.max_throttle <= 1, "controller.max_throttle", self.max_throttle, "in (0, 1]")
         _check(self.safety_dt > 0 and self.max_accel > 0 and self.max_speed > 0, "controller.safety",
                (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")
+        _check(self.stop_sign_slack >= 0, "controller.stop_sign_slack", self.stop_sign_slack, ">= 0 m")
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
         _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
         _check(self.light_stop_distance >= 0, "controller.light_stop_distance", self.light_stop_distance, ">= 0 m")

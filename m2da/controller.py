@@ -47,7 +47,8 @@ car creep 0.5 m more, until it stood past the line where the light left the band
 on at red. Half the threshold was too little for the next weights: standing 2.7 m back at
 `smoke_0`'s light, `4c2ae314` read 0.35-0.38 at red and 0.21 at green, over half its 0.35, and
 the car stood through two green phases.
-A stop sign, once seen, stops the car whatever its output does next. Near the line the sign
+A stop sign, once seen, stops the car whatever its output does next, and a stand short of
+where the expert would have stood does not count as its stop (`Controller._short_of_sign`). Near the line the sign
 or light leaves the signal band's view, and the outputs dropped there for a frame or two:
 each drop ended the stop and the next firing began a fresh `stop_distance`, so the car ran
 stop signs and a red light (`make demo`, `smoke_0`, 89e68105). Our heads learnt the
@@ -404,6 +405,7 @@ class Controller:
         self.stop_sign_pending = False  # seen and not yet stood for
         self.stop_sign_cleared = False
         self.stop_left: float | None = None  # metres still to go while a light or sign stops the car
+        self.expert_left: float | None = None  # metres to where the expert's stop would stand the car
         self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
         self.red_stand_since: int | None = None  # stamp (ns) from which the car has stood for a red light
         self.stamp: int | None = None
@@ -459,9 +461,9 @@ class Controller:
             stop = "red_light"
         if stop:
             first = cfg.light_stop_distance if stop == "red_light" else cfg.stop_distance
-            target, reason = min(target, self._stop_ramp(speed, dt, stamp, first)), stop
+            target, reason = min(target, self._stop_ramp(speed, dt, stamp, first, stop == "stop_sign")), stop
         else:
-            self.stop_left = None
+            self.stop_left = self.expert_left = None
         self.stamp = stamp
 
         # standing with a stop plan, the plan's direction is noise (its points lie within
@@ -489,26 +491,40 @@ class Controller:
         aim = samples[samples[:, 3] > look - cfg.sweep_step, :2]  # from the last sample within the look-ahead
         return pure_pursuit(aim, cfg.wheelbase, math.radians(cfg.max_steer_angle))
 
-    def _stop_ramp(self, speed: float, dt: float, stamp: int, first: float) -> float:
+    def _stop_ramp(self, speed: float, dt: float, stamp: int, first: float, sign: bool) -> float:
         """The most target speed (m/s) while stopping: the speed from which stop_decel stops
         the car in the distance still to go, at the first stopping step `first` (m) or, for
         a stop within creep_window s of standing for one, the least of it and the distance the
         expert's stop from this speed takes (see the module docstring), less what the car has
         driven since, and none once the car stands (< STANDING m/s): a car its plan stopped at
         the line, with metres of the distance left, rolled over the line at a red light
-        (`long10` route 3)."""
+        (`long10` route 3). For a stop `sign` a stand more than `stop_sign_slack` m short of
+        the expert's stop (`_short_of_sign`) keeps the distance left."""
         cfg = self.cfg
         if self.stop_left is None:
             since = math.inf if self.stood_stopping is None else (stamp - self.stood_stopping) * 1e-9
             creep = since <= cfg.creep_window
             expert = (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel)
             self.stop_left = min(first, expert) if creep else first
+            self.expert_left = min(first, expert)
         else:
             self.stop_left = max(0.0, self.stop_left - speed * dt)
-        if speed < STANDING:
+            self.expert_left = max(0.0, self.expert_left - speed * dt)
+        if speed < STANDING and not (sign and self._short_of_sign()):
             self.stop_left = 0.0
             self.stood_stopping = stamp
         return math.sqrt(2 * cfg.stop_decel * self.stop_left)
+
+    def _short_of_sign(self) -> bool:
+        """Whether the car stands short of a stop sign's line: more than `stop_sign_slack` m
+        before where the expert's stop, from the speed the car had when the output fired,
+        would stand it, and with more than that of the stop still to go. The stop sign head
+        learnt where the expert begins to stop (8.6 m before the line at 4 m/s, 2.6 m at
+        1 m/s); on `long10` route 5 (session 18) the learnt plan stood the car 5.6 m before the
+        line, outside the stop zone, the stand counted, and the car crept on through the
+        junction with the output at 0.72-0.99."""
+        slack = self.cfg.stop_sign_slack
+        return self.expert_left is not None and min(self.expert_left, self.stop_left) > slack
 
     def _red_light(self, p: float, speed: float, stamp: int) -> bool:
         """Whether the red light output `p` stops the car (`Held`). Once the car has stood for
@@ -529,14 +545,15 @@ class Controller:
     def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: from when it is first seen
         (held, `Held`) until the car has stood (< STANDING m/s) for `stop_sign_hold` s, seen
-        or not meanwhile; then that sign is cleared until it is out of view (not seen)."""
+        or not meanwhile, not short of the line (`_short_of_sign`); then that sign is cleared
+        until it is out of view (not seen)."""
         if not seen:
             self.stop_sign_cleared = False
         elif not self.stop_sign_cleared:
             self.stop_sign_pending = True
         if not self.stop_sign_pending:
             return False
-        if speed >= STANDING:
+        if speed >= STANDING or self._short_of_sign():
             self.stopped_since = None
             return True
         self.stopped_since = stamp if self.stopped_since is None else self.stopped_since

@@ -450,6 +450,33 @@ def test_stop_sign_stops_then_proceeds():
     assert ctrl.step(STRAIGHT, 2.0, sign, None, 7_000_000_000).reason == "stop_sign"
 
 
+def test_a_stand_short_of_a_stop_sign_s_line_does_not_count_as_its_stop():
+    # `long10` route 5 (session 18): the output fired at 3.6 m/s, where the expert's stop
+    # stands the car 6.6 m on; the learnt plan stood it after 2 m, outside the stop zone
+    ctrl, sign, s = Controller(CFG), np.array([0.0, 0.9, 0.0]), 1_000_000_000
+    ctrl.step(STRAIGHT, 3.6, sign, None, 0)
+    ctrl.step(STRAIGHT * 0.05, 2.0, sign, None, s // 2)  # 1 m on, the plan stopping
+    ctrl.step(STRAIGHT * 0.05, 2.0, sign, None, s)  # 2 m
+    short = [ctrl.step(STRAIGHT * 0.05, 0.0, sign, None, s + k * s // 2) for k in range(1, 6)]
+    assert {c.reason for c in short} == {"stop_sign"} and ctrl.stop_sign_pending  # stood 2.5 s: no stop yet
+    assert ctrl.stop_left == pytest.approx(6.0)
+    # the plan moves on at 1 m/s: the ramp lets the car on to 8 m from the firing, and stops it there
+    on = [ctrl.step(STRAIGHT * 0.25, 1.0, sign, None, 4 * s + k * s) for k in range(7)]  # 6.5 m
+    assert on[0].reason == "stop_sign" and on[0].target_speed == pytest.approx(1.0)
+    assert on[-1].target_speed == 0.0 and ctrl.stop_left == 0.0
+    assert ctrl.step(STRAIGHT * 0.25, 0.0, sign, None, 11 * s).reason == "stop_sign"
+    assert ctrl.step(STRAIGHT * 0.25, 0.0, sign, None, 12 * s + s // 10).reason == "cruise"  # stood 1.1 s there
+    # a late firing at 1 m/s (the expert's stop 1.6 m on): a stand 1.5 m on counts
+    late = Controller(CFG)
+    late.step(STRAIGHT, 1.0, sign, None, 0)
+    late.step(STRAIGHT * 0.05, 1.0, sign, None, 3 * s // 2)
+    assert late.step(STRAIGHT * 0.05, 0.0, sign, None, 2 * s).reason == "stop_sign"
+    assert late.step(STRAIGHT * 0.05, 0.0, sign, None, 3 * s + s // 10).reason == "plan_stop"
+    assert not late.stop_sign_pending
+    with pytest.raises(ConfigError, match="controller.stop_sign_slack"):
+        ControllerConfig(stop_sign_slack=-1.0)
+
+
 def test_a_seen_stop_sign_stops_the_car_though_its_output_drops():
     ctrl, sign, gone = Controller(CFG), np.array([0.0, 0.9, 0.0]), np.zeros(3)
     ctrl.step(STRAIGHT, 3.0, sign, None, 0)
