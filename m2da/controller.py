@@ -453,7 +453,7 @@ class Controller:
             if v_safe < min(target, v_free) - 1e-6:
                 reason = "obstacle"
             target = min(target, v_safe)
-            if speed < STANDING and s1 < cfg.start_gap and target > 0:  # no pulses at the gap's edge
+            if speed < STANDING and s1 < cfg.start_gap and target >= cfg.brake_speed:  # no pulses at the gap's edge
                 target, reason = 0.0, "obstacle"
         sign_seen = self.stop_sign.step(traffic[1], stamp)
         stop = "stop_sign" if self._stop_sign(sign_seen, speed, stamp) else None
