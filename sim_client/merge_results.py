@@ -18,15 +18,9 @@ import json
 import sys
 from pathlib import Path
 
-from .results_table import ResultsError, read_results
+from .results_table import ResultsError, agent_of, read_results
 from .run import SUITES, load_suite
 from .scoring import results
-
-
-def agent_of(out: dict) -> str:
-    """'expert', or the served checkpoint's digest."""
-    service = out.get("service") or []
-    return service[0].get("checkpoint", {}).get("digest", "?") if service else "expert"
 
 
 def repetition_blocks(path: Path, out: dict) -> list[list[dict]]:

@@ -57,6 +57,12 @@ def agent_label(out: dict) -> str:
     return f"{model.get('name', '?')}: {inputs}, {lva}{norm}"
 
 
+def agent_of(out: dict) -> str:
+    """'expert', or the served checkpoint's digest ('?' where the file does not give it)."""
+    service = out.get("service") or []
+    return service[0].get("checkpoint", {}).get("digest", "?") if service else "expert"
+
+
 def route_ids(out: dict) -> list[str]:
     return sorted({r["route_id"] for r in out["_checkpoint"]["records"]})
 
@@ -66,7 +72,7 @@ def row(out: dict, expert_ds: float | None) -> dict[str, str]:
     s = rep["scores"]
     cells = {
         "agent": agent_label(out),
-        "checkpoint": str((out.get("service") or [{}])[0].get("checkpoint", {}).get("digest", ""))[:8] or "-",
+        "checkpoint": "-" if agent_of(out) == "expert" else agent_of(out)[:8],
         "reps": str(rep["count"]),
         "DS": f"{s['score_composed']['mean']:.1f} ± {s['score_composed']['std']:.1f}",
         "RC": f"{s['score_route']['mean']:.1f} ± {s['score_route']['std']:.1f}",
