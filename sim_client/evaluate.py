@@ -14,6 +14,11 @@ change drives other results from the same weights), and for a checkpoint the sam
 digest, so a stopped evaluation goes on where it stopped. --time-limit cuts every route, the
 expert's too, after that many seconds of driving (for machines too slow to drive whole
 routes); the table then compares the first seconds of each route.
+
+--by-route drives each route as its own part, in --out-dir/<route id>/, and merges the parts
+into the files of the suite (`sim_client.merge_results`): a whole `long10` takes hours on a
+laptop CPU, and a stopped evaluation then goes on from the route it stopped in, with every
+route done before reused.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from pathlib import Path
 
 from .cli import service_metadata
 from .local_service import ServiceExited, local_service
+from .merge_results import merge
 from .results_table import ResultsError, publish, table
 from .run import SUITES, ExpertAgent, Recording, load_suite, run_suite, summary_table
 from .service_agent import ServiceAgent
@@ -35,13 +41,22 @@ SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code 
 
 
 def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
-             only: list[int] | None = None, deadline_s: float = 2.0, record: bool = False) -> list[Path]:
+             only: list[int] | None = None, deadline_s: float = 2.0, record: bool = False,
+             by_route: bool = False) -> list[Path]:
     """The results files: the expert's first, then one per checkpoint. record: each checkpoint's
     drives are also written as MCAP beside its results file: <checkpoint name>_<suite>.mcap for
-    one drive, <checkpoint name>_<suite>_<route>_r<rep>.mcap for several (`run.Recording`)."""
+    one drive, <checkpoint name>_<suite>_<route>_r<rep>.mcap for several (`run.Recording`).
+    by_route: each route is driven into out_dir/<route id>/ and the parts merged."""
     routes = load_suite(suite)
-    if only:
-        routes = [routes[i] for i in only]
+    indices = list(range(len(routes))) if only is None else list(only)
+    bad = [i for i in indices if not 0 <= i < len(routes)]
+    if bad:
+        raise ResultsError(f"route indices {bad} are not in suite {suite} (0-{len(routes) - 1})")
+    if by_route:
+        parts = [evaluate(checkpoints, suite, repetitions, out_dir / routes[i]["route_id"], time_limit_s, [i],
+                          deadline_s, record) for i in indices]
+        return [merged(out_dir / agent[0].name, agent) for agent in zip(*parts)]
+    routes = [routes[i] for i in indices]
     out_dir.mkdir(parents=True, exist_ok=True)
     setup = {"suite": suite, "routes": [r["route_id"] for r in routes], "repetitions": repetitions,
              "time_limit_s": time_limit_s, "code": code_version()}
@@ -64,6 +79,15 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
             write(path, out, of_this)
         paths.append(path)
     return paths
+
+
+def merged(path: Path, parts: list[Path]) -> Path:
+    """`path`, written with the results of the parts (one agent, other routes each) merged."""
+    out = merge(parts)
+    print(summary_table(out), flush=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
+    return path
 
 
 def code_version() -> str:
@@ -116,13 +140,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--table", type=Path, help="write the markdown table here too")
     parser.add_argument("--record", action="store_true",
                         help="record each checkpoint's drives as MCAP beside its results file")
+    parser.add_argument("--by-route", action="store_true",
+                        help="drive each route into OUT_DIR/<route id>/ and merge: resumable route by route")
     args = parser.parse_args(argv)
     missing = [c for c in args.checkpoints if not Path(c).is_file()]
     if missing or args.repetitions < 1:
         parser.error(f"checkpoints {missing} do not exist" if missing else f"--repetitions {args.repetitions} < 1")
     try:
         paths = evaluate(args.checkpoints, args.suite, args.repetitions, args.out_dir, args.time_limit, args.only,
-                         args.deadline_ms / 1e3, args.record)
+                         args.deadline_ms / 1e3, args.record, args.by_route)
         text = table(paths)
     except (ServiceExited, ResultsError) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)

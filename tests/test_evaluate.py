@@ -89,3 +89,23 @@ def test_a_local_service_ends_with_the_process_that_started_it(tiny_checkpoint, 
         if service_pid is not None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(service_pid, signal.SIGKILL)  # an orphan of a failed run would hold its port
+
+
+def test_by_route_drives_each_route_as_a_part_and_merges_them(tmp_path):
+    from sim_client.evaluate import evaluate
+    from sim_client.results_table import ResultsError
+    from sim_client.run import load_suite
+
+    ids = [r["route_id"] for r in load_suite("smoke")]
+    [expert] = evaluate([], "smoke", 1, tmp_path, 1.0, by_route=True)
+    assert expert == tmp_path / "expert_smoke.json"
+    merged = json.loads(expert.read_text())
+    assert [r["route_id"] for r in merged["_checkpoint"]["records"]] == ids
+    assert [p["file"] for p in merged["evaluation"]["parts"]] == [str(tmp_path / i / "expert_smoke.json") for i in ids]
+    stamps = {i: (tmp_path / i / "expert_smoke.json").stat().st_mtime_ns for i in ids}
+    (tmp_path / ids[1] / "expert_smoke.json").unlink()  # as if stopped in the second route
+    evaluate([], "smoke", 1, tmp_path, 1.0, by_route=True)
+    assert (tmp_path / ids[0] / "expert_smoke.json").stat().st_mtime_ns == stamps[ids[0]]  # reused
+    assert (tmp_path / ids[1] / "expert_smoke.json").is_file()  # driven again
+    with pytest.raises(ResultsError, match=r"route indices \[7\] are not in suite smoke"):
+        evaluate([], "smoke", 1, tmp_path, 1.0, only=[0, 7], by_route=True)
