@@ -105,8 +105,11 @@ class Held:
     frame or two below it does not end, nor an output that sags without falling.
 
     drop (0: off): a fall to below `drop` times the highest p since it last fired also counts
-    as below, and it fires again only over that level, until p has been under `release`
-    (the car has left that light behind). Standing at a line, the red light output read 0.97
+    as below, and it fires again only over that level, until p has been under `release` for
+    `hold` s (the car has left that light behind). A single frame under it used to do: standing
+    3.8 m before a light at green on `long10` route 6 (session 19), the output read 0.26 for
+    a frame and then 0.43, which fired again with the highest reading gone, and the car stood
+    through the green phase. Standing at a line, the red light output read 0.97
     at red and 0.38-0.40 at green (`long10` route 1), over its 0.35 threshold: the level of the
     output there says where the car stands as much as what the light shows, its fall says the
     light changed. `relax(drop)` uses another drop until p has been under `release`."""
@@ -115,7 +118,8 @@ class Held:
         self.hold, self.threshold, self.drop, self.base_drop = hold, threshold, drop, drop
         self.release = threshold if release is None else release
         self.last_on: int | None = None
-        self.peak = 0.0  # the highest p since it last fired, until p falls under release
+        self.peak = 0.0  # the highest p since it last fired, until p has been under release for hold s
+        self.below_since: int | None = None  # stamp from which p has been under release
 
     def relax(self, drop: float) -> None:
         self.drop = drop
@@ -124,12 +128,16 @@ class Held:
         return self.last_on is not None and (stamp - self.last_on) * 1e-9 <= self.hold
 
     def step(self, p: float, stamp: int) -> bool:
+        if p >= self.release:
+            self.below_since = None
+        elif self.below_since is None:
+            self.below_since = stamp
+        if self.below_since is not None and (stamp - self.below_since) * 1e-9 >= self.hold:
+            self.peak, self.drop = 0.0, self.base_drop
         level = self.drop * self.peak
         if p >= max(self.threshold, level) or (p >= max(self.release, level) and self.on(stamp)):
             self.last_on = stamp
             self.peak = max(self.peak, p)
-        elif p < self.release:
-            self.peak, self.drop = 0.0, self.base_drop
         return self.on(stamp)
 
 

@@ -255,8 +255,11 @@ def test_after_standing_longer_than_a_red_phase_a_small_fall_of_the_red_light_ou
     # green after 25 s standing: the fall ends the stop (after signal_hold), and it stays ended
     later = [ctrl.step(plan, 0.2 * (k > 56), np.array([0.88, 0, 0]), None, k * s // 2).reason for k in range(50, 60)]
     assert later[0] == "red_light" and later[-1] == "cruise" and "red_light" not in later[later.index("cruise"):]
-    # moving on, a fresh firing counts from the usual drop once the output has fallen under release
+    # moving on, a fresh firing counts from the usual drop once the output has been under release
+    # for signal_hold s
     ctrl.step(plan, 3.0, np.zeros(3), None, 31 * s)
+    assert ctrl.red_light.drop == CFG.patience_drop
+    ctrl.step(plan, 3.0, np.zeros(3), None, 33 * s)
     assert ctrl.red_light.drop == CFG.signal_drop
     with pytest.raises(ConfigError, match="controller.red_light_patience"):
         ControllerConfig(patience_drop=0.5)
@@ -298,10 +301,16 @@ def test_a_red_light_stop_ends_when_its_output_falls_well_below_where_it_stood()
     green = [ctrl.step(STRAIGHT, 0.0, np.array([0.39, 0, 0]), None, k * sec).reason for k in range(7, 12)]
     assert green == ["cruise"] * 5  # and 0.39 does not fire it again
     assert ctrl.step(STRAIGHT, 0.0, np.array([0.97, 0, 0]), None, 12 * sec).reason == "red_light"  # red again
-    # once the output has fallen under the release (the light left behind), the threshold alone counts
+    # once the output has been under the release for signal_hold s (the light left behind), the
+    # threshold alone counts; a frame under it does not (`long10` route 6, session 19: standing
+    # at green 0.26 for a frame, then 0.43, and the car stood through the green phase)
     later = Controller(ControllerConfig(red_light_threshold=0.35))
-    later.step(STRAIGHT, 0.0, np.array([0.97, 0, 0]), None, 0)
-    later.step(STRAIGHT, 3.0, np.array([0.05, 0, 0]), None, 3 * sec)
+    later.step(STRAIGHT, 0.0, np.array([0.84, 0, 0]), None, 0)
+    later.step(STRAIGHT, 0.0, np.array([0.26, 0, 0]), None, sec // 2)
+    assert [later.step(STRAIGHT, 0.0, np.array([0.43, 0, 0]), None, k * sec).reason for k in (1, 2, 3)] == \
+        ["red_light", "red_light", "cruise"]
+    later.step(STRAIGHT, 3.0, np.array([0.05, 0, 0]), None, 4 * sec)
+    later.step(STRAIGHT, 3.0, np.array([0.05, 0, 0]), None, 6 * sec)
     assert later.step(STRAIGHT, 3.0, np.array([0.4, 0, 0]), None, 20 * sec).reason == "red_light"
     # without the drop, it stands
     plain = Controller(ControllerConfig(red_light_threshold=0.35, signal_drop=0.0))
