@@ -67,7 +67,8 @@ such that some v2 keeps
 where s1 and s2 are the free distances along the planned path before the ego box would
 touch a tracked agent's box (now or predicted at t, resp. up to 2t) or a static obstacle.
 It is a linear program in (v1, v2) and `safe_speed` solves it in closed form. From a stand
-the car moves off only once s1 is at least `start_gap` (1 m): standing at the edge of a
+(below `brake_speed`: the measured speed of a standing car reads up to 0.14 m/s) the car
+moves off only once s1 is at least `start_gap` (1 m): standing at the edge of a
 static obstacle's gap, where the free distance flips between 0 and a sweep step or two as
 LiDAR cells come and go, the program allowed a first step now and then among full brakes,
 and each one-step throttle pulse (about 0.15 m/s) restarted the scorer's 180 s of standing
@@ -461,8 +462,8 @@ class Controller:
             if v_safe < min(target, v_free) - 1e-6:
                 reason = "obstacle"
             target = min(target, v_safe)
-            if speed < STANDING and s1 < cfg.start_gap and target >= cfg.brake_speed:  # no pulses at the gap's edge
-                target, reason = 0.0, "obstacle"
+            if speed < cfg.brake_speed and s1 < cfg.start_gap and target >= cfg.brake_speed:
+                target, reason = 0.0, "obstacle"  # no pulses at the gap's edge
         sign_seen = self.stop_sign.step(traffic[1], stamp)
         stop = "stop_sign" if self._stop_sign(sign_seen, speed, stamp) else None
         if red_light:

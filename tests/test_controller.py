@@ -539,8 +539,8 @@ def test_a_standing_car_moves_off_only_once_its_free_distance_reaches_start_gap(
     # standing at the edge of a parked car's gap, the free distance flips between 0 and a
     # sweep step or two as LiDAR cells come and go (`long10` routes 3 and 7: throttle pulses)
     parked = np.array([[x, 0.0] for x in np.arange(5.1, 6.5, 0.25)])  # the 5 m box free 2.5 m, 0 past the gap
-    for edge in (0.0, 0.25, 0.5, 0.75):
-        c = Controller(CFG).step(STRAIGHT, 0.0, np.zeros(3), None, 0, parked + [edge, 0.0])
+    for edge, speed in ((0.0, 0.0), (0.25, 0.0), (0.5, 0.15), (0.75, 0.0)):  # a standing car's speed reads to 0.14
+        c = Controller(CFG).step(STRAIGHT, speed, np.zeros(3), None, 0, parked + [edge, 0.0])
         assert c.s1 == pytest.approx(edge) and c.reason == "obstacle" and c.throttle == 0.0 and c.brake == 1.0
     go = Controller(CFG).step(STRAIGHT, 0.0, np.zeros(3), None, 0, parked + [1.0, 0.0])
     assert go.reason == "cruise" and go.throttle > 0
