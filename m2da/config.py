@@ -355,7 +355,7 @@ class ControllerConfig:
     points above the ground is an obstacle for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
     `nudge_after` s (longer than a light's 18 s from yellow to green, so that a car queued at
-    a red light is waited for; the count restarts while the red light output holds the car),
+    a red light is waited for; the count stops while the red light output holds the car),
     it steers around them, at most at `nudge_speed` m/s, by the least sideways
     shift (at most `nudge_max` m; 0: never) that frees `nudge_clear` m (`controller.Nudge`).
     With a plan that goes on straight (its end within `nudge_heading` degrees) it drives straight

@@ -280,9 +280,10 @@ class Nudge:
     where the car pointed, that pass turned it 34 degrees out and took it 6.9 m across.
 
     While a red light holds the car (`Controller._red_light`) the count of standing blocked
-    restarts, whatever the light's phase: on `long10` route 3 (session 18) the car stood
-    behind an NPC that stood at the line through a whole green phase, nudged round it after
-    22 s into the junction's corner, and stood there for good.
+    stops, and it goes on at green: a queued car goes within seconds of green, a broken-down
+    one does not. `long10` route 3's `obstacle` scenario is a broken-down car at a light's
+    line; a count that restarted at each red (session 19, first try) stood the car behind it
+    through every green phase, as the red phases gave it 11-13 s of green each.
 
     In a turn (with `nudge_turns`) it drives the learnt plan of each step instead, shifted in
     the same way, by at most `nudge_max`, or `pass_max` after `pass_after`: the plan has the
@@ -325,7 +326,7 @@ class Nudge:
              yaw: float | None = None, held: bool = False) -> np.ndarray:
         """dt: s since the last step; yaw: the compass (rad, world), to keep to the heading
         the nudge began with (None: straight on from where the car points now); held: a red
-        light holds the car, which restarts the count of standing blocked."""
+        light holds the car, which stops the count of standing blocked (it goes on at green)."""
         cfg = self.cfg
         self.offset = 0.0
         if cfg.nudge_max <= 0:
@@ -336,10 +337,10 @@ class Nudge:
                 self.left = None
         if self.left is None:
             x, y = waypoints[-1]
-            blocked = (not held and speed < cfg.brake_speed and math.hypot(x, y) >= cfg.aim_distance
+            blocked = (speed < cfg.brake_speed and math.hypot(x, y) >= cfg.aim_distance
                        and (cfg.nudge_turns or self.straight(waypoints))
                        and self.free(waypoints, static) < cfg.nudge_clear)  # noisy at a stand
-            self.blocked_for = self.blocked_for + dt if blocked else 0.0
+            self.blocked_for = 0.0 if not blocked else self.blocked_for + (0.0 if held else dt)
             if self.blocked_for < cfg.nudge_after:
                 return waypoints
             self.turning = not self.straight(waypoints)

@@ -508,18 +508,17 @@ def test_box_corners():
     assert corners == pytest.approx(np.array([[0.0, 4.0], [0.0, 0.0], [2.0, 0.0], [2.0, 4.0]]))
 
 
-def test_a_car_queued_at_a_red_light_is_not_nudged_round_while_the_light_holds_the_car():
-    # a car queued 0.8 m left of the lane's centre, which a nudge of 1.5 m clears (`long10`
-    # route 3: the NPC ahead stood on through a whole green phase)
-    queued = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-0.1, 0.8, 1.7)])
+def test_the_nudge_counts_only_the_time_stood_blocked_while_no_red_light_holds_the_car():
+    # a car 0.8 m left of the lane's centre at a light's line, which a nudge of 1.5 m clears
+    # (`long10` route 3's broken-down car): red for 15 s of each 28 (held 2 s more), 11 s of green
+    car = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-0.1, 0.8, 1.7)])
     ctrl = Controller(CFG)
     red = np.array([0.9, 0.0, 0.0])
-    step = lambda k, traffic: ctrl.step(STRAIGHT, 0.0, traffic, None, k * 1_000_000_000, queued)  # noqa: E731
-    held = [step(k, red if k % 28 < 15 else np.zeros(3)).reason for k in range(60)]
-    assert "nudge" not in held  # red for 15 s of each 28: never nudge_after blocked without it
-    assert held[0] == "red_light" and held[20] == "obstacle"
-    later = [step(k, np.zeros(3)).reason for k in range(60, 85)]
-    assert later[-1] == "nudge" and ctrl.nudge.offset < 0  # no light: nudged round after nudge_after
+    step = lambda k: ctrl.step(STRAIGHT, 0.0, red if k % 28 < 15 else np.zeros(3), None, k * 1_000_000_000, car)  # noqa: E731
+    reasons = [step(k).reason for k in range(56)]
+    assert reasons[0] == "red_light" and reasons[20] == "obstacle"
+    assert "nudge" not in reasons[:55]  # 11 s of green in each cycle: 22 s at the end of the second
+    assert reasons[55] == "nudge" and ctrl.nudge.offset < 0
 
 
 def test_in_a_turn_the_nudge_may_pass_a_broken_down_car_after_pass_after():
