@@ -94,7 +94,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ControllerConfig
-from .geometry import boxes_overlap, wrap_angle
+from .geometry import boxes_overlap, point_box_gap, wrap_angle
 from .tracking import Tracks
 
 STANDING = 0.1  # m/s: below this the car stands (as the stop sign rule of the leaderboard counts it)
@@ -218,10 +218,8 @@ def free_distance_points(samples: np.ndarray, points: np.ndarray, ego_size: tupl
     points = points[np.all((points >= low) & (points <= high), axis=1)]  # thousands, most far from the path
     if len(points) == 0:
         return float(samples[-1, 3])
-    d = points[None] - samples[:, None, :2]  # (S, N, 2)
-    c, s = np.cos(samples[:, 2:3]), np.sin(samples[:, 2:3])
-    along, across = d[..., 0] * c + d[..., 1] * s, d[..., 1] * c - d[..., 0] * s
-    return _free_until(samples, ((np.abs(along) <= ego_size[0] / 2) & (np.abs(across) <= ego_size[1] / 2)).any(1))
+    ego = np.column_stack([samples[:, :3], np.full(len(samples), ego_size[0]), np.full(len(samples), ego_size[1])])
+    return _free_until(samples, (point_box_gap(points, ego) <= 0).any(1))
 
 
 def _free_until(samples: np.ndarray, hit: np.ndarray) -> float:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from m2da.geometry import boxes_overlap, wrap_angle
+from m2da.geometry import boxes_overlap, point_box_gap, wrap_angle
 
 from . import vehicle
 from .route import Route
@@ -440,7 +440,7 @@ class World:
         idx = np.nonzero(near)[0]
         a.blocker = None
         if len(idx):
-            inside = self._touches(ahead, idx, a.width / 2 + GAP_MARGIN)  # (K, M)
+            inside = self._box_gap(ahead, idx) < a.width / 2 + GAP_MARGIN  # (K, M)
             inside[0] = False
             rows = np.nonzero(inside.any(1))[0]
             if len(rows):
@@ -457,18 +457,11 @@ class World:
             best, best_v = stop, 0.0
         return best, best_v
 
-    def _touches(self, points: np.ndarray, idx: np.ndarray, reach: float) -> np.ndarray:
-        """(K, M) bool: whether each of `points` (K, 2) lies within `reach` m of the box of
-        each actor in `idx` (M,)."""
-        return self._box_gap(points, idx) < reach
-
     def _box_gap(self, points: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """(K, M) m: how far each of `points` (K, 2) lies outside the box of each actor in
-        `idx` (M,), along or across it, whichever is more (negative inside)."""
-        d = points[:, None] - self._pos[None, idx]
-        c, s = np.cos(self._yaw[idx]), np.sin(self._yaw[idx])
-        along, across = d[..., 0] * c + d[..., 1] * s, d[..., 1] * c - d[..., 0] * s
-        return np.maximum(np.abs(along) - self._length[idx] / 2, np.abs(across) - self._width[idx] / 2)
+        `idx` (M,) (`geometry.point_box_gap`)."""
+        boxes = np.column_stack([self._pos[idx], self._yaw[idx], self._length[idx], self._width[idx]])
+        return point_box_gap(points, boxes).T
 
     def _stop_line_ahead(self, a: Actor, ahead: np.ndarray, s: np.ndarray):
         """Distance to the end of the current lane when its junction says stop."""

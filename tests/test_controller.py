@@ -6,7 +6,7 @@ from scipy.optimize import linprog
 
 from m2da.config import ConfigError, ControllerConfig
 from m2da.controller import Controller, free_distance, path_samples, pure_pursuit, safe_speed, shifted
-from m2da.geometry import box_corners, boxes_overlap
+from m2da.geometry import box_corners, boxes_overlap, point_box_gap
 from m2da.tracking import Tracks
 
 CFG = ControllerConfig()
@@ -506,6 +506,12 @@ def test_bad_plan_is_rejected():
 def test_box_corners():
     corners = box_corners(np.array([[1.0, 2.0, np.pi / 2, 4.0, 2.0]]))[0]
     assert corners == pytest.approx(np.array([[0.0, 4.0], [0.0, 0.0], [2.0, 0.0], [2.0, 4.0]]))
+
+
+def test_point_box_gap_is_the_larger_of_the_gaps_along_and_across_a_box():
+    box = np.array([[1.0, 2.0, np.pi / 2, 4.0, 2.0]])  # 4 m along y, 2 m along x
+    gaps = point_box_gap(np.array([[1.0, 2.0], [1.0, 5.0], [3.0, 2.0], [3.0, 5.0], [2.0, 4.0]]), box)
+    assert gaps.shape == (1, 5) and gaps[0] == pytest.approx([-1.0, 1.0, 1.0, 1.0, 0.0])
 
 
 def test_the_nudge_counts_only_the_time_stood_blocked_while_no_red_light_holds_the_car():
