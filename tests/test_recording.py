@@ -92,10 +92,9 @@ def test_a_drive_killed_mid_route_is_recovered(tmp_path):
                              "--agent", "expert", "--jpeg", "--record", str(path)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 120
-        while (not path.exists() or path.stat().st_size < 3_000_000) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(1.5)
+        deadline = time.monotonic() + 120  # 12 MB on disk: about 1.8 s of the drive (6.7 MB a second with --jpeg);
+        while (not path.exists() or path.stat().st_size < 12_000_000) and time.monotonic() < deadline:
+            time.sleep(0.2)  # 3 MB and 1.5 s more left 0.9 s on a slow 2-core EPYC
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
