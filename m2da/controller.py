@@ -253,7 +253,11 @@ class Nudge:
 
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
     less than `nudge_clear` m along its plan, and its plan goes on (its end at least
-    `aim_distance` m ahead), it nudges for the next `nudge_clear` m plus a car length. With a
+    `aim_distance` m ahead), it nudges for the next `nudge_clear` m plus a car length, or
+    until the learnt plan is free for `nudge_clear` m again. A nudge that drove its whole
+    length straight on went on past a broken-down car at a light's line into the junction,
+    where the route bends, and stood for good before the corner's light pole (`long10` route
+    3, session 20); the learnt plan bent back to the lane as soon as it had passed. With a
     plan that goes on straight (its end within `nudge_heading` degrees of the car's heading),
     on each step it drives straight on along the heading it had when the nudge began (by the
     compass; without one, where it points now), shifted sideways to the side first found
@@ -329,13 +333,14 @@ class Nudge:
         self.offset = 0.0
         if cfg.nudge_max <= 0:
             return waypoints
+        x, y = waypoints[-1]
+        goes_on = math.hypot(x, y) >= cfg.aim_distance
         if self.left is not None:
             self.left -= speed * dt
-            if self.left <= 0:
-                self.left = None
+            if self.left <= 0 or (goes_on and self.free(waypoints, static) >= cfg.nudge_clear):
+                self.left = None  # driven its length, or the learnt plan is free again
         if self.left is None:
-            x, y = waypoints[-1]
-            blocked = (speed < cfg.brake_speed and math.hypot(x, y) >= cfg.aim_distance
+            blocked = (speed < cfg.brake_speed and goes_on
                        and (cfg.nudge_turns or self.straight(waypoints))
                        and self.free(waypoints, static) < cfg.nudge_clear)  # noisy at a stand
             self.blocked_for = 0.0 if not blocked else self.blocked_for + (0.0 if held else dt)

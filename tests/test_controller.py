@@ -370,9 +370,18 @@ def test_a_car_blocked_by_a_parked_car_steers_around_it_after_standing_and_not_b
     # turned out, the car sees the parked car further right: a smaller offset frees the way
     out = step(3_750_000_000, parked - [0.0, 0.5], turned_back, 1.0)
     assert out.reason == "nudge" and ctrl.nudge.offset == pytest.approx(1.0)
-    # a nudge lasts nudge_clear m and a car length: 15 m at 1.5 m/s is 10 s
-    assert step(12_500_000_000, np.zeros((0, 2)), STRAIGHT, 1.5).reason == "nudge"
-    assert step(14_500_000_000, np.zeros((0, 2)), STRAIGHT, 1.5).reason == "cruise"
+    # while the learnt plan stays blocked, a nudge lasts nudge_clear m and a car length: 15 m
+    # at 1.5 m/s is 10 s
+    assert step(12_500_000_000, parked - [0.0, 0.5], turned_back, 1.5).reason == "nudge"
+    assert step(14_500_000_000, parked - [0.0, 0.5], turned_back, 1.5).reason != "nudge"
+    # a nudge ends as soon as the learnt plan is free again: past a broken-down car at a
+    # light's line, straight on ran into the junction's corner (`long10` route 3, session 20)
+    ctrl = Controller(NUDGE)
+    assert [step(k * 1_000_000_000, parked).reason for k in range(4)][-1] == "nudge"
+    assert step(4_000_000_000, parked, turned_back, 1.0).reason == "nudge"  # still in its way
+    passed = step(4_500_000_000, np.array([[-2.0, -2.0]]), turned_back, 1.0)
+    assert passed.reason == "cruise" and ctrl.nudge.left is None and ctrl.nudge.offset == 0.0
+    assert passed.steer < 0  # the learnt plan's turn back to the lane, not straight on
     # a crossing pedestrian that walks on within nudge_after is waited for, not driven around
     ctrl = Controller(NUDGE)
     step(0, np.array([[6.0, 0.0]]))
@@ -437,8 +446,10 @@ def test_a_nudge_keeps_to_the_heading_it_began_with_by_the_compass():
         for k in range(4):  # stood 3 s, then nudges at compass 0
             c = ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, k * 1_000_000_000, parked, 0.0 if yaw else None)
         assert c.reason == "nudge" and c.steer > 0
-        # turned 0.6 rad left, past the parked car: back to the start's heading, or straight on without a compass
-        out = ctrl.step(STRAIGHT, 1.5, np.zeros(3), None, 4_000_000_000, np.zeros((0, 2)), yaw)
+        # turned 0.6 rad left, past the parked car, with the learnt plan turning back into a pole:
+        # back to the start's heading, or straight on without a compass
+        turned_back, pole = np.stack([np.arange(1, 11) * 2.0, -np.arange(1, 11) * 0.5], 1), np.array([[8.0, -2.0]])
+        out = ctrl.step(turned_back, 1.5, np.zeros(3), None, 4_000_000_000, pole, yaw)
         assert out.reason == "nudge" and (out.steer < -0.3 if turn_back else out.steer == pytest.approx(0.0, abs=1e-6))
 
 
