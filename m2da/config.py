@@ -359,7 +359,8 @@ class ControllerConfig:
     it steers around them, at most at `nudge_speed` m/s, by the least sideways
     shift (at most `nudge_max` m; 0: never) that frees `nudge_clear` m (`controller.Nudge`).
     With a plan that goes on straight (its end within `nudge_heading` degrees) it drives straight
-    on, keeping to the heading it began with by the compass; with a turning plan it drives that
+    on, keeping to the heading it began with by the compass, and tries the overtaking side
+    `pass_side` first; with a turning plan it drives that
     plan, shifted, or with `nudge_turns` false it waits. After `pass_after` s the shift may
     reach `pass_max` m. A standing car moves off only once its free distance is at least
     `start_gap` m.
@@ -411,6 +412,7 @@ class ControllerConfig:
     nudge_turns: bool = True
     pass_after: float = 30.0
     pass_max: float = 3.5
+    pass_side: float = 1.0  # the side a straight nudge tries first: +1 left (right-hand traffic), -1 right
     start_gap: float = 1.0
 
     def __post_init__(self):
@@ -444,6 +446,8 @@ class ControllerConfig:
         _check(self.pass_after >= self.nudge_after and self.pass_max >= self.nudge_max, "controller.pass",
                (self.pass_after, self.pass_max),
                f">= (nudge_after, nudge_max) = ({self.nudge_after}, {self.nudge_max})")
+        _check(self.pass_side in (1.0, -1.0), "controller.pass_side", self.pass_side,
+               "1 (overtake on the left, right-hand traffic) or -1 (on the right)")
         _check(self.start_gap >= 0, "controller.start_gap", self.start_gap, ">= 0 m")
         _check(self.lidar_obstacle_points >= 0, "controller.lidar_obstacle_points", self.lidar_obstacle_points,
                ">= 0 points (0: no LiDAR obstacles)")

@@ -254,14 +254,13 @@ class Nudge:
     Once the car has stood (below `brake_speed`) for `nudge_after` s with static obstacles
     less than `nudge_clear` m along its plan, and its plan goes on (its end at least
     `aim_distance` m ahead), it nudges for the next `nudge_clear` m plus a car length, or
-    until the learnt plan is free for `nudge_clear` m again. A nudge that drove its whole
-    length straight on went on past a broken-down car at a light's line into the junction,
-    where the route bends, and stood for good before the corner's light pole (`long10` route
-    3, session 20); the learnt plan bent back to the lane as soon as it had passed. With a
-    plan that goes on straight (its end within `nudge_heading` degrees of the car's heading),
-    on each step it drives straight on along the heading it had when the nudge began (by the
-    compass; without one, where it points now), shifted sideways to the side first found
-    (first the side the plan's end lies on) by the least offset in 0.25 m steps (at most
+    until the learnt plan is free for `nudge_clear` m again. With a plan that goes on
+    straight (its end within `nudge_heading` degrees of the car's heading), on each step it
+    drives straight on along the heading it had when the nudge began (by the compass; without
+    one, where it points now), shifted sideways to the side first found (first `pass_side`,
+    the overtaking side: behind `long10` route 3's broken-down car in the right lane at a
+    light's line the plan's end lay 0.0 m right, and the nudge took the kerb's side, over the
+    pavement into the junction's corner and its light pole, session 20) by the least offset in 0.25 m steps (at most
     `nudge_max`) that frees the next `nudge_clear` m, and two steps more (with one, the
     turning car's side clipped the parked car, `smoke_0`). As the car moves out, the obstacle
     moves toward its side and the offset shrinks. The learnt plan turned back to the kerb it
@@ -348,7 +347,7 @@ class Nudge:
                 return waypoints
             self.turning = not self.straight(waypoints)
             self.reach = cfg.pass_max if self.blocked_for >= cfg.pass_after else cfg.nudge_max
-            lean = 1.0 if y >= 0 else -1.0
+            lean = (1.0 if y >= 0 else -1.0) if self.turning else cfg.pass_side
             sides = (lean, -lean)
             self.start_yaw = yaw
         else:

@@ -419,16 +419,20 @@ def test_in_a_turn_the_nudge_shifts_the_learnt_plan_instead_of_driving_straight_
     assert all(step(k).reason != "nudge" for k in range(6)) and ctrl.nudge.left is None
 
 
-def test_a_car_blocked_in_its_lane_waits_a_red_phase_then_passes_it_on_the_side_its_plan_leans_to():
+def test_a_car_blocked_in_its_lane_waits_a_red_phase_then_passes_it_on_the_overtaking_side():
     # a car standing in the lane, 6-10.5 m ahead and 1.9 m wide: the ego needs about 2.3 m to pass
     lead = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-0.9, 0.0, 0.9)])
-    plan = STRAIGHT + [0.0, -0.1]  # leaning right, as the expert's lane change would
-    ctrl = Controller(CFG)
-    step = lambda k: ctrl.step(plan, 0.0, np.zeros(3), None, k * 1_000_000_000, lead)  # noqa: E731
-    assert all(step(k).reason != "nudge" for k in range(30)) and ctrl.nudge.left is None  # a queue at a light
-    passing = step(30)
-    assert passing.reason == "nudge" and passing.steer < 0
-    assert -CFG.pass_max <= ctrl.nudge.offset <= -2.3
+    plan = STRAIGHT + [0.0, -0.1]  # its end 0.1 m right: `long10` route 3's lay 0.0 m right
+    for cfg, static, side in ((CFG, lead, 1.0), (ControllerConfig(pass_side=-1.0), lead, -1.0),
+                              (CFG, np.vstack([lead, [[x, 3.0] for x in range(1, 20)]]), -1.0)):  # a wall on the left
+        ctrl = Controller(cfg)
+        waits = [ctrl.step(plan, 0.0, np.zeros(3), None, k * 1_000_000_000, static) for k in range(31)]
+        assert all(c.reason != "nudge" for c in waits[:30])  # a queue at a light
+        passing = waits[-1]
+        assert passing.reason == "nudge" and passing.steer * side > 0
+        assert 2.3 <= ctrl.nudge.offset * side <= CFG.pass_max
+    with pytest.raises(ConfigError, match="controller.pass_side"):
+        ControllerConfig(pass_side=0.0)
     # one queued 0.8 m left of the lane's centre (1.5 m frees it) is waited for through a red
     # phase, 18 s from yellow to green, then nudged round
     queued = lead + [0.0, 0.8]
