@@ -257,10 +257,8 @@ class Nudge:
     until the learnt plan is free for `nudge_clear` m again. With a plan that goes on
     straight (its end within `nudge_heading` degrees of the car's heading), on each step it
     drives straight on along the heading it had when the nudge began (by the compass; without
-    one, where it points now), shifted sideways to the side first found (first `pass_side`,
-    the overtaking side: behind `long10` route 3's broken-down car in the right lane at a
-    light's line the plan's end lay 0.0 m right, and the nudge took the kerb's side, over the
-    pavement into the junction's corner and its light pole, session 20) by the least offset in 0.25 m steps (at most
+    one, where it points now), shifted sideways to the overtaking side `pass_side` (and
+    only for a pass, below, to the other side where that one stays shut) by the least offset in 0.25 m steps (at most
     `nudge_max`) that frees the next `nudge_clear` m, and two steps more (with one, the
     turning car's side clipped the parked car, `smoke_0`). As the car moves out, the obstacle
     moves toward its side and the offset shrinks. The learnt plan turned back to the kerb it
@@ -268,6 +266,11 @@ class Nudge:
     path fixed in the world, with the pose's 0.5 m of noise (the compass's is 0.01 rad). A
     pedestrian crossing moves out of the way within `nudge_after`; a parked car does not; nor
     does a car queued at a red light until it turns green, up to 18 s after it turned yellow.
+    Until session 20 a straight nudge took the least offset on either side (first the side the
+    plan's end lay on): behind `long10` route 3's broken-down car in the right lane at a
+    light's line the plan's end lay 0.0 m right, the kerb's side freed the way by less (the
+    LiDAR sees no kerb), and the car went over the pavement into the junction's corner and
+    stood for good before its light pole.
     With `nudge_after` 3 s the car nudged round one that stood 0.8 m left of its lane's centre,
     went on off the road once it had left at green, and entered the junction at red (`long10`
     route 1, light 4037, session 16); at 22 s a parked car costs 19 s more.
@@ -346,9 +349,13 @@ class Nudge:
             if self.blocked_for < cfg.nudge_after:
                 return waypoints
             self.turning = not self.straight(waypoints)
-            self.reach = cfg.pass_max if self.blocked_for >= cfg.pass_after else cfg.nudge_max
-            lean = (1.0 if y >= 0 else -1.0) if self.turning else cfg.pass_side
-            sides = (lean, -lean)
+            passing = self.blocked_for >= cfg.pass_after
+            self.reach = cfg.pass_max if passing else cfg.nudge_max
+            if self.turning:
+                lean = 1.0 if y >= 0 else -1.0
+                sides = (lean, -lean)
+            else:  # the overtaking side, and the other one only for a pass
+                sides = (cfg.pass_side, -cfg.pass_side) if passing else (cfg.pass_side,)
             self.start_yaw = yaw
         else:
             sides = (self.side,)
@@ -359,13 +366,15 @@ class Nudge:
             turned = wrap_angle(yaw - self.start_yaw)
             ahead = ahead[:, :1] * np.array([[math.cos(turned), -math.sin(turned)]])
         steps = int(round(self.reach / self.STEP))
-        for k in range(0 if self.left is not None else 1, steps + 1):
-            for side in sides:
-                if self.free(shifted(ahead, side * k * self.STEP, cfg.aim_distance), static) >= cfg.nudge_clear:
-                    if self.left is None:
-                        self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
-                    self.offset = self.side * min(k + self.MARGIN, steps) * self.STEP if k else 0.0
-                    return shifted(ahead, self.offset, cfg.aim_distance)
+        ks = range(0 if self.left is not None else 1, steps + 1)
+        # in a turn the least offset on either side; straight on, all of the first side first
+        order = [(k, side) for k in ks for side in sides] if self.turning else [(k, side) for side in sides for k in ks]
+        for k, side in order:
+            if self.free(shifted(ahead, side * k * self.STEP, cfg.aim_distance), static) >= cfg.nudge_clear:
+                if self.left is None:
+                    self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
+                self.offset = self.side * min(k + self.MARGIN, steps) * self.STEP if k else 0.0
+                return shifted(ahead, self.offset, cfg.aim_distance)
         if self.left is not None and speed >= cfg.brake_speed:  # nothing frees it now: the widest, and
             self.offset = self.side * steps * self.STEP  # the safety program brakes
             return shifted(ahead, self.offset, cfg.aim_distance)

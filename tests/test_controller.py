@@ -433,12 +433,13 @@ def test_a_car_blocked_in_its_lane_waits_a_red_phase_then_passes_it_on_the_overt
         assert 2.3 <= ctrl.nudge.offset * side <= CFG.pass_max
     with pytest.raises(ConfigError, match="controller.pass_side"):
         ControllerConfig(pass_side=0.0)
-    # one queued 0.8 m left of the lane's centre (1.5 m frees it) is waited for through a red
-    # phase, 18 s from yellow to green, then nudged round
+    # one 0.8 m left of the lane's centre, which 1.5 m to the right would clear: a nudge takes
+    # the overtaking side only (the LiDAR sees no kerb), so it is passed on the left after pass_after
     queued = lead + [0.0, 0.8]
     ctrl = Controller(CFG)
-    waits = [ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, k * 1_000_000_000, queued).reason for k in range(23)]
-    assert "nudge" not in waits[:19] and waits[-1] == "nudge" and ctrl.nudge.offset < 0
+    waits = [ctrl.step(STRAIGHT, 0.0, np.zeros(3), None, k * 1_000_000_000, queued) for k in range(31)]
+    assert all(c.reason != "nudge" for c in waits[:30]) and waits[-1].reason == "nudge"
+    assert ctrl.nudge.offset >= 2.85  # 1.7 m left of the line and half the swept box
     with pytest.raises(ConfigError, match="controller.pass"):
         ControllerConfig(pass_max=1.0)
 
@@ -530,16 +531,16 @@ def test_point_box_gap_is_the_larger_of_the_gaps_along_and_across_a_box():
 
 
 def test_the_nudge_counts_only_the_time_stood_blocked_while_no_red_light_holds_the_car():
-    # a car 0.8 m left of the lane's centre at a light's line, which a nudge of 1.5 m clears
+    # a car 0.8 m right of the lane's centre at a light's line, which a nudge of 1.5 m clears
     # (`long10` route 3's broken-down car): red for 15 s of each 28 (held 2 s more), 11 s of green
-    car = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-0.1, 0.8, 1.7)])
+    car = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in (-1.7, -0.8, 0.1)])
     ctrl = Controller(CFG)
     red = np.array([0.9, 0.0, 0.0])
     step = lambda k: ctrl.step(STRAIGHT, 0.0, red if k % 28 < 15 else np.zeros(3), None, k * 1_000_000_000, car)  # noqa: E731
     reasons = [step(k).reason for k in range(56)]
     assert reasons[0] == "red_light" and reasons[20] == "obstacle"
     assert "nudge" not in reasons[:55]  # 11 s of green in each cycle: 22 s at the end of the second
-    assert reasons[55] == "nudge" and ctrl.nudge.offset < 0
+    assert reasons[55] == "nudge" and ctrl.nudge.offset > 0
 
 
 def test_in_a_turn_the_nudge_may_pass_a_broken_down_car_after_pass_after():
