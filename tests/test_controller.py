@@ -12,6 +12,7 @@ from m2da.tracking import Tracks
 CFG = ControllerConfig()
 NUDGE = ControllerConfig(nudge_after=3.0)  # the nudge tests' times: stood 3 s
 STRAIGHT = np.stack([np.arange(1, 11) * 2.0, np.zeros(10)], 1)  # 4 m/s plan
+TURNED_BACK = np.stack([np.arange(1, 11) * 2.0, -np.arange(1, 11) * 0.5], 1)  # 14 degrees right
 
 
 def _lp(v0, s1, s2, cfg):
@@ -364,22 +365,21 @@ def test_a_car_blocked_by_a_parked_car_steers_around_it_after_standing_and_not_b
     assert around.reason == "nudge" and around.steer > 0 and 0 < around.target_speed <= CFG.nudge_speed
     assert ctrl.nudge.offset == pytest.approx(1.5)  # 1 m clears 1.15 - 0.2 m, and two steps more
     # the learnt plan turning back to the kerb changes nothing: the nudge drives straight on
-    turned_back = np.stack([np.arange(1, 11) * 2.0, -np.arange(1, 11) * 0.5], 1)
-    back = step(3_500_000_000, parked, turned_back, 1.0)
+    back = step(3_500_000_000, parked, TURNED_BACK, 1.0)
     assert back.reason == "nudge" and back.steer > 0 and ctrl.nudge.offset == pytest.approx(1.5)
     # turned out, the car sees the parked car further right: a smaller offset frees the way
-    out = step(3_750_000_000, parked - [0.0, 0.5], turned_back, 1.0)
+    out = step(3_750_000_000, parked - [0.0, 0.5], TURNED_BACK, 1.0)
     assert out.reason == "nudge" and ctrl.nudge.offset == pytest.approx(1.0)
     # while the learnt plan stays blocked, a nudge lasts nudge_clear m and a car length: 15 m
     # at 1.5 m/s is 10 s
-    assert step(12_500_000_000, parked - [0.0, 0.5], turned_back, 1.5).reason == "nudge"
-    assert step(14_500_000_000, parked - [0.0, 0.5], turned_back, 1.5).reason != "nudge"
+    assert step(12_500_000_000, parked - [0.0, 0.5], TURNED_BACK, 1.5).reason == "nudge"
+    assert step(14_500_000_000, parked - [0.0, 0.5], TURNED_BACK, 1.5).reason != "nudge"
     # a nudge ends as soon as the learnt plan is free again: past a broken-down car at a
     # light's line, straight on ran into the junction's corner (`long10` route 3, session 20)
     ctrl = Controller(NUDGE)
     assert [step(k * 1_000_000_000, parked).reason for k in range(4)][-1] == "nudge"
-    assert step(4_000_000_000, parked, turned_back, 1.0).reason == "nudge"  # still in its way
-    passed = step(4_500_000_000, np.array([[-2.0, -2.0]]), turned_back, 1.0)
+    assert step(4_000_000_000, parked, TURNED_BACK, 1.0).reason == "nudge"  # still in its way
+    passed = step(4_500_000_000, np.array([[-2.0, -2.0]]), TURNED_BACK, 1.0)
     assert passed.reason == "cruise" and ctrl.nudge.left is None and ctrl.nudge.offset == 0.0
     assert passed.steer < 0  # the learnt plan's turn back to the lane, not straight on
     # a crossing pedestrian that walks on within nudge_after is waited for, not driven around
@@ -453,8 +453,8 @@ def test_a_nudge_keeps_to_the_heading_it_began_with_by_the_compass():
         assert c.reason == "nudge" and c.steer > 0
         # turned 0.6 rad left, past the parked car, with the learnt plan turning back into a pole:
         # back to the start's heading, or straight on without a compass
-        turned_back, pole = np.stack([np.arange(1, 11) * 2.0, -np.arange(1, 11) * 0.5], 1), np.array([[8.0, -2.0]])
-        out = ctrl.step(turned_back, 1.5, np.zeros(3), None, 4_000_000_000, pole, yaw)
+        pole = np.array([[8.0, -2.0]])
+        out = ctrl.step(TURNED_BACK, 1.5, np.zeros(3), None, 4_000_000_000, pole, yaw)
         assert out.reason == "nudge" and (out.steer < -0.3 if turn_back else out.steer == pytest.approx(0.0, abs=1e-6))
 
 
