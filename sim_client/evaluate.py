@@ -18,7 +18,14 @@ routes); the table then compares the first seconds of each route.
 --by-route drives each route as its own part, in --out-dir/<route id>/, and merges the parts
 into the files of the suite (`sim_client.merge_results`): a whole `long10` takes hours on a
 laptop CPU, and a stopped evaluation then goes on from the route it stopped in, with every
-route done before reused.
+route done before reused. --workers N drives N routes at once, each as its own vehicle
+through one shared service, which batches their frames (for a GPU, or a CPU with cores to
+spare: the simulator takes one core a route). --connect drives through a service that is
+already running, e.g. on a GPU host:
+
+    m2da-service --checkpoint checkpoints/m2da_lite.safetensors --listen tcp/0.0.0.0:7447   # GPU host
+    python -m sim_client.evaluate checkpoints/m2da_lite.safetensors --suite longest36 --by-route \
+        --workers 12 --connect tcp/GPU-HOST:7447
 """
 
 from __future__ import annotations
@@ -28,10 +35,17 @@ import hashlib
 import json
 import subprocess
 import sys
+import time
+from contextlib import nullcontext
+from dataclasses import dataclass
 from pathlib import Path
 
+from tqdm import tqdm
+
+from client.session import ConfigError, zenoh_config
+
 from .cli import service_metadata
-from .local_service import ServiceExited, local_service
+from .local_service import ServiceExited, checkpoint_digest, free_port, local_service, running_service
 from .merge_results import merge
 from .results_table import ResultsError, publish, table
 from .run import SUITES, ExpertAgent, Recording, load_suite, run_suite, summary_table
@@ -40,21 +54,52 @@ from .service_agent import ServiceAgent
 SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code a drive runs
 
 
+class PartsFailed(RuntimeError):
+    """Route parts driven by child processes failed (`drive_parts`)."""
+
+
+@dataclass(frozen=True)
+class Serving:
+    """How checkpoints are served. connect: the endpoint of a service already running (one
+    checkpoint; e.g. on a GPU host), instead of one started on loopback for each checkpoint
+    on `device`; vehicle: the id this process drives as; workers: route parts driven at once
+    (with by_route), each by a child process as its own vehicle."""
+
+    connect: str | None = None
+    vehicle: str = "ego"
+    workers: int = 1
+    device: str = "cpu"
+
+    def service_args(self) -> tuple[str, ...]:
+        return ("--device", self.device)
+
+    def service(self, checkpoint: str):
+        """A context manager yielding (client, info) of the service that serves `checkpoint`."""
+        if self.connect:
+            return running_service(self.connect, checkpoint, self.vehicle)
+        return local_service(checkpoint, extra_args=self.service_args(), vehicle=self.vehicle)
+
+
 def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
              only: list[int] | None = None, deadline_s: float = 2.0, record: bool = False,
-             by_route: bool = False) -> list[Path]:
+             by_route: bool = False, serving: Serving = Serving()) -> list[Path]:
     """The results files: the expert's first, then one per checkpoint. record: each checkpoint's
     drives are also written as MCAP beside its results file: <checkpoint name>_<suite>.mcap for
     one drive, <checkpoint name>_<suite>_<route>_r<rep>.mcap for several (`run.Recording`).
-    by_route: each route is driven into out_dir/<route id>/ and the parts merged."""
+    by_route: each route is driven into out_dir/<route id>/ and the parts merged, with
+    serving.workers > 1 that many at once (`drive_parts`)."""
     routes = load_suite(suite)
     indices = list(range(len(routes))) if only is None else list(only)
     bad = [i for i in indices if not 0 <= i < len(routes)]
     if bad:
         raise ResultsError(f"route indices {bad} are not in suite {suite} (0-{len(routes) - 1})")
+    if serving.connect is not None and len(checkpoints) != 1:
+        raise ResultsError(f"a service at {serving.connect} serves one checkpoint; got {len(checkpoints)}")
     if by_route:
+        if serving.workers > 1:
+            drive_parts(checkpoints, suite, repetitions, out_dir, time_limit_s, indices, deadline_s, record, serving)
         parts = [evaluate(checkpoints, suite, repetitions, out_dir / routes[i]["route_id"], time_limit_s, [i],
-                          deadline_s, record) for i in indices]
+                          deadline_s, record, serving=serving) for i in indices]
         return [merged(out_dir / agent[0].name, agent) for agent in zip(*parts)]
     routes = [routes[i] for i in indices]
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -65,10 +110,9 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
         write(paths[0], run_suite(routes, ExpertAgent, repetitions, time_limit_s=time_limit_s), setup)
     for ckpt in checkpoints:
         path = out_dir / f"{Path(ckpt).stem}_{suite}.json"
-        with open(ckpt, "rb") as f:  # sha256, as the service reports it; other weights at that path: run again
-            of_this = {**setup, "checkpoint_digest": hashlib.file_digest(f, "sha256").hexdigest()}
+        of_this = {**setup, "checkpoint_digest": checkpoint_digest(ckpt)}  # other weights at that path: run again
         if not done(path, of_this):
-            with local_service(ckpt) as (client, info):
+            with serving.service(ckpt) as (client, info):
                 if not info["checkpoint"].get("trained"):
                     print(f"evaluate: {ckpt} is UNTRAINED (random weights)", flush=True)
                 recording = (Recording(path.with_suffix(".mcap"), metadata={"suite": suite, **service_metadata(info)})
@@ -79,6 +123,60 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
             write(path, out, of_this)
         paths.append(path)
     return paths
+
+
+def drive_parts(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
+                indices: list[int], deadline_s: float, record: bool, serving: Serving) -> None:
+    """Drive the route parts `indices` of each checkpoint `serving.workers` at a time, each part
+    in a child `evaluate` of its own (the expert's drive of that route first) as vehicle
+    ego<index>, all sharing one service: the one at `serving.connect`, or one started here on
+    loopback. The service batches the vehicles' frames, so on a GPU N parts take little
+    longer than one; batched forwards may differ from single ones in the last bits, so a
+    route's drive need not repeat exactly. A part already done returns at once; each
+    child's output is <part>/<checkpoint name>.log. PartsFailed names the parts that failed."""
+    routes = load_suite(suite)
+    for ckpt in checkpoints:
+        port = free_port()
+        with nullcontext() if serving.connect else local_service(ckpt, extra_args=serving.service_args(), port=port):
+            endpoint = serving.connect or f"tcp/127.0.0.1:{port}"
+            jobs = []
+            for i in indices:
+                part = out_dir / routes[i]["route_id"]
+                cmd = [sys.executable, "-m", "sim_client.evaluate", ckpt, "--suite", suite, "--repetitions",
+                       str(repetitions), "--only", str(i), "--out-dir", str(part), "--deadline-ms",
+                       str(deadline_s * 1e3), "--connect", endpoint, "--vehicle", f"ego{i}",
+                       *(["--time-limit", str(time_limit_s)] if time_limit_s is not None else []),
+                       *(["--record"] if record else [])]
+                jobs.append((cmd, part / f"{Path(ckpt).stem}.log"))
+            failed = run_children(jobs, serving.workers, f"{Path(ckpt).stem} on {suite}")
+        if failed:
+            raise PartsFailed(f"{len(failed)} of {len(jobs)} parts failed: " + "; ".join(failed))
+
+
+def run_children(jobs: list[tuple[list[str], Path]], workers: int, desc: str) -> list[str]:
+    """Run the commands `workers` at a time, each writing its output to its log; the ones
+    that failed, with exit code and log. Those still running are stopped if this is."""
+    pending, running, failed = list(jobs), {}, []
+    with tqdm(total=len(jobs), desc=desc, unit="part") as bar:
+        try:
+            while pending or running:
+                while pending and len(running) < workers:
+                    cmd, log = pending.pop(0)
+                    log.parent.mkdir(parents=True, exist_ok=True)
+                    with open(log, "w") as out:
+                        running[subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)] = log
+                for proc in [p for p in running if p.poll() is not None]:
+                    log = running.pop(proc)
+                    if proc.returncode:
+                        failed.append(f"{log.parent.name} (exit code {proc.returncode}, see {log})")
+                    bar.update()
+                time.sleep(0.2)
+        finally:
+            for proc in running:
+                proc.terminate()
+            for proc in running:
+                proc.wait(30)
+    return failed
 
 
 def merged(path: Path, parts: list[Path]) -> Path:
@@ -142,15 +240,32 @@ def main(argv: list[str] | None = None) -> int:
                         help="record each checkpoint's drives as MCAP beside its results file")
     parser.add_argument("--by-route", action="store_true",
                         help="drive each route into OUT_DIR/<route id>/ and merge: resumable route by route")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="with --by-route: drive this many routes at once, sharing one service")
+    parser.add_argument("--connect", metavar="ENDPOINT",
+                        help="drive through the service running there (e.g. tcp/10.0.0.7:7447; one checkpoint, "
+                             "its weights) instead of starting one on loopback")
+    parser.add_argument("--vehicle", default="ego", help="the vehicle id to drive as")
+    parser.add_argument("--device", default="cpu", help="where the services started here run the model (cuda, ...)")
     args = parser.parse_args(argv)
     missing = [c for c in args.checkpoints if not Path(c).is_file()]
-    if missing or args.repetitions < 1:
-        parser.error(f"checkpoints {missing} do not exist" if missing else f"--repetitions {args.repetitions} < 1")
+    if missing:
+        parser.error(f"checkpoints {missing} do not exist")
+    if args.repetitions < 1:
+        parser.error(f"--repetitions {args.repetitions}: expected >= 1")
+    if args.workers < 1 or (args.workers > 1 and not args.by_route):
+        parser.error(f"--workers {args.workers}: expected >= 1, and more than 1 only with --by-route")
+    if args.connect is not None:
+        try:
+            zenoh_config(connect=[args.connect])
+        except ConfigError as exc:
+            parser.error(f"--connect: {exc}")
     try:
         paths = evaluate(args.checkpoints, args.suite, args.repetitions, args.out_dir, args.time_limit, args.only,
-                         args.deadline_ms / 1e3, args.record, args.by_route)
+                         args.deadline_ms / 1e3, args.record, args.by_route,
+                         Serving(args.connect, args.vehicle, args.workers, args.device))
         text = table(paths)
-    except (ServiceExited, ResultsError) as exc:
+    except (ServiceExited, ResultsError, PartsFailed) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)
         return 1
     if args.time_limit:

@@ -1,16 +1,21 @@
-"""An `m2da-service` of our own on loopback, for one-machine runs (`make demo`, evaluations).
+"""An `m2da-service` for one-machine runs (`make demo`, evaluations), or one already running.
 
     with local_service("checkpoints/m2da_lite.safetensors") as (client, info):
         ...  # client: an M2DAClient peered with the service; info: its `info` answer
+    with running_service("tcp/10.0.0.7:7447", "checkpoints/m2da_lite.safetensors") as (client, info):
+        ...  # the same, with a service started elsewhere (another host, a GPU)
 
-The service runs in a subprocess in peer mode on a free port; it is stopped with SIGTERM at
-the end, so it closes its Zenoh session. So is it when this process is sent SIGTERM (`kill`,
-`timeout`) while the service runs: without that, the service outlived an evaluation killed
-that way, holding its memory and port.
+`local_service` runs the service in a subprocess in peer mode on a free port (or `port`); it
+is stopped with SIGTERM at the end, so it closes its Zenoh session. So is it when this
+process is sent SIGTERM (`kill`, `timeout`) while the service runs: without that, the
+service outlived an evaluation killed that way, holding its memory and port.
+`running_service` connects to a service it did not start, and refuses one that serves other
+weights than the checkpoint file's.
 """
 
 from __future__ import annotations
 
+import hashlib
 import signal
 import socket
 import subprocess
@@ -32,12 +37,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def checkpoint_digest(path: str) -> str:
+    """The file's sha256, as the service reports its checkpoint's."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
 @contextmanager
 def local_service(checkpoint: str, init_untrained: str | None = None, extra_args: tuple[str, ...] = (),
-                  vehicle: str = "ego"):
+                  vehicle: str = "ego", port: int | None = None):
     """Yields (client, info of the service). init_untrained: a preset to create the
-    checkpoint with when the file is missing."""
-    service_port, vehicle_port = free_port(), free_port()
+    checkpoint with when the file is missing; port: the service's loopback port (other
+    vehicles may connect to tcp/127.0.0.1:<port>), a free one if None."""
+    service_port, vehicle_port = port or free_port(), free_port()
     cmd = [sys.executable, "-m", "service", "--listen", f"tcp/127.0.0.1:{service_port}", "--checkpoint", checkpoint,
            *(["--init-untrained", init_untrained] if init_untrained else []), *extra_args]
     service = subprocess.Popen(cmd)
@@ -56,6 +68,27 @@ def local_service(checkpoint: str, init_untrained: str | None = None, extra_args
         service.wait(30)
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
+def running_service(endpoint: str, checkpoint: str, vehicle: str = "ego", wait_s: float = 60.0):
+    """Yields (client, info) of the one service reachable at `endpoint` once it is up; a
+    ServiceExited if none answers within `wait_s`, if several do, or if it serves other
+    weights than `checkpoint` (its sha256 digest, as the service reports it)."""
+    want = checkpoint_digest(checkpoint)
+    config = zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[endpoint])
+    with M2DAClient(vehicle, config, block=True) as client:  # lockstep: every frame gets through
+        if not client.wait_for_service(wait_s):
+            raise ServiceExited(f"no m2da-service answered at {endpoint} within {wait_s:g} s")
+        infos = client.info()
+        if len(infos) != 1:
+            raise ServiceExited(f"{len(infos)} m2da-services answer at {endpoint} "
+                                f"({[i.get('service_id') for i in infos]}): expected exactly one")
+        served = infos[0].get("checkpoint", {}).get("digest")
+        if served != want:
+            raise ServiceExited(f"the service at {endpoint} serves weights of digest {str(served)[:12]}, "
+                                f"not {checkpoint} ({want[:12]})")
+        yield client, infos[0]
 
 
 def _exit_on_sigterm(signum, frame):

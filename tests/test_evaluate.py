@@ -109,3 +109,51 @@ def test_by_route_drives_each_route_as_a_part_and_merges_them(tmp_path):
     assert (tmp_path / ids[1] / "expert_smoke.json").is_file()  # driven again
     with pytest.raises(ResultsError, match=r"route indices \[7\] are not in suite smoke"):
         evaluate([], "smoke", 1, tmp_path, 1.0, only=[0, 7], by_route=True)
+
+
+@pytest.mark.slow
+def test_workers_drive_routes_at_once_through_one_service_and_merge(tiny_checkpoint, tmp_path):
+    from sim_client.run import load_suite
+
+    ids = [r["route_id"] for r in load_suite("smoke")]
+    args = [str(tiny_checkpoint), "--suite", "smoke", "--repetitions", "1", "--time-limit", "1.0",
+            "--deadline-ms", "60000", "--out-dir", str(tmp_path), "--by-route", "--workers", "2"]
+    assert main(args) == 0
+    served = [json.loads((tmp_path / i / "tiny_smoke.json").read_text()) for i in ids]
+    assert len({s["service"][0]["service_id"] for s in served}) == 1  # one service drove both
+    for route_id, part in zip(ids, served):
+        [record] = part["_checkpoint"]["records"]
+        assert record["route_id"] == route_id and record["agent"]["frames"] == 20
+        assert record["agent"]["no_answer"] == 0
+        assert route_id in (tmp_path / route_id / "tiny.log").read_text()  # the child's table
+    merged = json.loads((tmp_path / "tiny_smoke.json").read_text())
+    assert [r["route_id"] for r in merged["_checkpoint"]["records"]] == ids
+    stamps = [(tmp_path / i / "tiny_smoke.json").stat().st_mtime_ns for i in ids]
+    assert main(args) == 0  # every part done: reused
+    assert [(tmp_path / i / "tiny_smoke.json").stat().st_mtime_ns for i in ids] == stamps
+
+
+def test_a_service_with_other_weights_fails_each_part_by_name(tiny_checkpoint, tmp_path):
+    from sim_client.evaluate import PartsFailed, Serving, evaluate
+    from sim_client.local_service import free_port, local_service
+
+    other = tmp_path / "other.safetensors"
+    other.write_bytes(tiny_checkpoint.read_bytes() + b" ")  # other weights, other digest
+    port = free_port()
+    with local_service(str(tiny_checkpoint), port=port):
+        with pytest.raises(PartsFailed, match=r"2 of 2 parts failed: ") as failed:
+            evaluate([str(other)], "smoke", 1, tmp_path, 0.5, by_route=True,
+                     serving=Serving(connect=f"tcp/127.0.0.1:{port}", workers=2))
+    for route_id in ("smoke_0", "smoke_1"):
+        assert f"{route_id} (exit code 1, see {tmp_path / route_id / 'other.log'})" in str(failed.value)
+    log = (tmp_path / "smoke_0" / "other.log").read_text()
+    assert f"serves weights of digest {digest(tiny_checkpoint)[:12]}, not {other}" in log
+
+
+def test_workers_need_by_route_and_connect_an_endpoint(tiny_checkpoint, capsys):
+    with pytest.raises(SystemExit):
+        main([str(tiny_checkpoint), "--workers", "2"])
+    assert "--workers 2: expected >= 1, and more than 1 only with --by-route" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([str(tiny_checkpoint), "--connect", "gpu-host:7447"])
+    assert "--connect: zenoh endpoint 'gpu-host:7447': expected '<protocol>/<address>'" in capsys.readouterr().err
