@@ -136,9 +136,9 @@ def drive_parts(checkpoints: list[str], suite: str, repetitions: int, out_dir: P
     child's output is <part>/<checkpoint name>.log. PartsFailed names the parts that failed."""
     routes = load_suite(suite)
     for ckpt in checkpoints:
-        port = free_port()
+        port = None if serving.connect else free_port()
+        endpoint = serving.connect or f"tcp/127.0.0.1:{port}"
         with nullcontext() if serving.connect else local_service(ckpt, extra_args=serving.service_args(), port=port):
-            endpoint = serving.connect or f"tcp/127.0.0.1:{port}"
             jobs = []
             for i in indices:
                 part = out_dir / routes[i]["route_id"]

@@ -43,21 +43,27 @@ def checkpoint_digest(path: str) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
+def lockstep_client(vehicle: str, endpoint: str) -> M2DAClient:
+    """A client of the service at `endpoint`, listening on a loopback port of its own (peers
+    without multicast scouting need one each), that blocks rather than drop a frame:
+    lockstep, every frame gets through."""
+    return M2DAClient(vehicle, zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[endpoint]), block=True)
+
+
 @contextmanager
 def local_service(checkpoint: str, init_untrained: str | None = None, extra_args: tuple[str, ...] = (),
                   vehicle: str = "ego", port: int | None = None):
     """Yields (client, info of the service). init_untrained: a preset to create the
     checkpoint with when the file is missing; port: the service's loopback port (other
     vehicles may connect to tcp/127.0.0.1:<port>), a free one if None."""
-    service_port, vehicle_port = port or free_port(), free_port()
+    service_port = port or free_port()
     cmd = [sys.executable, "-m", "service", "--listen", f"tcp/127.0.0.1:{service_port}", "--checkpoint", checkpoint,
            *(["--init-untrained", init_untrained] if init_untrained else []), *extra_args]
     service = subprocess.Popen(cmd)
     on_main = threading.current_thread() is threading.main_thread()  # only there may signals be handled
     previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if on_main else None
     try:
-        config = zenoh_config(listen=[f"tcp/127.0.0.1:{vehicle_port}"], connect=[f"tcp/127.0.0.1:{service_port}"])
-        with M2DAClient(vehicle, config, block=True) as client:  # lockstep: every frame gets through
+        with lockstep_client(vehicle, f"tcp/127.0.0.1:{service_port}") as client:
             print(f"waiting for the service to load {checkpoint} ...", flush=True)
             while not client.wait_for_service(1.0):
                 if service.poll() is not None:
@@ -76,8 +82,7 @@ def running_service(endpoint: str, checkpoint: str, vehicle: str = "ego", wait_s
     ServiceExited if none answers within `wait_s`, if several do, or if it serves other
     weights than `checkpoint` (its sha256 digest, as the service reports it)."""
     want = checkpoint_digest(checkpoint)
-    config = zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[endpoint])
-    with M2DAClient(vehicle, config, block=True) as client:  # lockstep: every frame gets through
+    with lockstep_client(vehicle, endpoint) as client:
         if not client.wait_for_service(wait_s):
             raise ServiceExited(f"no m2da-service answered at {endpoint} within {wait_s:g} s")
         infos = client.info()
