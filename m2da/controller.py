@@ -25,7 +25,7 @@ speeds. The first waypoint of a
 learnt plan carries most of its lateral error (on `long10` route 4 the shipped `lite` put it
 0.2-0.4 m left at 1.4 m ahead while the rest of its plan went straight), and at that range a
 few tenths of a metre are 10-15 degrees of steering: with that aim the car left its lane on
-4 of 5 `long10` cuts, and on none with a 4 m aim (README, "Evaluation and ablations").
+4 of 5 `long10` cuts, and on none with a 4 m aim (`docs/eval/history.md`, "`long10`").
 
 A red light or stop sign stops the car past where the heads first said so, at `stop_decel`
 (2 m/s^2), instead of braking at once as InterFuser does: the target speed is at most
@@ -429,6 +429,7 @@ class Controller:
         self.expert_left: float | None = None  # metres to where the expert's stop would stand the car
         self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
         self.red_stand_since: int | None = None  # stamp (ns) from which the car has stood for a red light
+        self.red_stand_low = math.inf  # the lowest red light output since then
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
@@ -552,15 +553,23 @@ class Controller:
         it `red_light_patience` s, longer than any red phase, a fall to `patience_drop` of the
         highest it read ends the stop: standing at `long10` route 0's first light, 0.7 m back,
         `a9e04aef` read 1.00 at red and 0.86-0.88 at green, over signal_drop's 0.60, and the
-        car stood there until the route was declared blocked (session 17)."""
+        car stood there until the route was declared blocked (session 17). Only a reading
+        within `patience_margin` of the lowest of the stand (the green it stood through) may
+        end it that way: standing 0.7 m back at `long10` route 4's light, it read 0.92-0.93 at
+        red, 0.75-0.79 at green and 0.89 at yellow, the car went on at yellow, stood again past
+        the line at red and entered on red (session 21)."""
         cfg = self.cfg
-        if self.red_stand_since is not None and (stamp - self.red_stand_since) * 1e-9 >= cfg.red_light_patience:
-            self.red_light.relax(cfg.patience_drop)  # until the output falls under its release (the light is behind)
+        if self.red_stand_since is not None:
+            self.red_stand_low = min(self.red_stand_low, p)
+            if (stamp - self.red_stand_since) * 1e-9 >= cfg.red_light_patience:
+                low = p <= self.red_stand_low + cfg.patience_margin
+                # until the output falls under its release (the light is behind)
+                self.red_light.relax(cfg.patience_drop if low else cfg.signal_drop)
         on = self.red_light.step(p, stamp)
         if not on or speed >= cfg.brake_speed:
-            self.red_stand_since = None
+            self.red_stand_since, self.red_stand_low = None, math.inf
         elif self.red_stand_since is None:
-            self.red_stand_since = stamp
+            self.red_stand_since, self.red_stand_low = stamp, p
         return on
 
     def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:

@@ -39,7 +39,8 @@ DENSITIES = {"empty": (0, 0), "light": (8, 10), "normal": (20, 25), "dense": (40
 NPC_CRUISE = (5.0, 8.0)  # m/s range of NPC desired speeds
 EGO = vehicle.VehicleParams()
 GAP_MARGIN = 0.3  # m an NPC keeps clear of the boxes in its path
-WALKER_MARGIN = 0.3  # m a walker keeps clear of a vehicle's box
+WALKER_MARGIN = 0.3  # m a walker keeps clear of the ego's box and of a moving NPC's
+NPC_STANDING = 0.1  # m/s: an NPC slower than this stands
 LOD_DISTANCE, LOD_EVERY = 70.0, 4  # NPCs this far from the ego re-plan their speed every 4th step
 
 
@@ -527,13 +528,18 @@ class World:
 
     def _walks_into_vehicle(self, a: Actor, position: np.ndarray) -> bool:
         """Whether a step of the walker to `position` (2,) would take it closer to a vehicle's
-        box (the ego's too) that it is within WALKER_MARGIN of there. A walker waits rather than
-        walk into a car's side: one that began to cross beside the ego standing at a stop sign
-        walked on into the ego as it drove off (`long10` routes 1 and 5, sessions 17 and 18).
-        A car can still drive into a walker."""
+        box that it is within WALKER_MARGIN of there (the ego's, or a moving NPC's), or into a
+        standing NPC's box. A walker waits rather than walk into a car's side: one that began
+        to cross beside the ego standing at a stop sign walked on into the ego as it drove off
+        (`long10` routes 1 and 5, sessions 17 and 18). A standing NPC gets no margin, because
+        it may be standing for the walker: on `long10` route 0 (session 21) a walker 0.1 m
+        before an NPC's front corner waited for the NPC, the NPC for the walker, and both stood
+        for good, with the ego behind them. A car can still drive into a walker."""
         idx = np.nonzero(self._vehicle)[0]
         gaps = self._box_gap(np.stack([a.state.position, position]), idx) - a.width / 2
-        return bool(((gaps[1] < WALKER_MARGIN) & (gaps[1] < gaps[0])).any())
+        moving = (idx == len(self.actors)) | (self._speed[idx] > NPC_STANDING)
+        margin = np.where(moving, WALKER_MARGIN, 0.0)
+        return bool(((gaps[1] < margin) & (gaps[1] < gaps[0])).any())
 
     def _next_leg(self, a: Actor) -> bool:
         """At a sidewalk's end: cross at the crosswalk (half the time, when no vehicle is

@@ -266,6 +266,21 @@ def test_after_standing_longer_than_a_red_phase_a_small_fall_of_the_red_light_ou
         ControllerConfig(patience_drop=0.5)
 
 
+def test_after_the_patience_a_rise_of_the_red_light_output_keeps_the_stop_until_the_next_green():
+    # long10 route 4's light (session 21), standing 0.7 m back: red 0.95, green 0.75, yellow 0.89
+    # as the patience runs out (0.89 is under 0.95 of 0.95), red 0.99, then green 0.75
+    plan = np.array([[0.2 * (k + 1), 0.0] for k in range(10)])
+    phases = [(0.95, 0, 6), (0.75, 6, 14), (0.95, 14, 19.5), (0.89, 19.5, 23), (0.99, 23, 30), (0.75, 30, 40)]
+    ctrl, reasons = Controller(CFG), {}
+    for p, start, end in phases:
+        for k in range(int(2 * start), int(2 * end)):
+            reasons[k / 2] = ctrl.step(plan, 0.0, np.array([p, 0, 0]), None, k * 500_000_000).reason
+    assert {reasons[t] for t in reasons if t < 30} == {"red_light"}  # through yellow and red
+    assert reasons[33.0] == "cruise"  # the green after ends it, signal_hold s on
+    with pytest.raises(ConfigError, match="controller.patience_margin=1"):
+        ControllerConfig(patience_margin=1)
+
+
 def test_a_red_light_stop_lasts_while_its_output_sags_and_ends_once_it_falls():
     # long10 route 1, light 2558: standing 4.7 m back at red, the output read 0.16-0.26 under
     # its 0.30 threshold; each end of the stop and fresh firing let the car creep, and it

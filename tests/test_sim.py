@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from m2da.geometry import point_box_gap
 from sim_client import vehicle
 from sim_client.camera import CAMERAS, camera_pose, project, to_camera
 from sim_client.collect import LIGHT_LABEL_M, traffic_label
@@ -385,3 +386,32 @@ def test_a_walker_waits_beside_a_car_instead_of_walking_into_its_side():
         scorer.step(world.step(0.0, 0.5, 0.0))
     assert walker.progress == len(path) - 1  # crossed behind the car
     assert scorer.infractions["collisions_pedestrian"] == []
+
+
+def test_a_walker_in_front_of_an_npc_that_stands_for_it_walks_on_and_the_npc_follows():
+    """A walker crossing 0.1 m before a standing NPC's front corner: the NPC stands for the
+    walker, and the walker must not wait for the NPC (`long10` route 0, session 21: both
+    stood for good, the ego behind them)."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=70.0)
+    world = _bare_world(town, [lane.id])
+    ahead = int(np.argmax(np.linalg.norm(lane.points - world.ego.position, axis=1) > 25.0))
+    npc = world._spawn_npc(lane.id, ahead, cruise=6.0)
+    npc.state = vehicle.VehicleState(npc.state.x, npc.state.y, npc.state.yaw, 0.0)
+    forward = np.array([math.cos(npc.state.yaw), math.sin(npc.state.yaw)])
+    left = np.array([-forward[1], forward[0]])
+    front = npc.state.position + (npc.length / 2 + 0.1 + 0.25) * forward  # the walker's centre line, 0.1 m off
+    path = front + np.arange(-(npc.width / 2 + 0.35), 4.0, 0.5)[:, None] * left  # from beside the corner to the left
+    walker = Actor(world._next_id(), "pedestrian", 0.5, 0.5, 1.7, vehicle.VehicleState(*path[0], 0.0, 0.0),
+                   (200, 50, 50), "pedestrian_step_out", path, None, 0, 1.4)
+    world.actors.append(walker)
+    start = npc.state.position.copy()
+    scorer = RouteScorer(world.route.points, "walker_npc")
+    closest = np.inf
+    for _ in range(int(15 / vehicle.DT)):
+        scorer.step(world.step(0.0, 0.0, 1.0))
+        box = np.array([[*npc.state.position, npc.state.yaw, npc.length, npc.width]])
+        closest = min(closest, float(point_box_gap(walker.state.position, box)[0, 0]))
+    assert walker.progress == len(path) - 1  # it crossed in front of the NPC
+    assert float(np.linalg.norm(npc.state.position - start)) > 5.0  # and the NPC drove on
+    assert closest > 0.25 - 1e-6  # neither walked nor drove into the other
