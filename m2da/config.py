@@ -349,8 +349,8 @@ class ControllerConfig:
     they have been below their thresholds for `signal_hold` s; the red light's also once it
     falls under `signal_drop` times
     (after the car has stood for it `red_light_patience` s, longer than a light's 18 s from
-    yellow to green, `patience_drop` times, and only at most `patience_margin` above the lowest
-    it read while the car stood)
+    yellow to green, `patience_drop` times, unless it is more than `patience_margin` over the
+    lowest it read in the last `patience_window` s, longer than a yellow phase)
     the highest it read since it fired (`controller.Held`); once on, the red light's stays on while it is at least
     `signal_release` times its threshold. A LiDAR BEV cell with at least `lidar_obstacle_points`
     points above the ground is an obstacle for the safety program (0: the tracks alone); the car
@@ -404,6 +404,7 @@ class ControllerConfig:
     red_light_patience: float = 20.0
     patience_drop: float = 0.95
     patience_margin: float = 0.05
+    patience_window: float = 5.0
     lidar_obstacle_points: int = 2
     static_gap: float = 2.5
     nudge_after: float = 22.0
@@ -437,6 +438,7 @@ class ControllerConfig:
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
         _check(0 <= self.signal_drop < 1, "controller.signal_drop", self.signal_drop, "in [0, 1) (0: off)")
         _check(0 <= self.patience_margin < 1, "controller.patience_margin", self.patience_margin, "in [0, 1)")
+        _check(self.patience_window > 0, "controller.patience_window", self.patience_window, "> 0 s")
         _check(self.red_light_patience >= 0 and self.signal_drop <= self.patience_drop < 1,
                "controller.red_light_patience, patience_drop", (self.red_light_patience, self.patience_drop),
                f">= 0 s, and in [signal_drop, 1) = [{self.signal_drop}, 1)")

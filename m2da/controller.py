@@ -429,7 +429,7 @@ class Controller:
         self.expert_left: float | None = None  # metres to where the expert's stop would stand the car
         self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
         self.red_stand_since: int | None = None  # stamp (ns) from which the car has stood for a red light
-        self.red_stand_low = math.inf  # the lowest red light output since then
+        self.red_recent: deque[tuple[int, float]] = deque()  # (stamp ns, output) of its last patience_window s
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
@@ -553,23 +553,29 @@ class Controller:
         it `red_light_patience` s, longer than any red phase, a fall to `patience_drop` of the
         highest it read ends the stop: standing at `long10` route 0's first light, 0.7 m back,
         `a9e04aef` read 1.00 at red and 0.86-0.88 at green, over signal_drop's 0.60, and the
-        car stood there until the route was declared blocked (session 17). Only a reading
-        within `patience_margin` of the lowest of the stand (the green it stood through) may
-        end it that way: standing 0.7 m back at `long10` route 4's light, it read 0.92-0.93 at
-        red, 0.75-0.79 at green and 0.89 at yellow, the car went on at yellow, stood again past
-        the line at red and entered on red (session 21)."""
+        car stood there until the route was declared blocked (session 17). A reading more than
+        `patience_margin` over the lowest of the last `patience_window` s (a rise: the light
+        turned yellow or red) does not end it: standing 0.7 m back at `long10` route 4's
+        light, it read 0.92-0.93 at red, 0.75-0.79 at green and 0.89 at yellow, the car went on
+        at yellow, stood again past the line at red and entered on red (session 21). The lowest
+        of the whole stand was not the measure: at route 0's first light the car stood at
+        green reading 0.79-0.83, and later greens' 0.87 never ended the stop (session 22)."""
         cfg = self.cfg
         if self.red_stand_since is not None:
-            self.red_stand_low = min(self.red_stand_low, p)
             if (stamp - self.red_stand_since) * 1e-9 >= cfg.red_light_patience:
-                low = p <= self.red_stand_low + cfg.patience_margin
+                rising = p > min(q for _, q in self.red_recent) + cfg.patience_margin
                 # until the output falls under its release (the light is behind)
-                self.red_light.relax(cfg.patience_drop if low else cfg.signal_drop)
+                self.red_light.relax(cfg.signal_drop if rising else cfg.patience_drop)
+            self.red_recent.append((stamp, p))
+            while (stamp - self.red_recent[0][0]) * 1e-9 > cfg.patience_window:
+                self.red_recent.popleft()
         on = self.red_light.step(p, stamp)
         if not on or speed >= cfg.brake_speed:
-            self.red_stand_since, self.red_stand_low = None, math.inf
+            self.red_stand_since = None
+            self.red_recent.clear()
         elif self.red_stand_since is None:
-            self.red_stand_since, self.red_stand_low = stamp, p
+            self.red_stand_since = stamp
+            self.red_recent.append((stamp, p))
         return on
 
     def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:

@@ -266,19 +266,35 @@ def test_after_standing_longer_than_a_red_phase_a_small_fall_of_the_red_light_ou
         ControllerConfig(patience_drop=0.5)
 
 
-def test_after_the_patience_a_rise_of_the_red_light_output_keeps_the_stop_until_the_next_green():
-    # long10 route 4's light (session 21), standing 0.7 m back: red 0.95, green 0.75, yellow 0.89
-    # as the patience runs out (0.89 is under 0.95 of 0.95), red 0.99, then green 0.75
+def _stand_through(phases: list[tuple[float, float, float]]) -> dict[float, str]:
+    """The reasons of a car standing at a light whose output reads p from start to end s, for
+    each (p, start, end) in phases, every 0.5 s."""
     plan = np.array([[0.2 * (k + 1), 0.0] for k in range(10)])
-    phases = [(0.95, 0, 6), (0.75, 6, 14), (0.95, 14, 19.5), (0.89, 19.5, 23), (0.99, 23, 30), (0.75, 30, 40)]
     ctrl, reasons = Controller(CFG), {}
     for p, start, end in phases:
         for k in range(int(2 * start), int(2 * end)):
             reasons[k / 2] = ctrl.step(plan, 0.0, np.array([p, 0, 0]), None, k * 500_000_000).reason
-    assert {reasons[t] for t in reasons if t < 30} == {"red_light"}  # through yellow and red
-    assert reasons[33.0] == "cruise"  # the green after ends it, signal_hold s on
+    return reasons
+
+
+def test_after_the_patience_a_rise_of_the_red_light_output_keeps_the_stop_until_the_next_green():
+    # long10 route 4's light (session 21), standing 0.7 m back: red 0.95, green 0.75, yellow 0.89
+    # as the patience runs out (0.89 is under 0.95 of 0.95, but a rise), red 0.99, green 0.75
+    reasons = _stand_through([(0.95, 0, 9), (0.75, 9, 19), (0.89, 19, 22), (0.99, 22, 37), (0.75, 37, 45)])
+    assert {reasons[t] for t in reasons if t < 37} == {"red_light"}  # through yellow and red
+    assert reasons[40.0] == "cruise"  # the green after ends it, signal_hold s on
     with pytest.raises(ConfigError, match="controller.patience_margin=1"):
         ControllerConfig(patience_margin=1)
+    with pytest.raises(ConfigError, match="controller.patience_window=0"):
+        ControllerConfig(patience_window=0)
+
+
+def test_after_the_patience_a_green_ends_the_stop_though_the_car_first_stood_at_a_lower_green():
+    # long10 route 0's first light (session 22): the car came to stand at green reading 0.80,
+    # then read 1.00 at yellow and red, 0.87 at the next greens
+    reasons = _stand_through([(0.80, 0, 6), (1.0, 6, 24), (0.87, 24, 34)])
+    assert {reasons[t] for t in reasons if t < 24} == {"red_light"}
+    assert reasons[27.0] == "cruise"
 
 
 def test_a_red_light_stop_lasts_while_its_output_sags_and_ends_once_it_falls():
