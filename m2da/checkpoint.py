@@ -21,10 +21,9 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from .config import ConfigError, M2DAConfig
+from .config import CONFIG_KEY, ConfigError, M2DAConfig
 from .model import M2DA, build
 
-CONFIG_KEY = "m2da_config"
 STORAGE_KEY = "m2da_weights"
 STORAGES = ("fp32", "int8")
 SCALE_SUFFIX = ".int8_scale"

@@ -22,6 +22,9 @@ VIEWS = ("left", "front", "right", "front_da", "lidar")
 CAMERA_BACKBONES = ("resnet18", "resnet34", "resnet50")
 
 
+CONFIG_KEY = "m2da_config"  # the safetensors metadata entry that holds a checkpoint's config (`m2da.checkpoint`)
+
+
 class ConfigError(ValueError):
     """A configuration value is wrong; the message names the field and the value."""
 

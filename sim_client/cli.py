@@ -122,11 +122,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def service_metadata(info: dict) -> dict:
-    """What a recording keeps of the service that drove: checkpoint, digest, id, crop."""
-    camera = info.get("model", {}).get("camera", {})
+    """What a recording keeps of the service that drove: checkpoint, digest, id, crop, and
+    the model config it ran with (JSON; `m2da-mcap controller` steps the controller with it)."""
+    model = info.get("model", {})
+    camera = model.get("camera", {})
     return {"checkpoint": info.get("checkpoint", {}).get("path"), "checkpoint_digest":
             info.get("checkpoint", {}).get("digest"), "service_id": info.get("service_id"),
-            "front_crop_fraction": camera.get("front_crop", 7) / camera.get("front_resize", 8)}
+            "front_crop_fraction": camera.get("front_crop", 7) / camera.get("front_resize", 8),
+            "model_config": json.dumps(model, sort_keys=True)}
 
 
 def run_with_service(args, routes: list[dict], recording: Recording | None) -> dict | None:

@@ -7,6 +7,7 @@
     m2da-mcap paths A.mcap B.mcap --label A --label B --out paths.png   # driven paths on the route
     m2da-mcap lights A.mcap [B.mcap ...] --threshold 0.35 --out lights.png  # red light output at lights
     m2da-mcap timeline FILE.mcap --from 90 --to 130 --every 0.5   # step by step: pose, reason, outputs
+    m2da-mcap controller FILE.mcap --set controller.nudge_after=10 --from 90   # the controller again, offline
 """
 
 from __future__ import annotations
@@ -363,6 +364,15 @@ def main(argv: list[str] | None = None) -> int:
     p_timeline.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
     p_timeline.add_argument("--to", dest="end", type=float, default=math.inf, metavar="SECONDS")
     p_timeline.add_argument("--every", type=float, default=0.5, metavar="SECONDS", help="a line every so many s")
+    p_control = sub.add_parser("controller", help="step the controller again on the recorded answers and compare")
+    p_control.add_argument("file")
+    p_control.add_argument("--checkpoint", type=Path, help="the checkpoint that drove, for a recording that "
+                           "keeps no model config (before session 23)")
+    p_control.add_argument("--set", nargs="+", default=[], metavar="SECTION.FIELD=VALUE", dest="settings",
+                           help="config changes to try, e.g. controller.nudge_after=10")
+    p_control.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
+    p_control.add_argument("--to", dest="end", type=float, default=math.inf, metavar="SECONDS")
+    p_control.add_argument("--every", type=float, default=0.5, metavar="SECONDS", help="a line every so many s")
     from client.session import ZenohSettings
 
     ZenohSettings.add_arguments(p_replay)
@@ -397,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
             for line in timeline(Drive(args.file, TIMELINE_TOPICS), args.start, args.end, args.every):
                 print(line)
             return 0
+        if args.command == "controller":
+            return run_controller(args)
         until = int(args.at * 1e9) if args.command == "render" else None  # one frame needs a message a topic
         drive = Drive(args.file, INFO_TOPICS if args.command in ("info", "replay") else None, until)
         if args.command == "info":
@@ -419,6 +431,21 @@ def main(argv: list[str] | None = None) -> int:
     except RecordingError as exc:
         print(f"m2da-mcap: {exc}", file=sys.stderr)
         return 2
+
+
+def run_controller(args) -> int:
+    """`m2da-mcap controller`: 1 where the controls differ from the recorded ones without
+    --set (the controller no longer drives as it did), else 0."""
+    from .mcap_controller import CONTROLLER_TOPICS, controller_lines, drive_config, replay_controller
+
+    small = Drive(args.file, CONTROLLER_TOPICS)
+    cfg = drive_config(small.metadata, args.checkpoint, args.settings)
+    differs = False
+    steps = replay_controller(DriveStream(args.file, small), cfg, args.end)
+    for line in controller_lines(steps, args.start, args.every):
+        differs = differs or line.endswith("*")
+        print(line, flush=True)
+    return 1 if differs and not args.settings else 0
 
 
 def run_replay(args, drive: Drive) -> int:

@@ -1,6 +1,7 @@
 """MCAP recording: every topic decodes with the schema stored beside it; the writer flushes
 often enough that a killed drive loses about a second; recover, render and replay work."""
 
+import hashlib
 import json
 import signal
 import subprocess
@@ -18,7 +19,9 @@ from client.client import M2DAClient
 from client.messages import State
 from client.schema import validate
 from client.session import zenoh_config
-from sim_client import mcap_lights, mcap_paths, mcap_timeline, mcap_tool
+from m2da.config import preset
+from sim_client import mcap_controller, mcap_lights, mcap_paths, mcap_timeline, mcap_tool
+from sim_client.cli import service_metadata
 from sim_client.recording import Recorder
 from sim_client.run import ExpertAgent, Recording, load_suite, run_route
 from sim_client.service_agent import ServiceAgent
@@ -132,7 +135,7 @@ def service_drive(tiny_checkpoint, tmp_path_factory):
         with M2DAClient("ego", config, block=True) as client:
             assert client.wait_for_service(60)
             run_route(load_suite("smoke")[0], ServiceAgent(client, deadline_s=30), time_limit_s=0.5,
-                      recording=Recording(path, metadata={"front_crop_fraction": 160 / 192}))
+                      recording=Recording(path, metadata=service_metadata(client.info()[0])))
         yield path, port
 
 
@@ -164,6 +167,52 @@ def test_replaying_an_expert_drive_says_it_has_nothing_to_compare(tmp_path):
     stream = mcap_tool.DriveStream(expert, mcap_tool.Drive(expert, mcap_tool.INFO_TOPICS))
     with pytest.raises(mcap_tool.RecordingError, match="no service answers to compare with"):
         mcap_tool.replay(stream, None, 1.0)
+
+
+def test_the_controller_stepped_again_on_a_drive_does_as_recorded(service_drive, capsys):
+    path, _ = service_drive
+    assert mcap_tool.main(["controller", str(path), "--every", "0.1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    steps = mcap_tool.Drive(path).counts["m2da/ego/control"]
+    assert lines[0] == mcap_controller.HEADER and len(lines) - 2 in (5, 6)  # a line every 0.1 s of 0.5 s
+    assert lines[-1] == f"{steps} frames stepped: every control as recorded"
+    for line in lines[1:-1]:
+        recorded, replayed = line.split()[2:6], line.split()[6:10]
+        assert recorded == replayed and not line.endswith("*")
+
+
+def test_a_changed_controller_stepped_on_a_drive_says_where_it_first_does_otherwise(service_drive, capsys):
+    path, _ = service_drive
+    red = [json.loads(m)["red_light"] for _, m in mcap_tool.Drive(path, ["/traffic"]).messages["m2da/ego/traffic"]]
+    # a threshold under every reading stops the car for a red light from the first frame; one over
+    # all of them never does, where the drive stopped for one (untrained weights read anything)
+    threshold = 1.0 if max(red) >= 0.5 else 0.01
+    assert mcap_tool.main(["controller", str(path), "--set", f"controller.red_light_threshold={threshold}"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "differ; the first at" in out[-1] and "after it the replay is open loop" in out[-1]
+    assert any(line.endswith("*") and "red_light" in line for line in out[1:-1])
+    assert mcap_tool.main(["controller", str(path), "--set", "controller.no_such_field=1"]) == 2
+    assert "--set: setting 'controller.no_such_field=1'" in capsys.readouterr().err
+
+
+def test_the_controller_replay_reads_the_config_of_the_checkpoint_that_drove(tiny_checkpoint, tmp_path):
+    digest = hashlib.sha256(tiny_checkpoint.read_bytes()).hexdigest()
+    cfg = mcap_controller.drive_config({"drive": {"checkpoint_digest": digest}}, tiny_checkpoint,
+                                       ["controller.nudge_after=10"])
+    assert cfg.controller.nudge_after == 10 and cfg.fusion == preset("tiny").fusion
+    with pytest.raises(mcap_tool.RecordingError, match="keeps no model config .* --checkpoint ckpt.safetensors"):
+        mcap_controller.drive_config({"drive": {"checkpoint": "ckpt.safetensors"}}, None, [])
+    with pytest.raises(mcap_tool.RecordingError, match=f"has digest {digest[:12]}, the drive ran 000000000000"):
+        mcap_controller.drive_config({"drive": {"checkpoint_digest": "0" * 64}}, tiny_checkpoint, [])
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"\x05" * 64)
+    with pytest.raises(mcap_tool.RecordingError, match="no model config in a safetensors header"):
+        mcap_controller.drive_config({"drive": {}}, garbage, [])
+    expert = tmp_path / "expert.mcap"
+    run_route(load_suite("smoke")[0], ExpertAgent(), time_limit_s=0.3, recording=Recording(expert))
+    stream = mcap_tool.DriveStream(expert, mcap_tool.Drive(expert, mcap_controller.CONTROLLER_TOPICS))
+    with pytest.raises(mcap_tool.RecordingError, match="no service answers to step the controller on"):
+        list(mcap_controller.replay_controller(stream, cfg))
 
 
 def test_render_draws_every_panel(service_drive, tmp_path):

@@ -1,0 +1,167 @@
+"""The controller stepped again over a recorded drive (`m2da-mcap controller`).
+
+    m2da-mcap controller drive.mcap --from 80 --to 170 --every 2
+    m2da-mcap controller drive.mcap --set controller.nudge_after=10 --from 80 --to 170
+
+A service drive records what the model answered each frame (plan, traffic outputs, tracks)
+beside what the car sensed (state, LiDAR) and what the controller did (control). The
+controller is numpy only, so it can run again on those recorded inputs, frame by frame from
+the drive's start, without the model or a service, in about a tenth of the drive's time:
+
+- With the config that drove, every control must come out as recorded. A change to
+  `m2da.controller` that does not mean to change driving is checked so, on real drives.
+- With `--set controller.FIELD=VALUE`, it says what the changed controller would have done.
+  That is open loop: from the first frame whose control differs, the car would have moved
+  otherwise, and the recorded inputs after it are those of the drive that happened.
+
+The config: the one the service drove with, which recordings keep since session 23
+(metadata `drive.model_config`); for older ones, `--checkpoint` reads the checkpoint's,
+which must be the checkpoint that drove (its digest is checked).
+
+One line every `--every` s of simulated time and at the first difference: speed (m/s), the
+recorded and the replayed control (reason, target speed m/s, brake, steer), the replayed
+free distance along the plan (m) and the nudge's sideways offset (m, + left); '*' marks a
+line whose controls differ. Then a summary.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from client import foxglove
+from client.messages import Control, Plan, State, Traffic
+from m2da.config import CONFIG_KEY, ConfigError, M2DAConfig, override
+from m2da.controller import Controller
+from m2da.preprocess import bev_obstacles, lidar_bev
+from m2da.tracking import Tracks
+
+from .mcap_tool import DriveStream, RecordingError
+
+CONTROLLER_TOPICS = ("truth/route", "results/route")  # what the first read keeps; the rest streams
+# most difference of steer, throttle, brake or target speed (m/s) that is the same control: the plan is
+# recorded to 0.1 mm (`service.server`), which moves the throttle by up to 1.3e-3 (`long10` route 8)
+TOLERANCE = 5e-3
+HEADER = (f"{'t s':>8} {'v m/s':>5}  {'recorded':<10} {'target':>6} {'brake':>5} {'steer':>6}  "
+          f"{'replayed':<10} {'target':>6} {'brake':>5} {'steer':>6} {'free m':>6} {'nudge':>6}")
+
+
+@dataclass
+class Step:
+    """One frame: t (s), speed (m/s), the recorded `Control` message and the replayed
+    `m2da.controller.Control`, the nudge's offset (m) and whether the two differ."""
+
+    t: float
+    speed: float
+    recorded: Control
+    replayed: object
+    nudge: float
+    differs: bool
+
+
+def drive_config(metadata: dict, checkpoint: str | Path | None, settings: list[str]) -> M2DAConfig:
+    """The config the drive's service ran with (`drive.model_config`), or `checkpoint`'s,
+    with `settings` ('controller.nudge_after=10') applied."""
+    drive = metadata.get("drive", {})
+    if checkpoint is not None:
+        cfg = checkpoint_config(checkpoint, drive.get("checkpoint_digest"))
+    elif "model_config" in drive:
+        cfg = M2DAConfig.from_dict(json.loads(drive["model_config"]))
+    else:
+        raise RecordingError("the recording keeps no model config (recorded before session 23): give the "
+                             f"checkpoint that drove it, --checkpoint {drive.get('checkpoint', 'PATH')}")
+    try:
+        return override(cfg, *settings)
+    except ConfigError as exc:
+        raise RecordingError(f"--set: {exc}") from None
+
+
+def checkpoint_config(path: str | Path, digest: str | None) -> M2DAConfig:
+    """The model config in a checkpoint's safetensors header, read without torch; `digest`
+    (sha256 hex, the drive's) must be the file's where given."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+        size = int.from_bytes(data[:8], "little")
+        meta = json.loads(data[8:8 + size])["__metadata__"]
+        cfg = M2DAConfig.from_dict(json.loads(meta[CONFIG_KEY]))
+    except OSError as exc:
+        raise RecordingError(f"--checkpoint {str(path)!r}: {exc.strerror}") from None
+    except (ValueError, KeyError, TypeError, ConfigError) as exc:
+        raise RecordingError(f"--checkpoint {str(path)!r}: no model config in a safetensors header ({exc})") from None
+    own = hashlib.sha256(data).hexdigest()
+    if digest and own != digest:
+        raise RecordingError(f"--checkpoint {str(path)!r} has digest {own[:12]}, the drive ran {digest[:12]}")
+    return cfg
+
+
+def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.inf) -> Iterator[Step]:
+    """Step a fresh controller over every answered frame of `stream` up to `end` s, with the
+    inputs `m2da.pipeline` gave it: the recorded plan, traffic outputs, tracks, speed and
+    compass, and the LiDAR's obstacle cells where the model reads the LiDAR."""
+    controller = Controller(cfg.controller)
+    lidar_cells = "lidar" in cfg.fusion.views and cfg.controller.lidar_obstacle_points > 0
+    answered = 0
+    for stamp in stream.frames():
+        if stamp * 1e-9 > end:
+            break
+        recorded = stream.exact("/control", stamp)
+        parts = {s: stream.exact(s, stamp) for s in ("/state", "/plan", "/traffic", "/objects", "/sensor/lidar")}
+        if recorded is None or any(parts[s] is None for s in ("/state", "/plan", "/traffic")):
+            continue  # no answer for this frame (the car braked without one)
+        answered += 1
+        state, traffic = State.decode(parts["/state"]), Traffic.decode(parts["/traffic"])
+        static = None
+        if lidar_cells and parts["/sensor/lidar"] is not None:
+            _, points = foxglove.decode_pointcloud(parts["/sensor/lidar"])
+            static = bev_obstacles(lidar_bev(points, cfg.lidar), cfg.lidar, cfg.controller.lidar_obstacle_points)
+        tracks = None
+        if parts["/objects"] is not None:
+            a = foxglove.decode_objects(parts["/objects"])
+            tracks = Tracks(a.track_ids, a.tracks.astype(float), a.velocity.astype(float), a.predicted.astype(float),
+                            a.missed.astype(float))
+        replayed = controller.step(np.array(Plan.decode(parts["/plan"]).waypoints), state.speed,
+                                   np.array([traffic.red_light, traffic.stop_sign, traffic.junction]), tracks, stamp,
+                                   static, state.pose[2])
+        old = Control.decode(recorded)
+        differs = old.reason != replayed.reason or any(
+            abs(getattr(old, name) - getattr(replayed, name)) > TOLERANCE
+            for name in ("steer", "throttle", "brake", "target_speed"))
+        yield Step(stamp * 1e-9, state.speed, old, replayed, controller.nudge.offset, differs)
+    if not answered:
+        raise RecordingError(f"recording {str(stream.path)!r} has no service answers to step the controller on "
+                             "(was it driven by the expert?)")
+
+
+def controller_lines(steps: Iterator[Step], start: float = 0.0, every: float = 0.5) -> Iterator[str]:
+    """The lines of `m2da-mcap controller` from `start` s, the header first, a summary last."""
+    if every <= 0:
+        raise RecordingError(f"--every {every}: expected a positive number of seconds")
+    yield HEADER
+    count = differ = 0
+    first: Step | None = None
+    next_line = start
+    for step in steps:
+        count += 1
+        differ += step.differs
+        is_first = step.differs and first is None
+        first = step if is_first else first
+        due = step.t >= next_line - 1e-9
+        if step.t < start - 1e-9 or not (is_first or due):
+            continue
+        next_line = step.t + every if due else next_line
+        r, c = step.recorded, step.replayed
+        yield (f"{step.t:8.2f} {step.speed:5.2f}  {r.reason:<10} {r.target_speed:6.2f} {r.brake:5.2f} {r.steer:+6.2f}  "
+               f"{c.reason:<10} {c.target_speed:6.2f} {c.brake:5.2f} {c.steer:+6.2f} {c.s1:6.1f} {step.nudge:+6.2f}"
+               + ("  *" if step.differs else ""))
+    if first is None:
+        yield f"{count} frames stepped: every control as recorded"
+    else:
+        yield (f"{count} frames stepped, {differ} differ; the first at {first.t:.2f} s (recorded "
+               f"{first.recorded.reason}, replayed {first.replayed.reason}); after it the replay is open loop")
