@@ -366,7 +366,9 @@ class ControllerConfig:
     on, keeping to the heading it began with by the compass, and tries the overtaking side
     `pass_side` first; with a turning plan it drives that
     plan, shifted, or with `nudge_turns` false it waits. After `pass_after` s the shift may
-    reach `pass_max` m. A standing car moves off only once its free distance is at least
+    reach `pass_max` m. Before that, after `late_turn_after` s stood blocked, a turn whose
+    plan going straight on first by at most `late_turn_max` m (0: never) would free is put off
+    by that. A standing car moves off only once its free distance is at least
     `start_gap` m.
     The safety program sweeps a `collision_buffer` (length, width) box along the plan; it was
     3.7 m long, shorter than the car, which let its bumper reach what it stopped for.
@@ -420,6 +422,8 @@ class ControllerConfig:
     pass_max: float = 3.5
     pass_side: float = 1.0  # the side a straight nudge tries first: +1 left (right-hand traffic), -1 right
     start_gap: float = 1.0
+    late_turn_after: float = 2.0
+    late_turn_max: float = 3.0
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -457,6 +461,9 @@ class ControllerConfig:
         _check(self.pass_side in (1.0, -1.0), "controller.pass_side", self.pass_side,
                "1 (overtake on the left, right-hand traffic) or -1 (on the right)")
         _check(self.start_gap >= 0, "controller.start_gap", self.start_gap, ">= 0 m")
+        _check(0 <= self.late_turn_after <= self.nudge_after and self.late_turn_max >= 0, "controller.late_turn",
+               (self.late_turn_after, self.late_turn_max), f"after in [0, nudge_after = {self.nudge_after}] s, "
+               "max >= 0 m (0: never)")
         _check(self.lidar_obstacle_points >= 0, "controller.lidar_obstacle_points", self.lidar_obstacle_points,
                ">= 0 points (0: no LiDAR obstacles)")
 

@@ -298,14 +298,27 @@ class Nudge:
     before a pole 5 m ahead, its plan turning 16-37 degrees past it. A nudge that stands with
     no offset on its side freeing the way ends, and the next tries both sides: on route 0 one
     began to the left, moved 0.6 m, and stood there for good with the right side free.
+
+    Before any of that, after `late_turn_after` s stood blocked, a turn is put off: if going
+    straight on first (along the heading it had then, at most `late_turn_max` m) frees the
+    learnt plan, moved on by that distance, for `nudge_clear` m, the car goes straight on
+    until it has gone that far or the learnt plan from where it is is free, and turns from
+    there. In right turns at lights on `long10` routes 6 and 8 (session 22) the car came to
+    stand 1.0-1.1 m inside the route, heading 15 degrees right of it, with the light's pole
+    0.6 m (route 8) or 2.6 m (route 6) ahead of its front and 0.5-0.75 m right of its side.
+    The learnt plan's turn swept the pole; going
+    straight on 0.5-2.5 m first would have freed it. Route 8 stood 22 s, nudged at red and
+    ran the light; route 6 stood there for good.
     """
 
     STEP = 0.25  # m between the offsets tried
+    LATE_STEP = 0.5  # m between the distances a turn is put off by
     MARGIN = 2  # steps added to the least freeing offset: the car lags its path as it turns out
 
     def __init__(self, cfg: ControllerConfig):
         self.cfg = cfg
         self.left: float | None = None  # metres still to nudge for, while nudging
+        self.late: float | None = None  # metres still to drive straight on, while putting a turn off
         self.side = 1.0
         self.offset = 0.0
         self.blocked_for = 0.0  # s stood blocked
@@ -318,6 +331,21 @@ class Nudge:
     def free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
         """`static_free` along the plan (W, 2)."""
         return static_free(path_samples(waypoints, self.cfg.sweep_step, self.cfg.sweep_distance), static, self.cfg)
+
+    @property
+    def active(self) -> bool:
+        """Whether it drives a plan of its own (a nudge, or a turn put off) this step."""
+        return self.left is not None or self.late is not None
+
+    def late_turn(self, waypoints: np.ndarray, static: np.ndarray) -> float | None:
+        """The least distance (m, in 0.5 m steps up to `late_turn_max`) that the car may go
+        straight on first to free the learnt plan (W, 2) moved on by it for `nudge_clear` m
+        (the straight metres swept too), or None."""
+        for d in np.arange(self.LATE_STEP, self.cfg.late_turn_max + 1e-9, self.LATE_STEP):
+            later = np.vstack([[d, 0.0], waypoints + [d, 0.0]])
+            if self.free(later, static) >= self.cfg.nudge_clear:
+                return float(d)
+        return None
 
     def straight(self, waypoints: np.ndarray) -> bool:
         """Whether the plan (W, 2) goes on straight: its end at least `aim_distance` m ahead,
@@ -337,6 +365,11 @@ class Nudge:
             return waypoints
         x, y = waypoints[-1]
         goes_on = math.hypot(x, y) >= cfg.aim_distance
+        if self.late is not None:
+            self.late -= speed * dt
+            if self.late > 0 and self.free(waypoints, static) < cfg.nudge_clear:
+                return self._straight_on(yaw)
+            self.late = None  # gone its distance, or the learnt plan is free from here: it turns
         if self.left is not None:
             self.left -= speed * dt
             if self.left <= 0 or (goes_on and self.free(waypoints, static) >= cfg.nudge_clear):
@@ -346,6 +379,10 @@ class Nudge:
                        and (cfg.nudge_turns or self.straight(waypoints))
                        and self.free(waypoints, static) < cfg.nudge_clear)  # noisy at a stand
             self.blocked_for = 0.0 if not blocked else self.blocked_for + (0.0 if held else dt)
+            late = self.late_turn(waypoints, static) if blocked and self.blocked_for >= cfg.late_turn_after else None
+            if late is not None:
+                self.late, self.start_yaw, self.blocked_for = late, yaw, 0.0
+                return self._straight_on(yaw)
             if self.blocked_for < cfg.nudge_after:
                 return waypoints
             self.turning = not self.straight(waypoints)
@@ -359,12 +396,7 @@ class Nudge:
             self.start_yaw = yaw
         else:
             sides = (self.side,)
-        ahead = self.ahead
-        if self.turning:  # the learnt plan itself, shifted
-            ahead = waypoints
-        elif yaw is not None and self.start_yaw is not None:  # the start's heading, in the car's frame now
-            turned = wrap_angle(yaw - self.start_yaw)
-            ahead = ahead[:, :1] * np.array([[math.cos(turned), -math.sin(turned)]])
+        ahead = waypoints if self.turning else self._straight_on(yaw)  # in a turn the learnt plan itself, shifted
         steps = int(round(self.reach / self.STEP))
         ks = range(0 if self.left is not None else 1, steps + 1)
         # in a turn the least offset on either side; straight on, all of the first side first
@@ -380,6 +412,14 @@ class Nudge:
             return shifted(ahead, self.offset, cfg.aim_distance)
         self.left = None  # standing with its side shut: after nudge_after, a fresh nudge tries both
         return waypoints
+
+    def _straight_on(self, yaw: float | None) -> np.ndarray:
+        """Straight on along the heading it had when it began (by the compass; without one,
+        where the car points now), 1 m apart, in the car's frame now."""
+        if yaw is None or self.start_yaw is None:
+            return self.ahead
+        turned = wrap_angle(yaw - self.start_yaw)
+        return self.ahead[:, :1] * np.array([[math.cos(turned), -math.sin(turned)]])
 
 
 @dataclass
@@ -453,7 +493,7 @@ class Controller:
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
         red_light = self._red_light(traffic[0], speed, stamp)
         waypoints = self.nudge.step(waypoints, speed, fixed, dt, yaw, held=red_light)
-        nudging = self.nudge.left is not None
+        nudging = self.nudge.active
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
         s1 = s2 = static_free(samples, fixed, cfg)
         if tracks is not None and len(tracks):

@@ -484,7 +484,7 @@ class World:
                     if state == "red" or state == "yellow" and dist > brake_dist:
                         return max(dist, 0.0)
                 elif jn.control == "stop" and lane.id not in a.stopped_at:
-                    if a.state.speed < 0.1 and dist < 3.0:
+                    if a.state.speed < NPC_STANDING and dist < 3.0:
                         if a.wait_until == 0.0:
                             a.wait_until = self.time + 1.0
                         if self.time >= a.wait_until:

@@ -428,7 +428,9 @@ def test_in_a_turn_the_nudge_shifts_the_learnt_plan_instead_of_driving_straight_
     # straight on would leave the road (`long10` routes 0 and 1 in session 12)
     turn = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.12], 1)
     pole = np.array([[5.0, 0.1]])
-    ctrl = Controller(NUDGE)
+    # the turn is not put off: below, going straight on 1 m first would free the plan of the pole on
+    # its inside (`test_a_turn_blocked_by_a_pole_on_its_inside_is_put_off_by_going_straight_on_first`)
+    ctrl = Controller(ControllerConfig(nudge_after=3.0, late_turn_max=0.0))
     step = lambda k, plan=turn: ctrl.step(plan, 0.0, np.zeros(3), None, k * 1_000_000_000, pole)  # noqa: E731
     assert [step(k).reason for k in range(3)] == ["obstacle"] * 3
     around = step(3)
@@ -600,3 +602,36 @@ def test_a_standing_car_moves_off_only_once_its_free_distance_reaches_start_gap(
     assert rolling.reason == "obstacle" and 0 < rolling.target_speed == pytest.approx(rolling.safe_speed)
     with pytest.raises(ConfigError, match="controller.start_gap"):
         ControllerConfig(start_gap=-1.0)
+
+
+def test_a_turn_blocked_by_a_pole_on_its_inside_is_put_off_by_going_straight_on_first():
+    # standing in a right turn with the light's pole 0.6 m ahead of the front right corner and
+    # 0.75 m right of it, the learnt plan's turn sweeps the pole (`long10` routes 6 and 8 stood
+    # there for good, session 22); 0.5 m straight on first frees the plan
+    s = np.arange(1, 11) * 1.5
+    right = np.stack([8 * np.sin(s / 8), -8 * (1 - np.cos(s / 8))], 1)  # an 8 m radius right turn
+    pole = np.array([[2.9, -1.7]])
+    ctrl = Controller(CFG)
+
+    def step(t, static, v=0.0, red=0.0):
+        return ctrl.step(right, v, np.array([red, 0.0, 0.0]), None, int(t * 1e9), static, 0.0)
+
+    assert [step(t, pole).reason for t in (0.0, 1.0)] == ["obstacle"] * 2
+    late = step(2.0, pole)  # stood blocked late_turn_after
+    assert late.reason == "nudge" and ctrl.nudge.late == 0.5 and 0 < late.target_speed <= CFG.nudge_speed
+    assert late.steer == pytest.approx(0.0, abs=1e-6)  # straight on, not the plan's turn
+    on = step(2.25, pole - [0.25, 0.0], 1.0)
+    assert on.reason == "nudge" and on.steer == pytest.approx(0.0, abs=1e-6)
+    turns = step(2.5, pole - [0.5, 0.0], 1.0)  # gone its 0.5 m: the learnt plan is free from here
+    assert turns.reason == "cruise" and turns.steer < 0 and not ctrl.nudge.active
+    # at a red light the stand does not count: no turn is put off into the junction
+    ctrl = Controller(CFG)
+    assert {step(t, pole, red=0.9).reason for t in np.arange(0.0, 10.0, 0.5)} == {"red_light"}
+    assert not ctrl.nudge.active
+    # a car standing across the turn's exit: going on first frees nothing, the car waits
+    across = np.array([[x, y] for x in np.arange(5.0, 10.01, 0.25) for y in np.arange(-6.0, -2.49, 0.5)])
+    ctrl = Controller(CFG)
+    assert {step(t, across).reason for t in np.arange(0.0, CFG.nudge_after, 0.5)} == {"obstacle"}
+    assert not ctrl.nudge.active
+    with pytest.raises(ConfigError, match="controller.late_turn"):
+        ControllerConfig(late_turn_after=CFG.nudge_after + 1)
