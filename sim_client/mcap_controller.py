@@ -71,15 +71,31 @@ def drive_config(metadata: dict, checkpoint: str | Path | None, settings: list[s
     drive = metadata.get("drive", {})
     if checkpoint is not None:
         cfg = checkpoint_config(checkpoint, drive.get("checkpoint_digest"))
-    elif "model_config" in drive:
-        cfg = M2DAConfig.from_dict(json.loads(drive["model_config"]))
-    else:
+    elif (cfg := recorded_config(metadata)) is None:
         raise RecordingError("the recording keeps no model config (recorded before session 23): give the "
                              f"checkpoint that drove it, --checkpoint {drive.get('checkpoint', 'PATH')}")
     try:
         return override(cfg, *settings)
     except ConfigError as exc:
         raise RecordingError(f"--set: {exc}") from None
+
+
+def recorded_config(metadata: dict) -> M2DAConfig | None:
+    """The model config the drive's service ran with, where the recording keeps it."""
+    text = metadata.get("drive", {}).get("model_config")
+    try:
+        return M2DAConfig.from_dict(json.loads(text)) if text else None
+    except (ValueError, ConfigError) as exc:
+        raise RecordingError(f"the recording's model config does not read ({exc})") from None
+
+
+def obstacle_cells(lidar: bytes, cfg: M2DAConfig) -> np.ndarray | None:
+    """The LiDAR's obstacle cells (N, 2) m in the ego frame, as `m2da.pipeline` gives them to
+    the controller, or None where the model reads no LiDAR or the controller takes none."""
+    if "lidar" not in cfg.fusion.views or cfg.controller.lidar_obstacle_points <= 0:
+        return None
+    _, points = foxglove.decode_pointcloud(lidar)
+    return bev_obstacles(lidar_bev(points, cfg.lidar), cfg.lidar, cfg.controller.lidar_obstacle_points)
 
 
 def checkpoint_config(path: str | Path, digest: str | None) -> M2DAConfig:
@@ -106,7 +122,6 @@ def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.in
     inputs `m2da.pipeline` gave it: the recorded plan, traffic outputs, tracks, speed and
     compass, and the LiDAR's obstacle cells where the model reads the LiDAR."""
     controller = Controller(cfg.controller)
-    lidar_cells = "lidar" in cfg.fusion.views and cfg.controller.lidar_obstacle_points > 0
     answered = 0
     for stamp in stream.frames():
         if stamp * 1e-9 > end:
@@ -117,10 +132,7 @@ def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.in
             continue  # no answer for this frame (the car braked without one)
         answered += 1
         state, traffic = State.decode(parts["/state"]), Traffic.decode(parts["/traffic"])
-        static = None
-        if lidar_cells and parts["/sensor/lidar"] is not None:
-            _, points = foxglove.decode_pointcloud(parts["/sensor/lidar"])
-            static = bev_obstacles(lidar_bev(points, cfg.lidar), cfg.lidar, cfg.controller.lidar_obstacle_points)
+        static = None if parts["/sensor/lidar"] is None else obstacle_cells(parts["/sensor/lidar"], cfg)
         tracks = None
         if parts["/objects"] is not None:
             a = foxglove.decode_objects(parts["/objects"])

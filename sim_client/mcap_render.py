@@ -2,8 +2,9 @@
 
     top:    left | front | right cameras (400 x 300 each)
     bottom: the predicted attention over the front camera | BEV (ego frame, forward up:
-            route, ground truth, detections, tracks with their predicted boxes, planned
-            waypoints, the ego) | the frame's numbers (stamp, control, traffic, scores)
+            route, ground truth, detections, tracks with their predicted boxes, the LiDAR's
+            obstacle cells where the recording keeps the model config, planned waypoints,
+            the ego) | the frame's numbers (stamp, control, traffic, scores)
 
 A frame is drawn from a `Drive` (in memory) or, for a video, a `DriveStream` (read as it
 goes): both answer `at(topic, stamp)`, `last_json` and `metadata`.
@@ -24,6 +25,7 @@ from client import foxglove
 from client.messages import Control, Plan, State, Traffic
 from m2da.geometry import box_corners
 
+from .mcap_controller import obstacle_cells, recorded_config
 from .mcap_tool import Drive, DriveStream, RecordingError
 
 WIDTH, HEIGHT = 1200, 700
@@ -134,13 +136,20 @@ def bev_panel(drive: Drive, stamp: int) -> np.ndarray:
             for centre in pred:
                 moved = np.array([*centre, *box[2:]])
                 cv2.polylines(panel, [px(box_corners(moved)[0])], True, (40, 110, 255), 1)
+    legend = [("truth", (230, 230, 230)), ("detections", (255, 150, 0)), ("tracks + predicted", (40, 110, 255)),
+              ("plan", (60, 230, 60))]
+    cfg, lidar = recorded_config(drive.metadata), drive.at("sensor/lidar", stamp)
+    cells = obstacle_cells(lidar, cfg) if cfg is not None and lidar is not None else None
+    if cells is not None:  # what the safety program sweeps the plan against
+        for x, y in px(cells):
+            cv2.rectangle(panel, (int(x) - 1, int(y) - 1), (int(x) + 1, int(y) + 1), (220, 60, 60), -1)
+        legend.append(("LiDAR obstacles", (220, 60, 60)))
     plan = drive.at("plan", stamp)
     if plan is not None:
         for p in px(np.array(Plan.decode(plan).waypoints)):
             cv2.circle(panel, (int(p[0]), int(p[1])), 3, (60, 230, 60), -1)
     cv2.fillPoly(panel, [px(box_corners(EGO_BOX)[0])], (60, 230, 60))
-    for i, (text, colour) in enumerate((("truth", (230, 230, 230)), ("detections", (255, 150, 0)),
-                                        ("tracks + predicted", (40, 110, 255)), ("plan", (60, 230, 60)))):
+    for i, (text, colour) in enumerate(legend):
         _label(panel, text, (8, 20 + 18 * i), colour)
     return panel
 

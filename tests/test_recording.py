@@ -225,6 +225,13 @@ def test_render_draws_every_panel(service_drive, tmp_path):
               "attention": image[300:600, :400], "bev": image[300:, 400:800], "text": image[300:, 800:]}
     for name, panel in panels.items():
         assert panel.std() > 5, f"panel {name} is empty"
+    # the LiDAR's obstacle cells the controller swept its plan against, from the recorded model config
+    drive = mcap_tool.Drive(path, until=int(0.3e9))
+    cfg = mcap_controller.recorded_config(drive.metadata)
+    cells = mcap_controller.obstacle_cells(drive.at("sensor/lidar", max(drive.stamps())), cfg)
+    in_view = cells[(np.abs(cells[:, 1]) < 19) & (cells[:, 0] > -7) & (cells[:, 0] < 30)]
+    red = np.all(panels["bev"][90:] == (60, 60, 220), axis=2)  # BGR, below the legend
+    assert len(in_view) > 0 and red.sum() >= 4
 
 
 def test_paths_draws_the_drives_of_one_route_and_refuses_two_routes(tmp_path):
