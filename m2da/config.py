@@ -367,9 +367,9 @@ class ControllerConfig:
     `pass_side` first; with a turning plan it drives that
     plan, shifted, or with `nudge_turns` false it waits. After `pass_after` s the shift may
     reach `pass_max` m. Before that, after `late_turn_after` s stood blocked, a turn whose
-    plan going straight on first by at most `late_turn_max` m (0: never) would free is put off
-    by that. A standing car moves off only once its free distance is at least
-    `start_gap` m.
+    plan going straight on first by at most `late_turn_max` m (0: never) would free is put off:
+    the car goes straight on until the plan learnt there is free. A standing car moves off
+    only once its free distance is at least `start_gap` m.
     The safety program sweeps a `collision_buffer` (length, width) box along the plan; it was
     3.7 m long, shorter than the car, which let its bumper reach what it stopped for.
     """
@@ -423,7 +423,7 @@ class ControllerConfig:
     pass_side: float = 1.0  # the side a straight nudge tries first: +1 left (right-hand traffic), -1 right
     start_gap: float = 1.0
     late_turn_after: float = 2.0
-    late_turn_max: float = 3.0
+    late_turn_max: float = 5.0
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")

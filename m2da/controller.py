@@ -302,8 +302,11 @@ class Nudge:
     Before any of that, after `late_turn_after` s stood blocked, a turn is put off: if going
     straight on first (along the heading it had then, at most `late_turn_max` m) frees the
     learnt plan, moved on by that distance, for `nudge_clear` m, the car goes straight on
-    until it has gone that far or the learnt plan from where it is is free, and turns from
-    there. In right turns at lights on `long10` routes 6 and 8 (session 22) the car came to
+    until the learnt plan from where it is is free, at most `late_turn_max` m, and turns from
+    there. The plan learnt further on is not the one moved on: on route 6 (session 23) a car
+    that went only as far as that freed the moved plan found the new plan blocked again,
+    three times, and came to stand with the pole 0.2 m off its side, inside the swept box's
+    margin, where nothing is free. In right turns at lights on `long10` routes 6 and 8 (session 22) the car came to
     stand 1.0-1.1 m inside the route, heading 15 degrees right of it, with the light's pole
     0.6 m (route 8) or 2.6 m (route 6) ahead of its front and 0.5-0.75 m right of its side.
     The learnt plan's turn swept the pole; going
@@ -312,7 +315,7 @@ class Nudge:
     """
 
     STEP = 0.25  # m between the offsets tried
-    LATE_STEP = 0.5  # m between the distances a turn is put off by
+    LATE_STEP = 1.0  # m between the distances a turn may be put off by
     MARGIN = 2  # steps added to the least freeing offset: the car lags its path as it turns out
 
     def __init__(self, cfg: ControllerConfig):
@@ -338,7 +341,7 @@ class Nudge:
         return self.left is not None or self.late is not None
 
     def late_turn(self, waypoints: np.ndarray, static: np.ndarray) -> float | None:
-        """The least distance (m, in 0.5 m steps up to `late_turn_max`) that the car may go
+        """The least distance (m, in 1 m steps up to `late_turn_max`) that the car may go
         straight on first to free the learnt plan (W, 2) moved on by it for `nudge_clear` m
         (the straight metres swept too), or None."""
         for d in np.arange(self.LATE_STEP, self.cfg.late_turn_max + 1e-9, self.LATE_STEP):
@@ -379,9 +382,9 @@ class Nudge:
                        and (cfg.nudge_turns or self.straight(waypoints))
                        and self.free(waypoints, static) < cfg.nudge_clear)  # noisy at a stand
             self.blocked_for = 0.0 if not blocked else self.blocked_for + (0.0 if held else dt)
-            late = self.late_turn(waypoints, static) if blocked and self.blocked_for >= cfg.late_turn_after else None
-            if late is not None:
-                self.late, self.start_yaw, self.blocked_for = late, yaw, 0.0
+            if blocked and self.blocked_for >= cfg.late_turn_after and self.late_turn(waypoints, static) is not None:
+                # on until the plan learnt there is free: it is not the one moved on (`long10` route 6)
+                self.late, self.start_yaw, self.blocked_for = cfg.late_turn_max, yaw, 0.0
                 return self._straight_on(yaw)
             if self.blocked_for < cfg.nudge_after:
                 return waypoints

@@ -607,7 +607,7 @@ def test_a_standing_car_moves_off_only_once_its_free_distance_reaches_start_gap(
 def test_a_turn_blocked_by_a_pole_on_its_inside_is_put_off_by_going_straight_on_first():
     # standing in a right turn with the light's pole 0.6 m ahead of the front right corner and
     # 0.75 m right of it, the learnt plan's turn sweeps the pole (`long10` routes 6 and 8 stood
-    # there for good, session 22); 0.5 m straight on first frees the plan
+    # there for good, session 22); 1 m straight on first frees the plan moved on by it
     s = np.arange(1, 11) * 1.5
     right = np.stack([8 * np.sin(s / 8), -8 * (1 - np.cos(s / 8))], 1)  # an 8 m radius right turn
     pole = np.array([[2.9, -1.7]])
@@ -618,11 +618,11 @@ def test_a_turn_blocked_by_a_pole_on_its_inside_is_put_off_by_going_straight_on_
 
     assert [step(t, pole).reason for t in (0.0, 1.0)] == ["obstacle"] * 2
     late = step(2.0, pole)  # stood blocked late_turn_after
-    assert late.reason == "nudge" and ctrl.nudge.late == 0.5 and 0 < late.target_speed <= CFG.nudge_speed
+    assert late.reason == "nudge" and ctrl.nudge.late == CFG.late_turn_max and 0 < late.target_speed <= CFG.nudge_speed
     assert late.steer == pytest.approx(0.0, abs=1e-6)  # straight on, not the plan's turn
     on = step(2.25, pole - [0.25, 0.0], 1.0)
     assert on.reason == "nudge" and on.steer == pytest.approx(0.0, abs=1e-6)
-    turns = step(2.5, pole - [0.5, 0.0], 1.0)  # gone its 0.5 m: the learnt plan is free from here
+    turns = step(2.5, pole - [0.5, 0.0], 1.0)  # the plan learnt 0.5 m on is free
     assert turns.reason == "cruise" and turns.steer < 0 and not ctrl.nudge.active
     # at a red light the stand does not count: no turn is put off into the junction
     ctrl = Controller(CFG)
