@@ -301,17 +301,19 @@ class Nudge:
 
     Before any of that, after `late_turn_after` s stood blocked, a turn is put off: if going
     straight on first (along the heading it had then, at most `late_turn_max` m) frees the
-    learnt plan, moved on by that distance, for `nudge_clear` m, the car goes straight on
-    until the learnt plan from where it is is free, at most `late_turn_max` m, and turns from
-    there. The plan learnt further on is not the one moved on: on route 6 (session 23) a car
-    that went only as far as that freed the moved plan found the new plan blocked again,
-    three times, and came to stand with the pole 0.2 m off its side, inside the swept box's
-    margin, where nothing is free. In right turns at lights on `long10` routes 6 and 8 (session 22) the car came to
-    stand 1.0-1.1 m inside the route, heading 15 degrees right of it, with the light's pole
-    0.6 m (route 8) or 2.6 m (route 6) ahead of its front and 0.5-0.75 m right of its side.
-    The learnt plan's turn swept the pole; going
-    straight on 0.5-2.5 m first would have freed it. Route 8 stood 22 s, nudged at red and
-    ran the light; route 6 stood there for good.
+    learnt plan, moved on by that distance, for `nudge_clear` m, the car goes straight on at
+    least that far and then until the learnt plan from where it is is free, at most
+    `late_turn_max` m, and turns from there. In right turns at lights on `long10` routes 6
+    and 8 (session 22) the car came to stand 1.0-1.1 m inside the route, heading 15 degrees
+    right of it, with the light's pole 0.6 m (route 8) or 2.6 m (route 6) ahead of its front
+    and 0.5-0.75 m right of its side. The learnt plan's turn swept the pole; going straight on
+    0.5-2.5 m first would have freed it. Route 8 stood 22 s, nudged at red and ran the light;
+    route 6 stood there for good. The plan learnt further on is not the one moved on: on
+    route 6 (session 23) a car that went only as far as freed the moved plan found the new
+    plan blocked again, three times, and came to stand with the pole 0.2 m off its side,
+    inside the swept box's margin, where nothing is free. Nor is a plan free for a frame free
+    for the next: at route 8's second right turn a car that turned as soon as it was, 0.4 m
+    on, had its free distance fall from 25 m to 0.5 within 0.15 s, and again at 186 s.
     """
 
     STEP = 0.25  # m between the offsets tried
@@ -321,7 +323,8 @@ class Nudge:
     def __init__(self, cfg: ControllerConfig):
         self.cfg = cfg
         self.left: float | None = None  # metres still to nudge for, while nudging
-        self.late: float | None = None  # metres still to drive straight on, while putting a turn off
+        self.late: float | None = None  # metres driven straight on, while putting a turn off
+        self.late_least = 0.0  # m: the least it goes straight on, the distance that freed the plan moved on
         self.side = 1.0
         self.offset = 0.0
         self.blocked_for = 0.0  # s stood blocked
@@ -369,10 +372,11 @@ class Nudge:
         x, y = waypoints[-1]
         goes_on = math.hypot(x, y) >= cfg.aim_distance
         if self.late is not None:
-            self.late -= speed * dt
-            if self.late > 0 and self.free(waypoints, static) < cfg.nudge_clear:
+            self.late += speed * dt
+            if self.late < cfg.late_turn_max and (self.late < self.late_least
+                                                  or self.free(waypoints, static) < cfg.nudge_clear):
                 return self._straight_on(yaw)
-            self.late = None  # gone its distance, or the learnt plan is free from here: it turns
+            self.late = None  # the learnt plan is free from here, or it has gone late_turn_max: it turns
         if self.left is not None:
             self.left -= speed * dt
             if self.left <= 0 or (goes_on and self.free(waypoints, static) >= cfg.nudge_clear):
@@ -382,9 +386,9 @@ class Nudge:
                        and (cfg.nudge_turns or self.straight(waypoints))
                        and self.free(waypoints, static) < cfg.nudge_clear)  # noisy at a stand
             self.blocked_for = 0.0 if not blocked else self.blocked_for + (0.0 if held else dt)
-            if blocked and self.blocked_for >= cfg.late_turn_after and self.late_turn(waypoints, static) is not None:
-                # on until the plan learnt there is free: it is not the one moved on (`long10` route 6)
-                self.late, self.start_yaw, self.blocked_for = cfg.late_turn_max, yaw, 0.0
+            least = self.late_turn(waypoints, static) if blocked and self.blocked_for >= cfg.late_turn_after else None
+            if least is not None:
+                self.late, self.late_least, self.start_yaw, self.blocked_for = 0.0, least, yaw, 0.0
                 return self._straight_on(yaw)
             if self.blocked_for < cfg.nudge_after:
                 return waypoints

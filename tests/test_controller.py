@@ -618,12 +618,22 @@ def test_a_turn_blocked_by_a_pole_on_its_inside_is_put_off_by_going_straight_on_
 
     assert [step(t, pole).reason for t in (0.0, 1.0)] == ["obstacle"] * 2
     late = step(2.0, pole)  # stood blocked late_turn_after
-    assert late.reason == "nudge" and ctrl.nudge.late == CFG.late_turn_max and 0 < late.target_speed <= CFG.nudge_speed
+    assert late.reason == "nudge" and ctrl.nudge.late_least == 1.0 and 0 < late.target_speed <= CFG.nudge_speed
     assert late.steer == pytest.approx(0.0, abs=1e-6)  # straight on, not the plan's turn
-    on = step(2.25, pole - [0.25, 0.0], 1.0)
-    assert on.reason == "nudge" and on.steer == pytest.approx(0.0, abs=1e-6)
-    turns = step(2.5, pole - [0.5, 0.0], 1.0)  # the plan learnt 0.5 m on is free
+    # 0.5 m on the learnt plan is free, but a plan free once is not free for good: on to 1 m first
+    for t, driven in ((2.25, 0.25), (2.5, 0.5), (2.75, 0.75)):
+        on = step(t, pole - [driven, 0.0], 1.0)
+        assert on.reason == "nudge" and on.steer == pytest.approx(0.0, abs=1e-6)
+    turns = step(3.0, pole - [1.0, 0.0], 1.0)
     assert turns.reason == "cruise" and turns.steer < 0 and not ctrl.nudge.active
+    # blocked again 1 m on (a plan that still cuts the turn): on straight, up to late_turn_max
+    ctrl = Controller(CFG)
+    for t in (0.0, 1.0, 2.0):
+        step(t, pole)
+    blocked = np.array([[x, -1.7] for x in np.arange(2.9, 20.0, 0.25)])  # a wall along the turn's inside
+    ks = np.arange(1, 30)
+    reasons = [step(2.0 + 0.25 * k, blocked - [0.25 * k, 0.0], 1.0).reason for k in ks]
+    assert reasons[:19] == ["nudge"] * 19 and reasons[19] != "nudge"  # 5 m at 1 m/s, then it stops trying
     # at a red light the stand does not count: no turn is put off into the junction
     ctrl = Controller(CFG)
     assert {step(t, pole, red=0.9).reason for t in np.arange(0.0, 10.0, 0.5)} == {"red_light"}
