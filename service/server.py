@@ -213,7 +213,9 @@ class Service:
         t0 = time.perf_counter()
         stamp, c = result.stamp, result.control
         payloads = {
-            "plan": Plan(stamp, result.waypoints.round(4).tolist(), WAYPOINT_DT).encode(),
+            # unrounded: `m2da-mcap controller` steps the controller again on it, and a plan to 0.1 mm
+            # flipped a brake at its threshold on `long10` route 8
+            "plan": Plan(stamp, result.waypoints.tolist(), WAYPOINT_DT).encode(),
             "traffic": Traffic(stamp, **{k: float(v) for k, v in result.traffic.items()}).encode(),
             "objects": foxglove.encode_objects(foxglove.Agents(
                 stamp, result.detections, result.tracks.ids, result.tracks.boxes, result.tracks.velocity,

@@ -45,8 +45,9 @@ from m2da.tracking import Tracks
 from .mcap_tool import DriveStream, RecordingError
 
 CONTROLLER_TOPICS = ("truth/route", "results/route")  # what the first read keeps; the rest streams
-# most difference of steer, throttle, brake or target speed (m/s) that is the same control: the plan is
-# recorded to 0.1 mm (`service.server`), which moves the throttle by up to 1.3e-3 (`long10` route 8)
+# most difference of steer, throttle, brake or target speed (m/s) that is the same control. Until
+# session 23 the plan was recorded to 0.1 mm, which moved the throttle by up to 1.3e-3 (`long10` route
+# 8) and once flipped a brake at its threshold (1 frame of 11,503); it is recorded unrounded since
 TOLERANCE = 5e-3
 HEADER = (f"{'t s':>8} {'v m/s':>5}  {'recorded':<10} {'target':>6} {'brake':>5} {'steer':>6}  "
           f"{'replayed':<10} {'target':>6} {'brake':>5} {'steer':>6} {'free m':>6} {'nudge':>6}")
