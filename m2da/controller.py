@@ -87,6 +87,7 @@ kerb stood behind a parked car for good (`make demo`, `smoke_0`).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -231,9 +232,15 @@ def _free_until(samples: np.ndarray, hit: np.ndarray) -> float:
 
 
 def static_free(samples: np.ndarray, static: np.ndarray, cfg: ControllerConfig) -> float:
-    """How far (m) the path `samples` is free of static obstacle points, counted
-    `static_gap` m before them."""
-    free = free_distance_points(samples, static, cfg.collision_buffer)
+    """How far (m) the path `samples` is free of static obstacle points (N, 2), counted
+    `static_gap` m before them. Points already inside the `collision_buffer` box where the car
+    stands are swept with its body alone (`ego_size`): on `long10` route 6 (session 23) the
+    car stood with a light pole 0.17 m off its side, inside the box's 0.2 m margin, where no
+    path was free, not even straight on past it."""
+    here = np.array([[0.0, 0.0, 0.0, *cfg.collision_buffer]])
+    inside = point_box_gap(static, here)[0] <= 0
+    free = min(free_distance_points(samples, static[~inside], cfg.collision_buffer),
+               free_distance_points(samples, static[inside], cfg.ego_size))
     return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)
 
 
@@ -371,20 +378,20 @@ class Nudge:
             return waypoints
         x, y = waypoints[-1]
         goes_on = math.hypot(x, y) >= cfg.aim_distance
+        learnt_free = functools.cache(lambda: self.free(waypoints, static))  # swept once a step, if at all
         if self.late is not None:
             self.late += speed * dt
-            if self.late < cfg.late_turn_max and (self.late < self.late_least
-                                                  or self.free(waypoints, static) < cfg.nudge_clear):
+            if self.late < cfg.late_turn_max and (self.late < self.late_least or learnt_free() < cfg.nudge_clear):
                 return self._straight_on(yaw)
             self.late = None  # the learnt plan is free from here, or it has gone late_turn_max: it turns
         if self.left is not None:
             self.left -= speed * dt
-            if self.left <= 0 or (goes_on and self.free(waypoints, static) >= cfg.nudge_clear):
+            if self.left <= 0 or (goes_on and learnt_free() >= cfg.nudge_clear):
                 self.left = None  # driven its length, or the learnt plan is free again
         if self.left is None:
             blocked = (speed < cfg.brake_speed and goes_on
                        and (cfg.nudge_turns or self.straight(waypoints))
-                       and self.free(waypoints, static) < cfg.nudge_clear)  # noisy at a stand
+                       and learnt_free() < cfg.nudge_clear)  # noisy at a stand
             self.blocked_for = 0.0 if not blocked else self.blocked_for + (0.0 if held else dt)
             least = self.late_turn(waypoints, static) if blocked and self.blocked_for >= cfg.late_turn_after else None
             if least is not None:

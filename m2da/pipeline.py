@@ -22,7 +22,7 @@ from . import objects
 from .checkpoint import load
 from .controller import Control, Controller
 from .model import M2DA, for_inference
-from .preprocess import SensorError, bev_obstacles, center_crop, lidar_bev, signal_band
+from .preprocess import SensorError, center_crop, lidar_bev, signal_band, static_obstacles
 from .tracking import AgentTracker, Tracks
 
 
@@ -162,6 +162,7 @@ class DrivePipeline:
         probs = out["objects"].numpy().copy()
         probs[..., 0] = 1 / (1 + np.exp(-probs[..., 0]))
         traffic = torch.sigmoid(out["traffic"]).numpy()
+        min_points = self.cfg.controller.lidar_obstacle_points  # LiDAR cells that the safety program takes
         for i, (v, state) in enumerate(zip(ids, states)):
             frame = frames[v]
             if "da_hidden" in out:
@@ -170,8 +171,9 @@ class DrivePipeline:
             detections = objects.decode(probs[i], self.cfg.objects)
             tracks = state.tracker.update(detections, frame.pose, frame.stamp)
             waypoints = out["waypoints"][i].numpy().astype(np.float64)
-            control = state.controller.step(waypoints, frame.speed, traffic[i], tracks, frame.stamp,
-                                            self._static(samples[i]), frame.pose[2])
+            static = static_obstacles(samples[i].get("lidar"), self.cfg.lidar, min_points)
+            control = state.controller.step(waypoints, frame.speed, traffic[i], tracks, frame.stamp, static,
+                                            frame.pose[2])
             attention = None
             if "attention" in out:
                 p = out["attention"][i, 0].exp().numpy()
@@ -185,14 +187,6 @@ class DrivePipeline:
         for r in results.values():
             r.timings = timings
         return results
-
-    def _static(self, sample: dict) -> np.ndarray | None:
-        """The LiDAR's occupied cells as obstacle points (N, 2) for the controller, or None
-        where the model reads no LiDAR or cfg.controller.lidar_obstacle_points is 0."""
-        points = self.cfg.controller.lidar_obstacle_points
-        if not points or "lidar" not in sample:
-            return None
-        return bev_obstacles(sample["lidar"], self.cfg.lidar, points)
 
     def _hidden(self, states: list[_Vehicle]) -> torch.Tensor | None:
         """Stack the vehicles' DA states; a vehicle on its first frame gets zeros (the GRU's start)."""

@@ -108,3 +108,13 @@ def bev_obstacles(bev: np.ndarray, cfg: LidarConfig, min_points: int) -> np.ndar
     `lidar_bev` with at least `min_points` points above the ground (channel 1)."""
     rows, cols = np.nonzero(bev[1] >= min(min_points, cfg.max_count) / cfg.max_count - 1e-6)
     return np.column_stack(bev_cell_center(rows, cols, cfg))
+
+
+def static_obstacles(bev: np.ndarray | None, cfg: LidarConfig, min_points: int) -> np.ndarray | None:
+    """The static obstacle points (N, 2) m in the ego frame that the controller takes from a
+    BEV (2, rows, cols) from `lidar_bev` (`bev_obstacles`), or None without a BEV (a model
+    that reads no LiDAR) or with `min_points` 0 (the tracks alone). The service's pipeline
+    and `m2da-mcap controller`'s replay both call this, so that they agree."""
+    if bev is None or min_points <= 0:
+        return None
+    return bev_obstacles(bev, cfg, min_points)

@@ -26,6 +26,7 @@ line whose controls differ. Then a summary.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -39,7 +40,7 @@ from client import foxglove
 from client.messages import Control, Plan, State, Traffic
 from m2da.config import CONFIG_KEY, ConfigError, M2DAConfig, override
 from m2da.controller import Controller
-from m2da.preprocess import bev_obstacles, lidar_bev
+from m2da.preprocess import lidar_bev, static_obstacles
 from m2da.tracking import Tracks
 
 from .mcap_tool import DriveStream, RecordingError
@@ -84,8 +85,14 @@ def drive_config(metadata: dict, checkpoint: str | Path | None, settings: list[s
 def recorded_config(metadata: dict) -> M2DAConfig | None:
     """The model config the drive's service ran with, where the recording keeps it."""
     text = metadata.get("drive", {}).get("model_config")
+    return _config_from_json(text) if text else None
+
+
+@functools.lru_cache(maxsize=4)
+def _config_from_json(text: str) -> M2DAConfig:
+    """Parsed once per drive: `m2da-mcap render --video` asks on every frame."""
     try:
-        return M2DAConfig.from_dict(json.loads(text)) if text else None
+        return M2DAConfig.from_dict(json.loads(text))
     except (ValueError, ConfigError) as exc:
         raise RecordingError(f"the recording's model config does not read ({exc})") from None
 
@@ -93,10 +100,10 @@ def recorded_config(metadata: dict) -> M2DAConfig | None:
 def obstacle_cells(lidar: bytes, cfg: M2DAConfig) -> np.ndarray | None:
     """The LiDAR's obstacle cells (N, 2) m in the ego frame, as `m2da.pipeline` gives them to
     the controller, or None where the model reads no LiDAR or the controller takes none."""
-    if "lidar" not in cfg.fusion.views or cfg.controller.lidar_obstacle_points <= 0:
-        return None
+    if "lidar" not in cfg.fusion.views:
+        return None  # the model reads no LiDAR: the pipeline makes no BEV
     _, points = foxglove.decode_pointcloud(lidar)
-    return bev_obstacles(lidar_bev(points, cfg.lidar), cfg.lidar, cfg.controller.lidar_obstacle_points)
+    return static_obstacles(lidar_bev(points, cfg.lidar), cfg.lidar, cfg.controller.lidar_obstacle_points)
 
 
 def checkpoint_config(path: str | Path, digest: str | None) -> M2DAConfig:

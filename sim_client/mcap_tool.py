@@ -440,10 +440,16 @@ def run_controller(args) -> int:
 
     small = Drive(args.file, CONTROLLER_TOPICS)
     cfg = drive_config(small.metadata, args.checkpoint, args.settings)
-    differs = False
-    steps = replay_controller(DriveStream(args.file, small), cfg, args.end)
+    differs = 0
+
+    def counted(steps):
+        nonlocal differs
+        for step in steps:
+            differs += step.differs
+            yield step
+
+    steps = counted(replay_controller(DriveStream(args.file, small), cfg, args.end))
     for line in controller_lines(steps, args.start, args.every):
-        differs = differs or line.endswith("*")
         print(line, flush=True)
     return 1 if differs and not args.settings else 0
 

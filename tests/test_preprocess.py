@@ -10,6 +10,7 @@ from m2da.preprocess import (
     center_crop,
     lidar_bev,
     signal_band,
+    static_obstacles,
 )
 
 
@@ -68,6 +69,9 @@ def test_bev_obstacles_are_the_cells_with_enough_points_above_the_ground():
     assert boxes == pytest.approx(np.array([[10 - 0.0625, -0.0625]]))
     assert len(bev_obstacles(lidar_bev(points, cfg), cfg, 1)) == 2
     assert len(bev_obstacles(lidar_bev(points, cfg), cfg, 4)) == 0
+    # what the controller takes: these cells, none without a BEV (no LiDAR read) or at 0 points
+    assert static_obstacles(lidar_bev(points, cfg), cfg, 2) == pytest.approx(boxes)
+    assert static_obstacles(None, cfg, 2) is None and static_obstacles(lidar_bev(points, cfg), cfg, 0) is None
 
 
 def test_lidar_bad_shape():
