@@ -475,4 +475,8 @@ def run_replay(args, drive: Drive) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # main of the package's module, not of __main__: the errors that its helpers raise are
+    # sim_client.mcap_tool's RecordingError, which __main__'s own class would not catch
+    from sim_client.mcap_tool import main as package_main
+
+    sys.exit(package_main())

@@ -213,6 +213,10 @@ def test_the_controller_replay_reads_the_config_of_the_checkpoint_that_drove(tin
     stream = mcap_tool.DriveStream(expert, mcap_tool.Drive(expert, mcap_controller.CONTROLLER_TOPICS))
     with pytest.raises(mcap_tool.RecordingError, match="no service answers to step the controller on"):
         list(mcap_controller.replay_controller(stream, cfg))
+    # run as `python -m`, the helpers' errors are still said in a line, not a traceback
+    run = subprocess.run([sys.executable, "-m", "sim_client.mcap_tool", "controller", str(expert)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2 and run.stderr.startswith("m2da-mcap: ") and "Traceback" not in run.stderr
 
 
 def test_render_draws_every_panel(service_drive, tmp_path):
