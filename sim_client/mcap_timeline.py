@@ -38,7 +38,8 @@ def _json(drive: Drive, suffix: str, stamp: int) -> dict:
     return json.loads(data) if data is not None else {}
 
 
-def _pose(data: bytes) -> tuple[float, float, float]:
+def ego_pose(data: bytes) -> tuple[float, float, float]:
+    """A truth/ego_pose FrameTransform -> (x, y m, yaw rad) in the world frame."""
     ft = FrameTransform.FromString(data)
     q = ft.rotation
     return ft.translation.x, ft.translation.y, 2 * math.atan2(q.z, q.w)
@@ -74,7 +75,7 @@ def timeline(drive: Drive, start: float = 0.0, end: float = math.inf, every: flo
         if t > end + 1e-6:
             break
         last = t
-        x, y, yaw = _pose(data)
+        x, y, yaw = ego_pose(data)
         k = int(np.argmin(np.hypot(points[:, 0] - x, points[:, 1] - y)))
         direction = tangent[k] / (np.linalg.norm(tangent[k]) + 1e-9)
         offset = float(direction[0] * (y - points[k, 1]) - direction[1] * (x - points[k, 0]))

@@ -6,6 +6,7 @@
     m2da-mcap recover CRASHED.mcap --out FIXED.mcap
     m2da-mcap paths A.mcap B.mcap --label A --label B --out paths.png   # driven paths on the route
     m2da-mcap lights A.mcap [B.mcap ...] --threshold 0.35 --out lights.png  # red light output at lights
+    m2da-mcap redlights A.mcap [B.mcap ...]   # red lights under the scorer's rule now, the score so
     m2da-mcap timeline FILE.mcap --from 90 --to 130 --every 0.5   # step by step: pose, reason, outputs
     m2da-mcap controller FILE.mcap --set controller.nudge_after=10 --from 90   # the controller again, offline
 """
@@ -359,6 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     p_lights.add_argument("files", nargs="+")
     p_lights.add_argument("--threshold", type=float, default=0.35, help="the controller's red light threshold")
     p_lights.add_argument("--out", type=Path, help="also plot it, as a PNG")
+    p_red = sub.add_parser("redlights", help="the drive's red lights under the scorer's rule now, and its score so")
+    p_red.add_argument("files", nargs="+")
     p_timeline = sub.add_parser("timeline", help="the drive step by step: where the car was, what it did and why")
     p_timeline.add_argument("file")
     p_timeline.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
@@ -400,6 +403,12 @@ def main(argv: list[str] | None = None) -> int:
             if args.out:
                 lights_figure(frames, args.threshold, ", ".join(Path(f).name for f in args.files), args.out)
                 print(f"{args.out}: {len(frames)} frames")
+            return 0
+        if args.command == "redlights":
+            from .mcap_redlights import REDLIGHT_TOPICS, redlight_lines
+
+            for f in args.files:
+                print("\n".join(redlight_lines(Drive(f, REDLIGHT_TOPICS))))
             return 0
         if args.command == "timeline":
             from .mcap_timeline import TIMELINE_TOPICS, timeline

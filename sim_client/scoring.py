@@ -10,7 +10,8 @@ leaderboard's rules and ends the route when they say so:
   leaderboard's CollisionTest counts them: not the actor of the last one counted within 5 s
   of it, and none while the ego is within 3 m of where one was counted (a place is
   forgotten once the ego is 5 m from it), so a car standing against a prop counts once;
-  red light (x0.70, entering a junction on red); stop
+  red light (x0.70, the car's tail crossing the stop line on red, once a light in a row, as
+  the leaderboard's RunningRedLightTest: `world.red_light_crossed`); stop
   sign (x0.80, leaving a stop zone without having gone below 0.1 m/s in it); outside route
   lanes (x(1 - p/100), p the percentage of driven distance outside the route's lanes);
 - blocked (below 0.1 m/s for 180 s), timeout (0.8 s/m x length + 5 s) and route deviation
@@ -65,7 +66,7 @@ class StepReport:
 
     collisions: (actor_id, kind) pairs touching the ego this step, kind one of
     'pedestrian', 'vehicle', 'static' (a light's or sign's pole: a negative id);
-    red_lights: ids of lights whose junction the ego entered on red this step; stop_zone: id
+    red_lights: ids of lights whose stop line the ego's tail crossed on red this step; stop_zone: id
     of the stop-sign zone the ego is in, or None; in_route_lanes: whether the ego is on a
     lane of its route (not off-road, not on the opposite lane); distance: metres driven this
     step.

@@ -44,6 +44,38 @@ NPC_STANDING = 0.1  # m/s: an NPC slower than this stands
 LOD_DISTANCE, LOD_EVERY = 70.0, 4  # NPCs this far from the ego re-plan their speed every 4th step
 
 
+def red_light_crossed(town: Town, pose: tuple[float, float, float], length: float, time: float) -> int | None:
+    """The light (junction id x 100 + the road it faces) whose stop line the tail of a car at
+    `pose` (x, y m, yaw rad) and `length` m long crosses on red at `time` s, or None; as the
+    CARLA leaderboard's RunningRedLightTest counts it: the segment from 0.8 of the half length
+    behind the centre to 1 m behind the back crosses the line (`STOP_LINE_SETBACK` m before
+    the junction, 0.4 lane widths either side of the lane's centre) of the lane the segment's
+    back end is on, driven the lane's way. Until session 24 a light counted where the centre
+    entered the junction on red: a car that crossed the line at green and cut the corner
+    counted once its centre reached the junction's circle, at red (`long10` route 8, 159.9 s)."""
+    x, y, yaw = pose
+    forward = np.array([math.cos(yaw), math.sin(yaw)])
+    close = np.array([x, y]) - 0.8 * length / 2 * forward
+    far = np.array([x, y]) - (length / 2 + 1.0) * forward
+    hit = town.locate(far, yaw)
+    if hit is None or town.lanes[hit[0]].is_connector:
+        return None
+    lane = town.lanes[hit[0]]
+    junction = town.junctions[lane.end_junction]
+    if junction.light_state(lane.road, time) != "red":
+        return None
+    at = lane.length - STOP_LINE_SETBACK
+    line = np.array([np.interp(at, lane.s, lane.points[:, 0]), np.interp(at, lane.s, lane.points[:, 1])])
+    h = lane.heading[min(int(np.searchsorted(lane.s, at)), len(lane.s) - 1)]
+    along, across = np.array([math.cos(h), math.sin(h)]), np.array([-math.sin(h), math.cos(h)])
+    a_close, a_far = (close - line) @ along, (far - line) @ along
+    if not a_far < 0 <= a_close:
+        return None
+    t = a_far / (a_far - a_close)  # where along the segment, from its back end, it meets the line
+    lateral = ((far + t * (close - far)) - line) @ across
+    return junction.id * 100 + lane.road if abs(lateral) <= 0.4 * LANE_WIDTH else None
+
+
 @dataclass
 class Actor:
     """Anything with a box: kind 'vehicle', 'pedestrian' or 'static' (parked cars, props).
@@ -114,8 +146,7 @@ class World:
         p0, p1 = route.points[0], route.points[min(3, len(route.points) - 1)]
         self.ego = vehicle.VehicleState(float(p0[0]), float(p0[1]), math.atan2(p1[1] - p0[1], p1[0] - p0[0]))
         self.actors: list[Actor] = []
-        self._ego_lane = int(route.lanes[0])
-        self._ego_junction: int | None = None
+        self._last_red_light: int | None = None  # the light last counted as run: not counted again in a row
         n_vehicles, n_walkers = DENSITIES[cfg.density]
         self._spawn_parked()
         for _ in range(n_vehicles):
@@ -337,20 +368,16 @@ class World:
     def _ego_traffic_rules(self):
         """Red lights run this step, the stop zone the ego is in, and whether it is in its lanes."""
         red = []
+        light = red_light_crossed(self.town, (self.ego.x, self.ego.y, self.ego.yaw), self.ego_params.length, self.time)
+        if light is not None and light != self._last_red_light:
+            red.append(light)
+            self._last_red_light = light
         hit = self.town.locate(self.ego.position, self.ego.yaw)
         junction = self.town.in_junction(self.ego.position)
-        if junction is not None and self._ego_junction is None and hit is not None:
-            prev = self.town.lanes[self._ego_lane]
-            jn = self.town.junctions[junction]
-            entering_on_red = jn.light_state(prev.road, self.time) == "red"
-            if not prev.is_connector and prev.end_junction == junction and entering_on_red:
-                red.append(jn.id * 100 + prev.road)
-        self._ego_junction = junction
         stop_zone = None
         if hit is not None:
             lane = self.town.lanes[hit[0]]
             if not lane.is_connector and abs(hit[2]) < LANE_WIDTH:
-                self._ego_lane = lane.id
                 jn = self.town.junctions[lane.end_junction]
                 if jn.control == "stop" and lane.length - lane.s[hit[1]] < STOP_ZONE:
                     stop_zone = lane.id

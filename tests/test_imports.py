@@ -21,6 +21,7 @@ def test_numpy_only_modules_do_not_import_torch(module):
     ("sim_client.demo", ("service", "torch")),
     ("sim_client.evaluate", ("service", "torch")),
     ("sim_client.mcap_controller", ("service", "torch")),
+    ("sim_client.mcap_redlights", ("service", "torch")),
 ])
 def test_dependency_direction(module, forbidden):
     code = (f"import sys, {module}; bad = [m for m in sys.modules if m.split('.')[0] in {forbidden!r}]; "

@@ -20,11 +20,12 @@ from client.messages import State
 from client.schema import validate
 from client.session import zenoh_config
 from m2da.config import preset
-from sim_client import mcap_controller, mcap_lights, mcap_paths, mcap_timeline, mcap_tool
+from sim_client import mcap_controller, mcap_lights, mcap_paths, mcap_redlights, mcap_timeline, mcap_tool, vehicle
 from sim_client.cli import service_metadata
-from sim_client.recording import Recorder
-from sim_client.run import ExpertAgent, Recording, load_suite, run_route
+from sim_client.recording import Infraction, Recorder, RouteResult
+from sim_client.run import ExpertAgent, Recording, load_suite, make_episode, run_route
 from sim_client.service_agent import ServiceAgent
+from sim_client.town import STOP_LINE_SETBACK
 
 SENSORS = ["sensor/camera/left", "sensor/camera/front", "sensor/camera/right", "sensor/lidar", "state"]
 TRUTH = ["truth/actors", "truth/ego_pose", "truth/route", "truth/lights", "results/route"]
@@ -333,3 +334,34 @@ def test_drive_until_keeps_one_message_per_topic_nearest_the_time(service_drive)
     assert all(len(m) == 1 for m in one.messages.values()) and set(one.messages) == set(whole.messages)
     assert one.stamps() == [middle] and one.at("state", middle) == whole.at("state", middle)
     assert mcap_tool.Drive(path, until=-1).stamps() == [stamps[0]]  # before the first frame: the first
+
+
+def test_redlights_counts_the_recorded_poses_again_under_the_scorers_rule(tmp_path, capsys):
+    # a recording whose scorer counted two red lights (the old rule) and a collision, and whose
+    # poses cross the first light's stop line on red once, tail first: one under the rule now
+    spec = load_suite("smoke")[0]
+    episode = make_episode(spec)
+    town, route, world = episode.town, episode.route, episode.world
+    lane, junction = next((lane, j) for lane, j in (mcap_lights.junction_at(town, route, int(e))
+                                                     for e in route.junction_entries) if j and j.control == "lights")
+    red = next(t for t in np.arange(0.0, 200.0, 0.5)
+               if all(junction.light_state(lane.road, t + dt) == "red" for dt in np.arange(0.0, 4.0, 0.05)))
+    line = lane.length - STOP_LINE_SETBACK
+    path = tmp_path / "red.mcap"
+    with Recorder(path) as recorder:
+        recorder.add_metadata("route_spec", {"json": json.dumps(spec)})
+        for k, s in enumerate(np.arange(line - 6, line + 6, 0.25)):
+            h = float(np.interp(s, lane.s, np.unwrap(lane.heading)))
+            xy = [np.interp(s, lane.s, lane.points[:, i]) for i in (0, 1)]
+            world.ego = vehicle.VehicleState(*xy, h)
+            recorder.record_truth(world, int(round((red + 0.05 * k) * 1e9)))
+        for text in ("Agent ran a red light 1 at ...", "Agent ran a red light 2 at ..."):
+            recorder.record_json("events/infraction", Infraction(int(red * 1e9), "red_light", text))
+        recorder.record_json("events/infraction", Infraction(int(red * 1e9), "collisions_vehicle", "a car"))
+        scores = {"score_composed": 80 * 0.7 ** 2 * 0.6, "score_route": 80.0, "score_penalty": 0.7 ** 2 * 0.6}
+        recorder.record_json("results/route", RouteResult(int((red + 4) * 1e9), {"scores": scores}))
+    result = mcap_redlights.red_lights(mcap_tool.Drive(path, mcap_redlights.REDLIGHT_TOPICS))
+    assert [light for _, light in result.now] == [junction.id * 100 + lane.road] and len(result.recorded) == 2
+    assert result.rescored == pytest.approx(80 * 0.7 * 0.6) and result.scores == pytest.approx((23.52, 80.0))
+    assert mcap_tool.main(["redlights", str(path)]) == 0
+    assert "DS 23.5 recorded (RC 80.0), 33.6 with the rule now" in capsys.readouterr().out

@@ -14,8 +14,8 @@ from sim_client.run import ExpertAgent, load_suite, make_episode, run_route
 from sim_client.scene import LAMP, LAMP_OFF, POLE_CLEARANCE, SIGN_BACK, STOP_RED, VISOR_DEG, Ground, bodies
 from sim_client.scoring import RouteScorer
 from sim_client.sensors import Sensors, truth
-from sim_client.town import Town, TownParams
-from sim_client.world import Actor, World, WorldConfig
+from sim_client.town import STOP_LINE_SETBACK, Town, TownParams
+from sim_client.world import Actor, World, WorldConfig, red_light_crossed
 
 SMALL = TownParams(columns=4, rows=4)
 
@@ -188,6 +188,44 @@ def test_expert_stops_at_a_red_light():
     ahead, stopping, gaps = map(np.array, zip(*labels))
     assert (ahead & ~stopping).any() and stopping[-1]  # seen first, a reason to stop only near the line
     assert gaps[stopping].max() < 4.0 + 9.0  # within 8.6 m of the stop line when braking from 4 m/s
+
+
+def _pose_on(lane, s, lateral=0.0):
+    """(x, y, yaw) `s` m along a lane, `lateral` m to its left."""
+    h = float(np.interp(s, lane.s, np.unwrap(lane.heading)))
+    xy = np.array([np.interp(s, lane.s, lane.points[:, 0]), np.interp(s, lane.s, lane.points[:, 1])])
+    return (*(xy + lateral * np.array([-math.sin(h), math.cos(h)])), h)
+
+
+def test_a_red_light_counts_where_the_tail_crosses_the_stop_line_on_red_once_a_light():
+    town = Town.generate(3, SMALL)
+    lane, jn, lanes = _junction_route(town, "lights")
+    line = lane.length - STOP_LINE_SETBACK
+    groups = jn.groups
+    jn.groups = ((), ())  # red for good
+    length = vehicle.VehicleParams().length  # the tail segment: 1.84 to 3.3 m behind the centre
+    light = jn.id * 100 + lane.road
+    assert red_light_crossed(town, _pose_on(lane, line + 2.5), length, 0.0) == light
+    # the front past the line and the tail short of it (a late stop), or all of it past: none
+    assert red_light_crossed(town, _pose_on(lane, line + 1.0), length, 0.0) is None
+    assert red_light_crossed(town, _pose_on(lane, line + 3.5), length, 0.0) is None
+    # a corner cut: the tail crosses 1.6 m right of the lane's centre, outside 0.4 lane widths
+    assert red_light_crossed(town, _pose_on(lane, line + 2.5, -1.6), length, 0.0) is None
+    jn.groups = groups
+    green = next(t for t in np.arange(0.0, 120.0, 0.5) if jn.light_state(lane.road, t) == "green")
+    assert red_light_crossed(town, _pose_on(lane, line + 2.5), length, green) is None
+    # in the world, driven through the line twice at red: counted once, at the tail's crossing
+    jn.groups = ((), ())
+    world = _bare_world(town, lanes)
+    scorer = RouteScorer(world.route.points, "red")
+    counted = []
+    for s in [*np.arange(line - 8, line + 6, 0.25), *np.arange(line - 4, line + 6, 0.25)]:
+        world.ego = vehicle.VehicleState(*_pose_on(lane, s))
+        report = world.step(0.0, 0.0, 1.0)
+        counted += [(s, r) for r in report.red_lights]
+        scorer.step(report)
+    assert [r for _, r in counted] == [light] and line + 1.84 <= counted[0][0] <= line + 2.5
+    assert len(scorer.infractions["red_light"]) == 1
 
 
 def test_a_late_stop_stands_the_expert_in_the_crosswalk_at_red_labelled_red_light():
