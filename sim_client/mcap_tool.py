@@ -362,6 +362,8 @@ def main(argv: list[str] | None = None) -> int:
     p_lights.add_argument("--out", type=Path, help="also plot it, as a PNG")
     p_red = sub.add_parser("redlights", help="the drive's red lights under the scorer's rule now, and its score so")
     p_red.add_argument("files", nargs="+")
+    p_red.add_argument("--results", type=Path, help="a results file holding the drive's route: rescore its record")
+    p_red.add_argument("--out", type=Path, help="where to write the rescored results file (with --results)")
     p_timeline = sub.add_parser("timeline", help="the drive step by step: where the car was, what it did and why")
     p_timeline.add_argument("file")
     p_timeline.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
@@ -405,10 +407,21 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{args.out}: {len(frames)} frames")
             return 0
         if args.command == "redlights":
-            from .mcap_redlights import REDLIGHT_TOPICS, redlight_lines
+            from .mcap_redlights import REDLIGHT_TOPICS, red_lights, redlight_lines, rescore_results
 
+            if (args.results is None) != (args.out is None) or (args.results and len(args.files) != 1):
+                raise RecordingError("--results and --out go together, with one drive")
             for f in args.files:
-                print("\n".join(redlight_lines(Drive(f, REDLIGHT_TOPICS))))
+                drive = Drive(f, REDLIGHT_TOPICS)
+                lights = red_lights(drive)
+                print("\n".join(redlight_lines(f, lights)))
+            if args.results:
+                try:
+                    results_file = json.loads(args.results.read_text())
+                except (OSError, ValueError) as exc:
+                    raise RecordingError(f"--results {str(args.results)!r}: {exc}") from None
+                args.out.write_text(json.dumps(rescore_results(results_file, lights), indent=1))
+                print(f"{args.out}: route {lights.route_id} rescored")
             return 0
         if args.command == "timeline":
             from .mcap_timeline import TIMELINE_TOPICS, timeline

@@ -24,6 +24,7 @@ from sim_client import mcap_controller, mcap_lights, mcap_paths, mcap_redlights,
 from sim_client.cli import service_metadata
 from sim_client.recording import Infraction, Recorder, RouteResult
 from sim_client.run import ExpertAgent, Recording, load_suite, make_episode, run_route
+from sim_client.scoring import INFRACTIONS, results
 from sim_client.service_agent import ServiceAgent
 from sim_client.town import STOP_LINE_SETBACK
 
@@ -361,7 +362,23 @@ def test_redlights_counts_the_recorded_poses_again_under_the_scorers_rule(tmp_pa
         scores = {"score_composed": 80 * 0.7 ** 2 * 0.6, "score_route": 80.0, "score_penalty": 0.7 ** 2 * 0.6}
         recorder.record_json("results/route", RouteResult(int((red + 4) * 1e9), {"scores": scores}))
     result = mcap_redlights.red_lights(mcap_tool.Drive(path, mcap_redlights.REDLIGHT_TOPICS))
-    assert [light for _, light in result.now] == [junction.id * 100 + lane.road] and len(result.recorded) == 2
+    assert [light for _, light, _, _ in result.now] == [junction.id * 100 + lane.road] and len(result.recorded) == 2
     assert result.rescored == pytest.approx(80 * 0.7 * 0.6) and result.scores == pytest.approx((23.52, 80.0))
     assert mcap_tool.main(["redlights", str(path)]) == 0
     assert "DS 23.5 recorded (RC 80.0), 33.6 with the rule now" in capsys.readouterr().out
+    # its record in a results file rewritten so, beside another route's left as it was
+    infractions = {k: [] for k in INFRACTIONS}
+    record = {"route_id": spec["route_id"], "status": "Completed", "scores": scores, "meta": {
+        "route_length": 500.0, "duration_game": 100.0, "duration_system": 50.0},
+        "infractions": {**infractions, "red_light": ["a", "b"], "collisions_vehicle": ["c"]}}
+    other = {**record, "route_id": "other", "infractions": infractions,
+             "scores": {"score_composed": 100.0, "score_route": 100.0, "score_penalty": 1.0}}
+    (tmp_path / "results.json").write_text(json.dumps({**results([[record, other]]), "service": [{"x": 1}]}))
+    out = tmp_path / "rescored.json"
+    assert mcap_tool.main(["redlights", str(path), "--results", str(tmp_path / "results.json"), "--out", str(out)]) == 0
+    rescored = json.loads(out.read_text())
+    mine, theirs = rescored["_checkpoint"]["records"]
+    assert mine["scores"]["score_composed"] == pytest.approx(33.6) and len(mine["infractions"]["red_light"]) == 1
+    assert theirs == other and rescored["service"] == [{"x": 1}]
+    assert rescored["_checkpoint"]["global_record"]["scores"]["score_composed"] == pytest.approx((33.6 + 100) / 2)
+    assert mcap_tool.main(["redlights", str(path), "--out", str(out)]) == 2  # --out without --results
