@@ -228,6 +228,19 @@ def test_a_red_light_counts_where_the_tail_crosses_the_stop_line_on_red_once_a_l
     assert len(scorer.infractions["red_light"]) == 1
 
 
+def test_the_expert_stops_at_the_red_light_where_its_route_ends():
+    town = Town.generate(3, SMALL)
+    lane, jn, _ = _junction_route(town, "lights")
+    jn.groups = ((), ())
+    world = _bare_world(town, [lane.id])  # the route ends where its lane meets the junction
+    expert, scorer = Expert(world), RouteScorer(world.route.points, "end")
+    for _ in range(int(30 / vehicle.DT)):
+        c = expert.act()
+        scorer.step(world.step(c.steer, c.throttle, c.brake))
+    assert world.ego.speed < 0.05 and expert.stopping_for() == "red_light"
+    assert scorer.infractions["red_light"] == []
+
+
 def test_a_late_stop_stands_the_expert_in_the_crosswalk_at_red_labelled_red_light():
     town = Town.generate(3, SMALL)
     lane, jn, lanes = _junction_route(town, "lights")
