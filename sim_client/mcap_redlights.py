@@ -25,7 +25,7 @@ from .mcap_lights import episode_of
 from .mcap_timeline import ego_pose
 from .mcap_tool import Drive, RecordingError
 from .scoring import PENALTY, results
-from .world import red_light_crossed
+from .world import RedLightTest
 
 REDLIGHT_TOPICS = ("truth/ego_pose", "events/infraction", "results/route")  # all it reads of a drive
 
@@ -47,13 +47,12 @@ def red_lights(drive: Drive) -> RedLights:
     poses = drive.messages.get("truth/ego_pose", [])
     if not poses:
         raise RecordingError(f"recording {str(drive.path)!r} has no truth/ego_pose")
-    length, last, now = episode.world.ego_params.length, None, []
+    length, test, now = episode.world.ego_params.length, RedLightTest(), []
     for stamp, data in poses:
         pose = ego_pose(data)
-        light = red_light_crossed(episode.town, pose, length, stamp * 1e-9)
-        if light is not None and light != last:  # once a light in a row, as the world counts
+        light = test.step(episode.town, pose, length, stamp * 1e-9)
+        if light is not None:
             now.append((stamp * 1e-9, light, pose[0], pose[1]))
-            last = light
     events = [(t, json.loads(data)) for t, data in drive.messages.get("events/infraction", [])]
     recorded = [(t * 1e-9, e["text"]) for t, e in events if e["kind"] == "red_light"]
     route_id = json.loads(drive.metadata["route_spec"]["json"])["route_id"]
@@ -62,8 +61,12 @@ def red_lights(drive: Drive) -> RedLights:
         return RedLights(route_id, recorded, now, None, None)
     scores = result["record"]["scores"]
     ds, rc = scores["score_composed"], scores["score_route"]
-    penalty = scores["score_penalty"] / PENALTY["red_light"] ** len(recorded) * PENALTY["red_light"] ** len(now)
-    return RedLights(route_id, recorded, now, (ds, rc), rc * penalty)
+    return RedLights(route_id, recorded, now, (ds, rc), rc * _penalty(scores["score_penalty"], len(recorded), len(now)))
+
+
+def _penalty(penalty: float, recorded: int, now: int) -> float:
+    """An infraction penalty with `now` red lights (x0.70 each) in place of `recorded`."""
+    return penalty * PENALTY["red_light"] ** (now - recorded)
 
 
 def redlight_lines(path, r: RedLights) -> Iterator[str]:
@@ -95,7 +98,7 @@ def rescore_results(results_file: dict, lights: RedLights) -> dict:
                                           for t, light, x, y in lights.now]
     record["num_infractions"] = sum(len(v) for v in record["infractions"].values())
     scores = record["scores"]
-    scores["score_penalty"] *= PENALTY["red_light"] ** (len(lights.now) - old)
+    scores["score_penalty"] = _penalty(scores["score_penalty"], old, len(lights.now))
     scores["score_composed"] = max(scores["score_route"] * scores["score_penalty"], 0.0)
     evaluation = {**results_file.get("evaluation", {}), "red_lights_rescored": route_id}
     return {**results_file, **results([[record if r["route_id"] == route_id else r for r in records]]),

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from tqdm import tqdm
 
@@ -26,6 +25,7 @@ from client.messages import Control, Plan, State, Traffic
 from m2da.geometry import box_corners
 
 from .mcap_controller import obstacle_cells, recorded_config
+from .mcap_timeline import ego_pose
 from .mcap_tool import Drive, DriveStream, RecordingError
 
 WIDTH, HEIGHT = 1200, 700
@@ -184,10 +184,7 @@ def text_panel(drive: Drive, stamp: int) -> np.ndarray:
 
 def _pose(drive: Drive, stamp: int) -> tuple[float, float, float] | None:
     payload = drive.at("truth/ego_pose", stamp)
-    if payload is None:
-        return None
-    ft = FrameTransform.FromString(payload)
-    return ft.translation.x, ft.translation.y, 2 * math.atan2(ft.rotation.z, ft.rotation.w)
+    return None if payload is None else ego_pose(payload)
 
 
 def _to_ego(xy: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:

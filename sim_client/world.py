@@ -76,6 +76,22 @@ def red_light_crossed(town: Town, pose: tuple[float, float, float], length: floa
     return junction.id * 100 + lane.road if abs(lateral) <= 0.4 * LANE_WIDTH else None
 
 
+class RedLightTest:
+    """step(town, pose, length, time) -> the light the car runs this step (`red_light_crossed`),
+    or None; a light counts once in a row, as in the leaderboard. The world's scorer and
+    `m2da-mcap redlights`' replay of a recording both count with it."""
+
+    def __init__(self):
+        self.last: int | None = None  # the light last counted: not counted again in a row
+
+    def step(self, town: Town, pose: tuple[float, float, float], length: float, time: float) -> int | None:
+        light = red_light_crossed(town, pose, length, time)
+        if light is None or light == self.last:
+            return None
+        self.last = light
+        return light
+
+
 @dataclass
 class Actor:
     """Anything with a box: kind 'vehicle', 'pedestrian' or 'static' (parked cars, props).
@@ -146,7 +162,7 @@ class World:
         p0, p1 = route.points[0], route.points[min(3, len(route.points) - 1)]
         self.ego = vehicle.VehicleState(float(p0[0]), float(p0[1]), math.atan2(p1[1] - p0[1], p1[0] - p0[0]))
         self.actors: list[Actor] = []
-        self._last_red_light: int | None = None  # the light last counted as run: not counted again in a row
+        self._red_light_test = RedLightTest()
         n_vehicles, n_walkers = DENSITIES[cfg.density]
         self._spawn_parked()
         for _ in range(n_vehicles):
@@ -367,11 +383,9 @@ class World:
 
     def _ego_traffic_rules(self):
         """Red lights run this step, the stop zone the ego is in, and whether it is in its lanes."""
-        red = []
-        light = red_light_crossed(self.town, (self.ego.x, self.ego.y, self.ego.yaw), self.ego_params.length, self.time)
-        if light is not None and light != self._last_red_light:
-            red.append(light)
-            self._last_red_light = light
+        light = self._red_light_test.step(self.town, (self.ego.x, self.ego.y, self.ego.yaw), self.ego_params.length,
+                                          self.time)
+        red = [] if light is None else [light]
         hit = self.town.locate(self.ego.position, self.ego.yaw)
         junction = self.town.in_junction(self.ego.position)
         stop_zone = None
