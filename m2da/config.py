@@ -355,8 +355,11 @@ class ControllerConfig:
     yellow to green, `patience_drop` times, unless it is more than `patience_margin` over the
     lowest it read in the last `patience_window` s, longer than a yellow phase)
     the highest it read since it fired (`controller.Held`); once on, the red light's stays on while it is at least
-    `signal_release` times its threshold. A LiDAR BEV cell with at least `lidar_obstacle_points`
-    points above the ground is an obstacle for the safety program (0: the tracks alone); the car
+    `signal_release` times its threshold. From `commit_after` m after the car moved off from a
+    stand for a red light until it has driven `commit_span` m (0: off) with the output off, it
+    has gone on past the line and does not stop for that output (`Controller._gone_on`). A
+    LiDAR BEV cell with at least `lidar_obstacle_points` points above the ground is an obstacle
+    for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
     `nudge_after` s (longer than a light's 18 s from yellow to green, so that a car queued at
     a red light is waited for; the count stops while the red light output holds the car),
@@ -403,6 +406,8 @@ class ControllerConfig:
     light_stop_distance: float = 8.0
     stop_margin: float = 1.5
     creep_window: float = 10.0
+    commit_after: float = 2.0
+    commit_span: float = 20.0
     signal_hold: float = 2.0
     signal_release: float = 0.75
     signal_drop: float = 0.6
@@ -442,6 +447,9 @@ class ControllerConfig:
         _check(self.light_stop_distance >= 0, "controller.light_stop_distance", self.light_stop_distance, ">= 0 m")
         _check(self.stop_margin >= 0, "controller.stop_margin", self.stop_margin, ">= 0 m/s")
         _check(self.creep_window >= 0, "controller.creep_window", self.creep_window, ">= 0 s")
+        _check(self.commit_after >= 0 and (self.commit_span == 0 or self.commit_after <= self.commit_span),
+               "controller.commit_after, commit_span", (self.commit_after, self.commit_span),
+               "0 <= commit_after <= commit_span m (commit_span 0: off)")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
         _check(0 <= self.signal_drop < 1, "controller.signal_drop", self.signal_drop, "in [0, 1) (0: off)")
         _check(0 <= self.patience_margin < 1, "controller.patience_margin", self.patience_margin, "in [0, 1)")

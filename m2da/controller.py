@@ -483,6 +483,7 @@ class Controller:
         self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
         self.red_stand_since: int | None = None  # stamp (ns) from which the car has stood for a red light
         self.red_recent: deque[tuple[int, float]] = deque()  # (stamp ns, output) of its last patience_window s
+        self.moved_off: float | None = None  # m driven since the car moved off from a stand for a red light
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
@@ -505,6 +506,8 @@ class Controller:
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
         red_light = self._red_light(traffic[0], speed, stamp)
+        gone_on = self._gone_on(red_light, speed, dt)
+        red_light = red_light and not gone_on
         waypoints = self.nudge.step(waypoints, speed, fixed, dt, yaw, held=red_light)
         nudging = self.nudge.active
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
@@ -623,6 +626,8 @@ class Controller:
             while (stamp - self.red_recent[0][0]) * 1e-9 > cfg.patience_window:
                 self.red_recent.popleft()
         on = self.red_light.step(p, stamp)
+        if not on and self.red_stand_since is not None:
+            self.moved_off = 0.0  # the stop ended: the car goes on
         if not on or speed >= cfg.brake_speed:
             self.red_stand_since = None
             self.red_recent.clear()
@@ -630,6 +635,30 @@ class Controller:
             self.red_stand_since = stamp
             self.red_recent.append((stamp, p))
         return on
+
+    def _gone_on(self, held: bool, speed: float, dt: float) -> bool:
+        """Whether the car has gone on past a red light's line, where it no longer stops for
+        the red light output: from `commit_after` m after it moved off from a stand for a red
+        light until it has driven `commit_span` m and the output (`held`) is off; a stop that
+        fires sooner is a creep's, and keeps its distance to its end. A stop that begins past
+        the line stands the car in the crosswalk, and once the light is red its tail is on the
+        line, which the leaderboard counts: on `long10` route 5 (session 24) the output held
+        the car 1.7 m before the line at green, it moved off, the light turned yellow 2.7 m on
+        (its front 1 m past the line), the output read 0.70 and stood it 3.3 m past the line,
+        and the light turned red 3 s later. On route 2 it stood 0.3 m past the line at green,
+        and the yellow 4-5 m on braked it to 1.3 m/s inside the junction. Sessions 16 and 17
+        saw the first on routes 1 and 2. commit_after is more than those stands' 1.7 m before
+        to 0.3 m past the line, and less than the 4-6 m of a stand at red from which
+        the car crept on and had to stop again (`creep_window`, route 0, session 12)."""
+        cfg = self.cfg
+        if self.moved_off is None or cfg.commit_span == 0:
+            return False
+        self.moved_off += speed * dt
+        if held and self.moved_off < cfg.commit_after:  # short of the line: a creep's stop
+            self.moved_off = None
+        elif self.moved_off >= cfg.commit_span and not held:
+            self.moved_off = None
+        return self.moved_off is not None and self.moved_off >= cfg.commit_after
 
     def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: from when it is first seen

@@ -42,6 +42,7 @@ GAP_MARGIN = 0.3  # m an NPC keeps clear of the boxes in its path
 WALKER_MARGIN = 0.3  # m a walker keeps clear of the ego's box and of a moving NPC's
 NPC_STANDING = 0.1  # m/s: an NPC slower than this stands
 LOD_DISTANCE, LOD_EVERY = 70.0, 4  # NPCs this far from the ego re-plan their speed every 4th step
+CUT_IN_HEADING = math.radians(30)  # a cut_in NPC cuts in only driving within this of the ego's heading
 
 
 def red_light_crossed(town: Town, pose: tuple[float, float, float], length: float, time: float) -> int | None:
@@ -112,6 +113,7 @@ class Actor:
     wait_until: float = 0.0
     stopped_at: set = field(default_factory=set)
     trigger: float = 0.0  # scenario: ego distance (m) that starts it
+    trigger_ahead: float = math.inf  # scenario: and at most this far ahead of the ego (m, its frame)
     active: bool = True
     blocker: int | None = None  # id of what stopped this NPC last step (0: the ego)
     params: vehicle.VehicleParams = EGO
@@ -307,7 +309,9 @@ class World:
             self._spawn_at_junction(name)
 
     def _spawn_cut_in(self, i: int) -> None:
-        """An NPC in the next lane, faster than the ego, that cuts into its lane ahead of it."""
+        """An NPC in the next lane, faster than the ego, that starts once the ego has drawn level
+        with it, overtakes and cuts into its lane ahead of it. Started by distance alone (25 m)
+        it started 25 m ahead of the ego, pulled away, and cut in nowhere near it."""
         for k in range(i, len(self.route.points)):
             lane = self.town.lanes[int(self.route.lanes[k])]
             j = int(np.argmin(np.linalg.norm(lane.points - self.route.points[k], axis=1)))
@@ -315,7 +319,7 @@ class World:
                 other = self.town.lanes[lane.neighbors[0]]
                 a = self._spawn_npc(other.id, j - 12, "cut_in", cruise=7.5)
                 if a is not None:
-                    a.trigger, a.active = 25.0, False
+                    a.trigger, a.trigger_ahead, a.active = 25.0, 0.0, False
                 return
 
     def _spawn_at_junction(self, name: str) -> None:
@@ -349,8 +353,8 @@ class World:
         self._snapshot()
         for i, actor in enumerate(self.actors):
             if not actor.active:
-                if np.hypot(*(actor.state.position - self.ego.position)) < actor.trigger:
-                    actor.active = True
+                near = np.hypot(*(actor.state.position - self.ego.position)) < actor.trigger
+                actor.active = near and self.to_ego(actor.state.position)[0, 0] <= actor.trigger_ahead
                 continue
             if actor.kind == "vehicle":
                 self._drive_npc(actor, i)
@@ -436,9 +440,14 @@ class World:
         a.state = vehicle.step(a.state, steer, throttle, brake, params)
 
     def _maybe_cut_in(self, a: Actor) -> None:
-        """Once 4-10 m ahead of the ego, swerve into the ego's lane over 10 m (`crossing` marks it done)."""
-        ahead = self.to_ego(a.state.position)[0, 0]
-        if not 4.0 < ahead < 10.0:
+        """Once 4-10 m ahead of the ego in the lane beside it (a lateral gap of 0.5-1.5 lane
+        widths), driving within CUT_IN_HEADING of the ego's heading, swerve into the ego's lane
+        over 10 m (`crossing` marks it done). Without the lane and heading test an NPC that had
+        driven on into other roads cut in from anywhere: on `long10` route 9 it came the other
+        way 12 m to the side and turned 140 degrees across into the expert (session 24)."""
+        ahead, side = self.to_ego(a.state.position)[0]
+        beside = 0.5 * LANE_WIDTH < abs(side) < 1.5 * LANE_WIDTH
+        if not 4.0 < ahead < 10.0 or not beside or abs(wrap_angle(a.state.yaw - self.ego.yaw)) > CUT_IN_HEADING:
             return
         hit = self.town.locate(self.ego.position, self.ego.yaw)
         if hit is None:

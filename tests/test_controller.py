@@ -157,11 +157,11 @@ def test_standing_at_a_stop_does_not_steer_after_its_plan():
 
 
 def _stood_at_a_light(plan: np.ndarray) -> Controller:
-    """A controller whose car stood for a red light at 0 s and was let go at 2.5 s: a stop
+    """A controller whose car stood for a red light at 0 s and was let go at 4.9 s: a stop
     that begins within creep_window (10 s) of that is a creep's."""
     ctrl = Controller(CFG)
     ctrl.step(plan, 0.0, np.array([0.9, 0, 0]), None, 0)
-    assert ctrl.step(plan, 0.0, np.zeros(3), None, 2_500_000_000).reason == "cruise"
+    assert ctrl.step(plan, 0.0, np.zeros(3), None, 4_900_000_000).reason == "cruise"
     return ctrl
 
 
@@ -203,14 +203,39 @@ def test_only_a_stop_within_creep_window_of_standing_for_one_starts_at_the_exper
     assert ctrl.stop_left == pytest.approx(CFG.light_stop_distance)  # the first approach: 8 m, not 4
     ctrl.step(plan, 0.0, red, None, 3 * S)  # stood for it
     assert ctrl.step(plan, 0.0, np.zeros(3), None, int(5.5 * S)).reason == "cruise"  # the output fell: it creeps
-    ctrl.step(plan, 2.5, red, None, 8 * S)  # and fires again 5 s after standing
+    ctrl.step(plan, 2.5, red, None, int(5.6 * S))  # and fires again 2.6 s after standing, 0.25 m on
     assert ctrl.stop_left == pytest.approx(4.0)
     ctrl.step(plan, 0.0, red, None, 9 * S)
     assert ctrl.step(plan, 0.0, np.zeros(3), None, int(11.5 * S)).reason == "cruise"
-    ctrl.step(plan, 2.5, red, None, int(19.5 * S))  # 10.5 s after it last stood: a stop of its own
+    ctrl.step(plan, 2.5, np.zeros(3), None, int(19.5 * S))  # 20 m on, past that light
+    ctrl.step(plan, 2.5, red, None, int(19.6 * S))  # 10.6 s after it last stood: a stop of its own
     assert ctrl.stop_left == pytest.approx(CFG.light_stop_distance)
     with pytest.raises(ConfigError, match="controller.creep_window=-1"):
         ControllerConfig(creep_window=-1)
+
+
+def test_a_car_gone_on_past_the_line_after_a_stand_does_not_stop_for_the_light_turning_yellow():
+    """`long10` route 5 (session 24): held 1.7 m before the line at green, the car moved off;
+    the light turned yellow with its front 2.3 m past the line and the output read 0.70."""
+    plan, red, dark = np.array([[1.0 * (k + 1), 0.0] for k in range(10)]), np.array([0.7, 0, 0]), np.zeros(3)  # 2 m/s
+    for cfg, stops in ((CFG, False), (ControllerConfig(commit_span=0.0), True)):  # off: it stops
+        ctrl = Controller(cfg)
+        ctrl.step(plan, 0.0, red, None, 0)
+        assert ctrl.step(plan, 0.0, dark, None, int(2.5 * S)).reason == "cruise"  # let go
+        for k in range(1, 21):  # 2 m/s for 2 s: 4 m on
+            ctrl.step(plan, 2.0, dark, None, int((2.5 + 0.1 * k) * S))
+        yellow = ctrl.step(plan, 2.0, red, None, int(4.6 * S))
+        assert yellow.reason == ("red_light" if stops else "cruise")
+    # through the junction (commit_span m) with the output off, the next light stops it again
+    ctrl = Controller(CFG)
+    ctrl.step(plan, 0.0, red, None, 0)
+    ctrl.step(plan, 0.0, dark, None, int(2.5 * S))
+    stamps = [int((2.5 + 0.1 * k) * S) for k in range(1, 121)]  # 24 m at 2 m/s
+    reasons = [ctrl.step(plan, 2.0, red if 20 <= k < 40 else dark, None, t).reason for k, t in enumerate(stamps)]
+    assert "red_light" not in reasons  # the yellow 4-8 m on, and its 2 s of hold, are let pass
+    assert ctrl.step(plan, 2.0, red, None, stamps[-1] + S // 10).reason == "red_light"
+    with pytest.raises(ConfigError, match="controller.commit_after, commit_span"):
+        ControllerConfig(commit_after=5.0, commit_span=3.0)
 
 
 def test_a_red_light_stops_the_car_light_stop_distance_past_its_first_firing_a_stop_sign_stop_distance():
@@ -343,6 +368,7 @@ def test_a_red_light_stop_ends_when_its_output_falls_well_below_where_it_stood()
         ["red_light", "red_light", "cruise"]
     later.step(STRAIGHT, 3.0, np.array([0.05, 0, 0]), None, 4 * sec)
     later.step(STRAIGHT, 3.0, np.array([0.05, 0, 0]), None, 6 * sec)
+    later.step(STRAIGHT, 3.0, np.array([0.05, 0, 0]), None, 19 * sec)  # commit_span past that light
     assert later.step(STRAIGHT, 3.0, np.array([0.4, 0, 0]), None, 20 * sec).reason == "red_light"
     # without the drop, it stands
     plain = Controller(ControllerConfig(red_light_threshold=0.35, signal_drop=0.0))

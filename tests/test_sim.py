@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from m2da.geometry import point_box_gap
+from m2da.geometry import point_box_gap, wrap_angle
 from sim_client import vehicle
 from sim_client.camera import CAMERAS, camera_pose, project, to_camera
 from sim_client.collect import LIGHT_LABEL_M, traffic_label
@@ -14,7 +14,7 @@ from sim_client.run import ExpertAgent, load_suite, make_episode, run_route
 from sim_client.scene import LAMP, LAMP_OFF, POLE_CLEARANCE, SIGN_BACK, STOP_RED, VISOR_DEG, Ground, bodies
 from sim_client.scoring import RouteScorer
 from sim_client.sensors import Sensors, truth
-from sim_client.town import STOP_LINE_SETBACK, Town, TownParams
+from sim_client.town import LANE_WIDTH, STOP_LINE_SETBACK, Town, TownParams
 from sim_client.world import Actor, World, WorldConfig, red_light_crossed
 
 SMALL = TownParams(columns=4, rows=4)
@@ -394,6 +394,55 @@ def test_cut_in_npc_moves_into_the_ego_lane_and_the_expert_keeps_clear():
     hit = town.locate(npc.state.position, npc.state.yaw)
     assert hit[0] == lane.id and world.to_ego(npc.state.position)[0, 0] > 0  # in the ego's lane, ahead
     assert scorer.infractions["collisions_vehicle"] == []
+
+
+def test_the_cut_in_scenario_starts_once_the_ego_draws_level_and_cuts_in_just_ahead_of_it():
+    """Started at 25 m whatever the side, its NPC started ahead of the ego and pulled away: on
+    `long10` routes 0, 1, 5 and 9 it cut in 38-177 m off to the side, or never."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=80.0)
+    world = _bare_world(town, [lane.id])
+    world._spawn_cut_in(20)  # from the route point 20 m on: 12 m behind it in the next lane
+    npc = world.actors[-1]
+    world.ego.speed = 4.0
+    expert, scorer, started_at = Expert(world), RouteScorer(world.route.points, "cut"), None
+    for _ in range(int(20 / vehicle.DT)):
+        c = expert.act()
+        scorer.step(world.step(c.steer, c.throttle, c.brake))
+        if npc.active and started_at is None:
+            started_at = world.to_ego(npc.state.position)[0]
+        if npc.crossing:
+            break
+    assert started_at is not None and -1.0 < started_at[0] <= 0.0  # level with the ego, not 8 m ahead
+    ahead, side = world.to_ego(npc.state.position)[0]
+    assert npc.crossing and 4.0 < ahead < 10.0 and abs(side) == pytest.approx(LANE_WIDTH, abs=0.5)
+    assert scorer.infractions["collisions_vehicle"] == []
+
+
+def test_cut_in_npc_cuts_in_only_from_the_lane_beside_driving_the_ego_s_way():
+    """A cut_in NPC in the oncoming lane, or one driving the ego's way two lanes off, passes
+    4-10 m ahead and never swerves (`long10` route 9's came the other way and turned across)."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=70.0)
+    oncoming = next(o for o in town.lanes
+                    if o.road == lane.road and abs(wrap_angle(o.heading[0] - lane.heading[0])) > 3)
+    forward = np.array([math.cos(lane.heading[0]), math.sin(lane.heading[0])])
+    left = np.array([-forward[1], forward[0]])
+    for place in ("oncoming", "two lanes off"):
+        world = _bare_world(town, [lane.id])
+        world.ego.speed = 4.0
+        if place == "oncoming":
+            npc = world._spawn_npc(oncoming.id, 0, "cut_in", cruise=8.0)
+        else:  # the ego's heading, 2 lane widths to its left, level with it
+            npc = world._spawn_npc(lane.neighbors[0], 0, "cut_in", cruise=8.0)
+            path = world.ego.position + 2 * LANE_WIDTH * left + np.arange(0.0, 80.0)[:, None] * forward
+            npc.path, npc.path_lanes, npc.progress = path, np.full(len(path), npc.path_lanes[0]), 0
+            npc.state = vehicle.VehicleState(*path[0], lane.heading[0], 6.0)
+        passed = False
+        for _ in range(int(12 / vehicle.DT)):
+            world.step(0.0, 0.0, 0.0)
+            passed |= 4.0 < world.to_ego(npc.state.position)[0, 0] < 10.0
+        assert passed and not npc.crossing, place
 
 
 def test_npc_stops_for_the_corner_of_a_standing_car():
