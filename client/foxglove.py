@@ -263,7 +263,7 @@ def decode_objects(payload: bytes) -> Agents:
         if kind not in ("detection", "track") or not index.lstrip("-").isdigit() or len(e.cubes) != 1:
             raise DecodeError(f"SceneUpdate entity {e.id!r} with {len(e.cubes)} cubes: expected "
                               "'detection/<i>' or 'track/<id>' with one cube")
-        box = _box(e.cubes[0])
+        box = cube_box(e.cubes[0])
         meta = _metadata(e, ("score", "speed") if kind == "detection" else ("vx", "vy", "missed"))
         if kind == "detection":
             detections.append([*box, meta["speed"], meta["score"]])
@@ -286,7 +286,8 @@ def decode_objects(payload: bytes) -> Agents:
                   np.array(missed, np.float32))
 
 
-def _box(cube) -> list[float]:
+def cube_box(cube) -> list[float]:
+    """A SceneUpdate CubePrimitive -> [x, y (m), yaw (rad, in [-pi, pi)), length, width (m)]."""
     q = cube.pose.orientation
     yaw = 2 * math.atan2(q.z, q.w)
     yaw = (yaw + math.pi) % (2 * math.pi) - math.pi

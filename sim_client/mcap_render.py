@@ -119,9 +119,7 @@ def bev_panel(drive: Drive, stamp: int) -> np.ndarray:
     actors = drive.at("truth/actors", stamp)
     if pose is not None and actors is not None:
         for e in SceneUpdate.FromString(actors).entities:
-            c = e.cubes[0]
-            world_box = np.array([c.pose.position.x, c.pose.position.y,
-                                  2 * math.atan2(c.pose.orientation.z, c.pose.orientation.w), c.size.x, c.size.y])
+            world_box = np.array(foxglove.cube_box(e.cubes[0]))
             box = world_box.copy()
             box[:2] = _to_ego(world_box[None, :2], pose)[0]
             box[2] = world_box[2] - pose[2]
