@@ -643,13 +643,14 @@ class Controller:
         fires sooner is a creep's, and keeps its distance to its end. A stop that begins past
         the line stands the car in the crosswalk, and once the light is red its tail is on the
         line, which the leaderboard counts: on `long10` route 5 (session 24) the output held
-        the car 1.7 m before the line at green, it moved off, the light turned yellow 2.7 m on
-        (its front 1 m past the line), the output read 0.70 and stood it 3.3 m past the line,
-        and the light turned red 3 s later. On route 2 it stood 0.3 m past the line at green,
-        and the yellow 4-5 m on braked it to 1.3 m/s inside the junction. Sessions 16 and 17
-        saw the first on routes 1 and 2. commit_after is more than those stands' 1.7 m before
-        to 0.3 m past the line, and less than the 4-6 m of a stand at red from which
-        the car crept on and had to stop again (`creep_window`, route 0, session 12)."""
+        the car 0.3 m before the line at green, it moved off, the light turned yellow 2.7 m on
+        (its front 2.4 m past the line), the output read 0.70 and stood it 4.7 m past the line,
+        and the light turned red 3 s later with its tail on the line. On route 2 it stood 1.2 m
+        past the line at green, and the yellow 5 m past it braked it to 1.3 m/s inside the
+        junction. Sessions 16 and 17 saw the first on routes 1 and 2. commit_after is more than
+        those stands' 0.5 m before to 1.2 m past the line (routes 2, 5, 7 and 9), and less than
+        the 4-6 m of a stand at red from which the car crept on and had to stop again
+        (`creep_window`, route 0, session 12)."""
         cfg = self.cfg
         if self.moved_off is None or cfg.commit_span == 0:
             return False

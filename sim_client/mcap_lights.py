@@ -4,7 +4,7 @@
 
 For every frame before a junction with lights on the route (the next one): the state of the light
 facing the ego's lane (from the town the recording names, `route_spec`), the distance from
-the front bumper to its stop line along the route (m; negative: past the line, not yet in
+the front bumper to its stop line (m, `bumper_to_line`; negative: past the line, not yet in
 the junction) and the model's red light probability (`<vehicle>/traffic`). Printed as a
 table by state and distance; the PNG plots the probability against the distance. Frames in
 a junction are left out: the light "ahead" there is the next junction's, which the car, in
@@ -15,6 +15,7 @@ out that read over the threshold, session 17).
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 
 from .mcap_tool import Drive, RecordingError
 from .run import make_episode
-from .town import STOP_LINE_SETBACK
+from .town import LANE_WIDTH, STOP_LINE_SETBACK
 
 LIGHT_TOPICS = ("truth/ego_pose", "/traffic")  # all the table reads of a drive
 DISTANCE_BINS = (-5.0, 0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 50.0, np.inf)  # m, bumper to stop line
@@ -43,6 +44,32 @@ def junction_at(town, route, entry: int):
     return lane, town.junctions[lane.end_junction] if lane.end_junction is not None else None
 
 
+def ego_pose(data: bytes) -> tuple[float, float, float]:
+    """A truth/ego_pose FrameTransform -> (x, y m, yaw rad) in the world frame."""
+    ft = FrameTransform.FromString(data)
+    q = ft.rotation
+    return ft.translation.x, ft.translation.y, 2 * math.atan2(q.z, q.w)
+
+
+def bumper_to_line(route, k: int, entry: int, lane, pose: tuple[float, float, float], half_length: float) -> float:
+    """m from the front bumper of a car at `pose` (x, y m, yaw rad), nearest route point `k`,
+    to the stop line (`STOP_LINE_SETBACK` m before the junction) of `lane`, the lane arriving
+    at the junction the route enters at point `entry`; negative past the line. Along that
+    lane's polyline where the front is on it or beside it (within 1.5 lane widths), where the
+    scorer's red light test puts the line; further back, along the route. The route's 1 m
+    points alone read the front 2.3 m past the line where it was 4.2 m past (`long10` route 8,
+    session 24), and 4 m on where it had moved 2.8 m (route 5, session 25)."""
+    x, y, yaw = pose
+    front = np.array([x + half_length * math.cos(yaw), y + half_length * math.sin(yaw)])
+    gap = np.hypot(*(lane.points - front).T)
+    j = int(np.argmin(gap))
+    if gap[j] > 1.5 * LANE_WIDTH:
+        return float(route.s[entry] - route.s[k] - half_length - STOP_LINE_SETBACK)
+    h = lane.heading[j]
+    along = math.cos(h) * (front[0] - lane.points[j, 0]) + math.sin(h) * (front[1] - lane.points[j, 1])
+    return float(lane.length - STOP_LINE_SETBACK - (lane.s[j] + along))
+
+
 def light_frames(drive: Drive) -> np.ndarray:
     """(F, 3) float: distance to the stop line (m), state index into STATES, red light
     probability, for each frame outside junctions with a junction with lights still ahead on
@@ -52,7 +79,6 @@ def light_frames(drive: Drive) -> np.ndarray:
     if traffic is None:
         raise RecordingError(f"recording {str(drive.path)!r} has no <vehicle>/traffic: no model answered in it")
     town, route = episode.town, episode.route
-    s = route.s
     half_length = episode.world.ego_params.length / 2
     lights = {}  # route index of a junction entry with lights -> (the lane arriving, the junction)
     for e in route.junction_entries:
@@ -64,14 +90,14 @@ def light_frames(drive: Drive) -> np.ndarray:
         pose = drive.at("truth/ego_pose", stamp)
         if pose is None:
             continue
-        p = FrameTransform.FromString(pose).translation
-        k = int(np.argmin(np.hypot(route.points[:, 0] - p.x, route.points[:, 1] - p.y)))
+        x, y, yaw = ego_pose(pose)
+        k = int(np.argmin(np.hypot(route.points[:, 0] - x, route.points[:, 1] - y)))
         light = next((e for e in lights if e > k), None)  # entries in route order
         if light is None or route.in_junction[k]:  # in a junction the light ahead is not the next one's
             continue
         lane, junction = lights[light]
         state = junction.light_state(lane.road, stamp * 1e-9)
-        distance = s[light] - s[k] - half_length - STOP_LINE_SETBACK
+        distance = bumper_to_line(route, k, light, lane, (x, y, yaw), half_length)
         rows.append((distance, STATES.index(state), json.loads(data)["red_light"]))
     return np.array(rows, float).reshape(-1, 3)
 

@@ -21,8 +21,7 @@ import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-from .mcap_lights import episode_of
-from .mcap_timeline import ego_pose
+from .mcap_lights import ego_pose, episode_of
 from .mcap_tool import Drive, RecordingError
 from .scoring import PENALTY, results
 from .world import RedLightTest

@@ -25,7 +25,7 @@ from client.messages import Control, Plan, State, Traffic
 from m2da.geometry import box_corners
 
 from .mcap_controller import obstacle_cells, recorded_config
-from .mcap_timeline import ego_pose
+from .mcap_lights import ego_pose
 from .mcap_tool import Drive, DriveStream, RecordingError
 
 WIDTH, HEIGHT = 1200, 700

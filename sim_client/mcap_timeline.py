@@ -6,7 +6,8 @@ One line every `--every` s of simulated time: the car on its route (distance alo
 offset from it, m, + left; heading against it, degrees, + turned left of it) and its speed
 (m/s); the controller's reason and target speed (m/s); the traffic head's red light, stop
 sign and junction outputs; the next junction ahead on the route: the distance from the
-front bumper to its stop line (m; negative past the line) and what controls it there (its
+front bumper to its stop line (m; negative past the line; `mcap_lights.bumper_to_line`) and
+what controls it there (its
 light's state for the ego's road, 'stop', or 'none'; '-' in a junction); the target point
 and the plan's last waypoint (m, ego frame) and the route command. Infractions are printed
 where they happened. A drive without a model's answers (the expert's) has '-' there.
@@ -19,13 +20,11 @@ import math
 from collections.abc import Iterator
 
 import numpy as np
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 
 from m2da.geometry import wrap_angle
 
-from .mcap_lights import episode_of, junction_at
+from .mcap_lights import bumper_to_line, ego_pose, episode_of, junction_at
 from .mcap_tool import Drive, RecordingError
-from .town import STOP_LINE_SETBACK
 
 TIMELINE_TOPICS = ("truth/ego_pose", "events/infraction", "/state", "/control", "/traffic", "/plan")
 HEADER = (f"{'t s':>8} {'route m':>8} {'off m':>6} {'head':>6} {'v m/s':>5}  {'reason':<10} {'target':>6} "
@@ -36,13 +35,6 @@ HEADER = (f"{'t s':>8} {'route m':>8} {'off m':>6} {'head':>6} {'v m/s':>5}  {'r
 def _json(drive: Drive, suffix: str, stamp: int) -> dict:
     data = drive.at(suffix, stamp)
     return json.loads(data) if data is not None else {}
-
-
-def ego_pose(data: bytes) -> tuple[float, float, float]:
-    """A truth/ego_pose FrameTransform -> (x, y m, yaw rad) in the world frame."""
-    ft = FrameTransform.FromString(data)
-    q = ft.rotation
-    return ft.translation.x, ft.translation.y, 2 * math.atan2(q.z, q.w)
 
 
 def _xy(point) -> str:
@@ -79,12 +71,13 @@ def timeline(drive: Drive, start: float = 0.0, end: float = math.inf, every: flo
         k = int(np.argmin(np.hypot(points[:, 0] - x, points[:, 1] - y)))
         direction = tangent[k] / (np.linalg.norm(tangent[k]) + 1e-9)
         offset = float(direction[0] * (y - points[k, 1]) - direction[1] * (x - points[k, 0]))
+        along = float(s[k] + direction[0] * (x - points[k, 0]) + direction[1] * (y - points[k, 1]))
         heading = math.degrees(wrap_angle(yaw - math.atan2(direction[1], direction[0])))
         entry = route.next_junction_entry(k)
         line, there = math.nan, "-"
         if entry is not None:
-            line = s[entry] - s[k] - half_length - STOP_LINE_SETBACK
             lane, junction = junction_at(town, route, entry)
+            line = bumper_to_line(route, k, entry, lane, (x, y, yaw), half_length)
             there = "none" if junction is None else \
                 junction.light_state(lane.road, t) if junction.control == "lights" else junction.control
         state, control = _json(drive, "/state", stamp), _json(drive, "/control", stamp)
@@ -93,7 +86,7 @@ def timeline(drive: Drive, start: float = 0.0, end: float = math.inf, every: flo
         probs = " ".join(f"{traffic[n]:5.2f}" if n in traffic else f"{'-':>5}"
                          for n in ("red_light", "stop_sign", "junction"))
         target = control.get("target_speed")
-        yield (f"{t:8.2f} {s[k]:8.1f} {offset:+6.2f} {heading:+6.1f} {state.get('speed', math.nan):5.2f}  "
+        yield (f"{t:8.2f} {along:8.1f} {offset:+6.2f} {heading:+6.1f} {state.get('speed', math.nan):5.2f}  "
                f"{control.get('reason', '-'):<10} {target if target is not None else math.nan:6.2f} {probs} "
                f"{line:7.1f} {there:<7} {_xy(state.get('target_point'))} "
                f"{_xy(waypoints[-1] if waypoints else None)}  {state.get('command', '-')}")

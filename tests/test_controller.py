@@ -215,8 +215,8 @@ def test_only_a_stop_within_creep_window_of_standing_for_one_starts_at_the_exper
 
 
 def test_a_car_gone_on_past_the_line_after_a_stand_does_not_stop_for_the_light_turning_yellow():
-    """`long10` route 5 (session 24): held 1.7 m before the line at green, the car moved off;
-    the light turned yellow with its front 2.3 m past the line and the output read 0.70."""
+    """`long10` route 5 (session 24): held 0.3 m before the line at green, the car moved off;
+    the light turned yellow 2.7 m on, its front 2.4 m past the line, and the output read 0.70."""
     plan, red, dark = np.array([[1.0 * (k + 1), 0.0] for k in range(10)]), np.array([0.7, 0, 0]), np.zeros(3)  # 2 m/s
     for cfg, stops in ((CFG, False), (ControllerConfig(commit_span=0.0), True)):  # off: it stops
         ctrl = Controller(cfg)

@@ -278,6 +278,24 @@ def test_lights_sets_the_red_light_output_beside_the_light_ahead(service_drive, 
     assert "no model answered" in capsys.readouterr().err
 
 
+def test_the_bumper_to_line_distance_is_measured_along_the_arriving_lane():
+    """Where the front bumper is, to the stop line of the lane arriving at the route's first
+    junction, to the centimetre, not to the route's 1 m points; past the line, negative."""
+    spec = load_suite("smoke")[0]
+    episode = make_episode({**spec, "scenarios": [], "density": "empty"})
+    route, half = episode.route, episode.world.ego_params.length / 2
+    entry = int(route.junction_entries[0])
+    lane, _ = mcap_lights.junction_at(episode.town, route, entry)
+    line_at = lane.length - STOP_LINE_SETBACK
+    for to_go in (7.3, 0.4, -2.65):
+        at = line_at - to_go - half  # the centre on the lane, the front `to_go` m before the line
+        j = int(np.searchsorted(lane.s, at))
+        centre = np.array([np.interp(at, lane.s, lane.points[:, c]) for c in (0, 1)])
+        k = int(np.argmin(np.linalg.norm(route.points - centre, axis=1)))
+        pose = (*centre, float(lane.heading[min(j, len(lane.s) - 1)]))
+        assert mcap_lights.bumper_to_line(route, k, entry, lane, pose, half) == pytest.approx(to_go, abs=0.02)
+
+
 def test_the_timeline_says_where_the_car_was_and_what_it_did(service_drive, tmp_path, capsys):
     path, _ = service_drive
     assert mcap_tool.main(["timeline", str(path), "--every", "0.1"]) == 0
