@@ -7,9 +7,9 @@ offset from it, m, + left; heading against it, degrees, + turned left of it) and
 (m/s); the controller's reason and target speed (m/s); the traffic head's red light, stop
 sign and junction outputs; the next junction ahead on the route: the distance from the
 front bumper to its stop line (m; negative past the line; `mcap_lights.bumper_to_line`) and
-what controls it there (its
-light's state for the ego's road, 'stop', or 'none'; '-' in a junction); the target point
-and the plan's last waypoint (m, ego frame) and the route command. Infractions are printed
+what controls it there (its light's state for the ego's road, 'stop', or 'none'; '-' in a
+junction); the target point and the plan's last waypoint (m, ego frame) and the route
+command. Infractions are printed
 where they happened. A drive without a model's answers (the expert's) has '-' there.
 """
 
