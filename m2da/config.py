@@ -355,9 +355,10 @@ class ControllerConfig:
     yellow to green, `patience_drop` times, unless it is more than `patience_margin` over the
     lowest it read in the last `patience_window` s, longer than a yellow phase)
     the highest it read since it fired (`controller.Held`); once on, the red light's stays on while it is at least
-    `signal_release` times its threshold. From `commit_after` m after the car moved off from a
-    stand for a red light until it has driven `commit_span` m (0: off) with the output off, it
-    has gone on past the line and does not stop for that output (`Controller._gone_on`). A
+    `signal_release` times its threshold. After the car moved off from a stand for a red
+    light, a firing within `commit_after` m stands it again at once, at stop_decel; from there
+    until it has driven `commit_span` m (0: off) with the output off, it has gone on past the
+    line and does not stop for that output (`Controller._after_stand`). A
     LiDAR BEV cell with at least `lidar_obstacle_points` points above the ground is an obstacle
     for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
@@ -406,7 +407,7 @@ class ControllerConfig:
     light_stop_distance: float = 8.0
     stop_margin: float = 1.5
     creep_window: float = 10.0
-    commit_after: float = 2.0
+    commit_after: float = 1.0
     commit_span: float = 20.0
     signal_hold: float = 2.0
     signal_release: float = 0.75

@@ -506,8 +506,8 @@ class Controller:
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
         red_light = self._red_light(traffic[0], speed, stamp)
-        gone_on = self._gone_on(red_light, speed, dt)
-        red_light = red_light and not gone_on
+        after_stand = self._after_stand(red_light, speed, dt)
+        red_light = red_light and after_stand != "gone_on"
         waypoints = self.nudge.step(waypoints, speed, fixed, dt, yaw, held=red_light)
         nudging = self.nudge.active
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
@@ -538,7 +538,9 @@ class Controller:
         if red_light:
             stop = "red_light"
         if stop:
-            first = cfg.light_stop_distance if stop == "red_light" else cfg.stop_distance
+            first = cfg.stop_distance
+            if stop == "red_light":  # a creep's stop stands the car again at once
+                first = speed ** 2 / (2 * cfg.stop_decel) if after_stand == "creep" else cfg.light_stop_distance
             target, reason = min(target, self._stop_ramp(speed, dt, stamp, first, stop == "stop_sign")), stop
         else:
             self.stop_left = self.expert_left = None
@@ -636,30 +638,37 @@ class Controller:
             self.red_recent.append((stamp, p))
         return on
 
-    def _gone_on(self, held: bool, speed: float, dt: float) -> bool:
-        """Whether the car has gone on past a red light's line, where it no longer stops for
-        the red light output: from `commit_after` m after it moved off from a stand for a red
-        light until it has driven `commit_span` m and the output (`held`) is off; a stop that
-        fires sooner is a creep's, and keeps its distance to its end. A stop that begins past
-        the line stands the car in the crosswalk, and once the light is red its tail is on the
-        line, which the leaderboard counts: on `long10` route 5 (session 24) the output held
-        the car 0.3 m before the line at green, it moved off, the light turned yellow 2.7 m on
-        (its front 2.4 m past the line), the output read 0.70 and stood it 4.7 m past the line,
-        and the light turned red 3 s later with its tail on the line. On route 2 it stood 1.2 m
-        past the line at green, and the yellow 5 m past it braked it to 1.3 m/s inside the
-        junction. Sessions 16 and 17 saw the first on routes 1 and 2. commit_after is more than
-        those stands' 0.5 m before to 1.2 m past the line (routes 2, 5, 7 and 9), and less than
-        the 4-6 m of a stand at red from which the car crept on and had to stop again
-        (`creep_window`, route 0, session 12)."""
+    def _after_stand(self, held: bool, speed: float, dt: float) -> str | None:
+        """What a red light output that holds (`held`) means after the car moved off from a stand
+        for a red light: "creep" (a firing within `commit_after` m: the car stands again at
+        once, at stop_decel), "gone_on" (from there until it has driven `commit_span` m and the
+        output is off: it has gone on past the line and does not stop for that output), or None
+        (no such stand, or `commit_span` 0).
+
+        A stop that begins past the line stands the car in the crosswalk, and once the light is
+        red its tail is on the line, which the leaderboard counts: on `long10` route 5 (session
+        24) the output held the car 0.3 m before the line at green, it moved off, the light
+        turned yellow 2.7 m on (its front 2.4 m past the line), the output read 0.70 and stood it
+        4.7 m past the line, and the light turned red 3 s later with its tail on the line. On
+        route 1 (session 25) it had stood 0.9 m before the line, and a yellow firing 1-1.5 m on
+        did the same with commit_after at 2 m. A firing at green 1-1.3 m on, false, stood the
+        car 0.5-3 m past the line on routes 1, 5, 8 and 9, where the output sags. commit_after is
+        less than those, and more than a creep from a stand the output ended too soon. A creep's
+        stop used to run the expert's distance from that speed (`creep_window`): on route 8
+        (session 25) the car, standing 1.7 m past the line at yellow, moved off, the light
+        turned red 0.3 m on, and that stop rolled it 1.5 m further while the output read
+        0.86-0.97."""
         cfg = self.cfg
         if self.moved_off is None or cfg.commit_span == 0:
-            return False
+            return None
         self.moved_off += speed * dt
-        if held and self.moved_off < cfg.commit_after:  # short of the line: a creep's stop
+        if held and self.moved_off < cfg.commit_after:
             self.moved_off = None
-        elif self.moved_off >= cfg.commit_span and not held:
+            return "creep"
+        if self.moved_off >= cfg.commit_span and not held:
             self.moved_off = None
-        return self.moved_off is not None and self.moved_off >= cfg.commit_after
+            return None
+        return "gone_on" if self.moved_off >= cfg.commit_after else None
 
     def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: from when it is first seen

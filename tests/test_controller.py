@@ -156,10 +156,13 @@ def test_standing_at_a_stop_does_not_steer_after_its_plan():
     assert ctrl.step(STRAIGHT, 0.05, np.zeros(3), None, 300_000_000).steer == pytest.approx(0.0, abs=1e-9)
 
 
+NO_COMMIT = ControllerConfig(commit_span=0.0)  # no after-stand rule: a creep's stop runs the expert's distance
+
+
 def _stood_at_a_light(plan: np.ndarray) -> Controller:
-    """A controller whose car stood for a red light at 0 s and was let go at 4.9 s: a stop
-    that begins within creep_window (10 s) of that is a creep's."""
-    ctrl = Controller(CFG)
+    """A controller without the after-stand rule whose car stood for a red light at 0 s and
+    was let go at 4.9 s: a stop that begins within creep_window (10 s) of that is a creep's."""
+    ctrl = Controller(NO_COMMIT)
     ctrl.step(plan, 0.0, np.array([0.9, 0, 0]), None, 0)
     assert ctrl.step(plan, 0.0, np.zeros(3), None, 4_900_000_000).reason == "cruise"
     return ctrl
@@ -198,7 +201,7 @@ def test_a_creeps_stop_distance_is_the_experts_from_that_speed_at_most_light_sto
 
 
 def test_only_a_stop_within_creep_window_of_standing_for_one_starts_at_the_experts_distance():
-    ctrl, red, plan = Controller(CFG), np.array([0.9, 0, 0]), np.array([[1.25 * (k + 1), 0.0] for k in range(10)])
+    ctrl, red, plan = Controller(NO_COMMIT), np.array([0.9, 0, 0]), np.array([[1.25 * (k + 1), 0.0] for k in range(10)])
     ctrl.step(plan, 2.5, red, None, 0)
     assert ctrl.stop_left == pytest.approx(CFG.light_stop_distance)  # the first approach: 8 m, not 4
     ctrl.step(plan, 0.0, red, None, 3 * S)  # stood for it
@@ -212,6 +215,28 @@ def test_only_a_stop_within_creep_window_of_standing_for_one_starts_at_the_exper
     assert ctrl.stop_left == pytest.approx(CFG.light_stop_distance)
     with pytest.raises(ConfigError, match="controller.creep_window=-1"):
         ControllerConfig(creep_window=-1)
+
+
+def test_a_red_light_firing_just_after_moving_off_from_a_stand_stands_the_car_again_at_once():
+    """`long10` route 8 (session 25): standing 1.7 m past the line at yellow, the car moved off;
+    the light turned red 0.3 m on at 1 m/s, and the output read 0.97. The expert's distance
+    from 1 m/s, 1.56 m, rolled it on while the output held; now it brakes at stop_decel."""
+    plan, red, dark = np.array([[0.5 * (k + 1), 0.0] for k in range(10)]), np.array([0.97, 0, 0]), np.zeros(3)
+    for cfg, left in ((CFG, 1.0 ** 2 / (2 * CFG.stop_decel)), (NO_COMMIT, (1.0 + CFG.stop_margin) ** 2 / 4)):
+        ctrl = Controller(cfg)
+        ctrl.step(plan, 0.0, red, None, 0)
+        assert ctrl.step(plan, 0.0, dark, None, int(2.5 * S)).reason == "cruise"  # let go
+        for k in range(1, 4):  # 0.3 m at 1 m/s
+            ctrl.step(plan, 1.0, dark, None, int((2.5 + 0.1 * k) * S))
+        again = ctrl.step(plan, 1.0, red, None, int(2.9 * S))
+        assert again.reason == "red_light" and ctrl.stop_left == pytest.approx(left)
+    assert ctrl.step(plan, 1.0, red, None, int(3.1 * S)).brake == 0.0  # no commit: 1.36 m to go, it rolls on
+    ctrl = Controller(CFG)
+    ctrl.step(plan, 0.0, red, None, 0)
+    ctrl.step(plan, 0.0, dark, None, int(2.5 * S))
+    ctrl.step(plan, 1.0, dark, None, int(2.8 * S))
+    ctrl.step(plan, 1.0, red, None, int(2.9 * S))
+    assert ctrl.step(plan, 0.9, red, None, int(3.0 * S)).brake == 1.0  # 0.16 m to go: braking
 
 
 def test_a_car_gone_on_past_the_line_after_a_stand_does_not_stop_for_the_light_turning_yellow():
