@@ -33,7 +33,9 @@ sqrt(2 stop_decel d) with d the distance still to go, and 0 once the car has sto
 plan may stop it sooner, at the line). d starts at `stop_distance` (8 m), or, for a stop
 within `creep_window` s (10) of standing for one and if less, at (v + `stop_margin`)^2 /
 (2 stop_decel) for the speed v the car had then: the heads learnt the expert's stop, which
-begins where that much is left to 1 m before the line. A car that had stood at a red light
+begins where that much is left to 1 m before the line; a red light firing within
+`commit_after` m (1) of moving off from a stand for one stands it again at once
+(`Controller._after_stand`). A car that had stood at a red light
 4-6 m back crept on as the output fell, and at the next firing, at 0.7-3 m/s, a fixed 6 m
 took it over the line (three lights on `long10` route 0, bf16). With the shorter distance
 for every stop (session 12) the car stood 7.7-7.8 m back on its first approach, where the
@@ -651,13 +653,15 @@ class Controller:
         turned yellow 2.7 m on (its front 2.4 m past the line), the output read 0.70 and stood it
         4.7 m past the line, and the light turned red 3 s later with its tail on the line. On
         route 1 (session 25) it had stood 0.9 m before the line, and a yellow firing 1-1.5 m on
-        did the same with commit_after at 2 m. A firing at green 1-1.3 m on, false, stood the
-        car 0.5-3 m past the line on routes 1, 5, 8 and 9, where the output sags. commit_after is
-        less than those, and more than a creep from a stand the output ended too soon. A creep's
-        stop used to run the expert's distance from that speed (`creep_window`): on route 8
-        (session 25) the car, standing 1.7 m past the line at yellow, moved off, the light
-        turned red 0.3 m on, and that stop rolled it 1.5 m further while the output read
-        0.86-0.97."""
+        did the same with commit_after at 2 m. False firings at green 1-1.3 m on stood the car
+        0.5-3.6 m past the line on routes 1, 5, 8 and 9 (replays, session 26), where the output
+        reads the light poorly. commit_after is less than those, and more than the 0.2 m after
+        which the output fired again at red on route 2, where it had ended a stand 0.6 m before
+        the line. A creep's stop used to run the expert's distance from that speed
+        (`creep_window`): on route 8 (session 25) the car, standing 1.7 m past the line at
+        yellow, moved off, the light turned red 0.3 m on, and that stop rolled it 1.5 m further
+        while the output read 0.86-0.97; there the output sagged, and the car crept on until
+        its tail crossed the line."""
         cfg = self.cfg
         if self.moved_off is None or cfg.commit_span == 0:
             return None
