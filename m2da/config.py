@@ -375,7 +375,9 @@ class ControllerConfig:
     the car goes straight on until the plan learnt there is free. A standing car moves off
     only once its free distance is at least `start_gap` m.
     The safety program sweeps a `collision_buffer` (length, width) box along the plan; it was
-    3.7 m long, shorter than the car, which let its bumper reach what it stopped for.
+    3.7 m long, shorter than the car, which let its bumper reach what it stopped for. Static
+    points already inside that box where the car stands are swept with its body alone
+    (`ego_size`): with the margin nothing would be free, not even straight on.
     """
 
     steering: str = "pure_pursuit"
@@ -396,6 +398,7 @@ class ControllerConfig:
     max_accel: float = 1.0
     max_speed: float = 5.0
     collision_buffer: tuple[float, float] = (5.0, 2.3)  # m: the ego's 4.6 x 1.9 and 0.2 m all round
+    ego_size: tuple[float, float] = (4.6, 1.9)  # m: the ego's body, for obstacle points already in the buffer
     sweep_step: float = 0.25
     sweep_distance: float = 25.0
     red_light_threshold: float = 0.5
@@ -469,6 +472,8 @@ class ControllerConfig:
                f">= (nudge_after, nudge_max) = ({self.nudge_after}, {self.nudge_max})")
         _check(self.pass_side in (1.0, -1.0), "controller.pass_side", self.pass_side,
                "1 (overtake on the left, right-hand traffic) or -1 (on the right)")
+        _check(0 < min(self.ego_size) and all(e <= b for e, b in zip(self.ego_size, self.collision_buffer)),
+               "controller.ego_size", self.ego_size, f"positive and within collision_buffer = {self.collision_buffer}")
         _check(self.start_gap >= 0, "controller.start_gap", self.start_gap, ">= 0 m")
         _check(0 <= self.late_turn_after <= self.nudge_after and self.late_turn_max >= 0, "controller.late_turn",
                (self.late_turn_after, self.late_turn_max), f"after in [0, nudge_after = {self.nudge_after}] s, "

@@ -236,12 +236,16 @@ def _free_until(samples: np.ndarray, hit: np.ndarray) -> float:
 def static_free(samples: np.ndarray, static: np.ndarray, cfg: ControllerConfig) -> float:
     """How far (m) the path `samples` is free of static obstacle points (N, 2), counted
     `static_gap` m before them. Points already inside the `collision_buffer` box where the car
-    stands block every path, straight on too (`long10` route 6 stood for good with a light pole
-    0.17 m off its side, session 23). Sweeping those with the car's body alone (session 24)
-    changed a nudge's steer on routes 3 and 4 and a brake on route 8; route 6 then stood 2 m
-    short of the pole, nudged 60 degrees left into the opposite lanes and was hit there twice.
-    So it was taken back."""
-    free = free_distance_points(samples, static, cfg.collision_buffer)
+    stands are swept with its body alone (`ego_size`): on `long10` route 6 (sessions 23 and 26)
+    the car stood with a light pole 0.17 m off its right side, inside the box's 0.2 m margin,
+    where no path was free, not even straight on past it. Tried in session 24, when route 6
+    then nudged 60 degrees left into the opposite lanes after a red light stand inside the
+    junction (which `Controller._after_stand` now lets pass), and taken back; session 26's
+    replays of routes 1, 2, 5, 7, 8 and 9 change nowhere before main's own first change."""
+    here = np.array([[0.0, 0.0, 0.0, *cfg.collision_buffer]])
+    inside = point_box_gap(static, here)[0] <= 0
+    free = min(free_distance_points(samples, static[~inside], cfg.collision_buffer),
+               free_distance_points(samples, static[inside], cfg.ego_size))
     return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)
 
 

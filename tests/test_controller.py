@@ -697,3 +697,20 @@ def test_a_turn_blocked_by_a_pole_on_its_inside_is_put_off_by_going_straight_on_
     with pytest.raises(ConfigError, match="controller.late_turn"):
         ControllerConfig(late_turn_after=CFG.nudge_after + 1)
 
+
+def test_a_pole_inside_the_buffers_margin_at_the_cars_side_blocks_a_turn_into_it_not_straight_on():
+    # `long10` route 6 (sessions 23 and 26) stood with a light pole 0.17 m off its right side,
+    # inside the swept box's 0.2 m margin: with the box nothing was free, not even straight on
+    side = CFG.ego_size[1] / 2 + 0.17
+    pole = np.array([[1.8, -side]])  # by the front right corner
+    s = np.arange(1, 11) * 1.5
+    right = np.stack([8 * np.sin(s / 8), -8 * (1 - np.cos(s / 8))], 1)
+    straight = Controller(CFG).step(STRAIGHT, 0.0, np.zeros(3), None, 0, pole)
+    assert straight.reason == "cruise" and straight.s1 == pytest.approx(CFG.sweep_distance)
+    turning = Controller(CFG).step(right, 0.0, np.zeros(3), None, 0, pole)
+    assert turning.reason == "obstacle" and turning.s1 == 0.0
+    # the same offset farther on is in the margin of the box swept there: it blocks as before
+    ahead = np.array([[12.0, side]])
+    assert Controller(CFG).step(STRAIGHT, 0.0, np.zeros(3), None, 0, ahead).s1 < CFG.sweep_distance
+    with pytest.raises(ConfigError, match="controller.ego_size"):
+        ControllerConfig(ego_size=(5.5, 1.9))
