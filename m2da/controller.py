@@ -93,6 +93,7 @@ import functools
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -238,10 +239,11 @@ def static_free(samples: np.ndarray, static: np.ndarray, cfg: ControllerConfig) 
     `static_gap` m before them. Points already inside the `collision_buffer` box where the car
     stands are swept with its body alone (`ego_size`): on `long10` route 6 (sessions 23 and 26)
     the car stood with a light pole 0.17 m off its right side, inside the box's 0.2 m margin,
-    where no path was free, not even straight on past it. Tried in session 24, when route 6
-    then nudged 60 degrees left into the opposite lanes after a red light stand inside the
-    junction (which `Controller._after_stand` now lets pass), and taken back; session 26's
-    replays of routes 1, 2, 5, 7, 8 and 9 change nowhere before main's own first change."""
+    where no path was free, not even straight on past it. Tried in session 24, when the red
+    light output then held route 6's car inside the junction for 44 s, after which it nudged 60
+    degrees left into the opposite lanes, and taken back; in session 26 no firing held it there,
+    it drove on past the pole (DS 99.6), and the replays of routes 1, 2, 5, 7, 8 and 9 change
+    nowhere before main's own first change."""
     here = np.array([[0.0, 0.0, 0.0, *cfg.collision_buffer]])
     inside = point_box_gap(static, here)[0] <= 0
     free = min(free_distance_points(samples, static[~inside], cfg.collision_buffer),
@@ -644,7 +646,7 @@ class Controller:
             self.red_recent.append((stamp, p))
         return on
 
-    def _after_stand(self, held: bool, speed: float, dt: float) -> str | None:
+    def _after_stand(self, held: bool, speed: float, dt: float) -> Literal["creep", "gone_on"] | None:
         """What a red light output that holds (`held`) means after the car moved off from a stand
         for a red light: "creep" (a firing within `commit_after` m: the car stands again at
         once, at stop_decel), "gone_on" (from there until it has driven `commit_span` m and the
