@@ -356,7 +356,8 @@ class ControllerConfig:
     lowest it read in the last `patience_window` s, longer than a yellow phase)
     the highest it read since it fired (`controller.Held`); once on, the red light's stays on while it is at least
     `signal_release` times its threshold. After the car moved off from a stand for a red
-    light, a firing within `commit_after` m stands it again at once, at stop_decel; from there
+    light, a firing within `commit_after` m stands it again at once, at stop_decel, and that
+    stand's patience counts from the stand before it; from there
     until it has driven `commit_span` m (0: off) with the output off, it has gone on past the
     line and does not stop for that output (`Controller._after_stand`). A
     LiDAR BEV cell with at least `lidar_obstacle_points` points above the ground is an obstacle

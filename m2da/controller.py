@@ -490,6 +490,7 @@ class Controller:
         self.expert_left: float | None = None  # metres to where the expert's stop would stand the car
         self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
         self.red_stand_since: int | None = None  # stamp (ns) from which the car has stood for a red light
+        self.patience_since: int | None = None  # stamp (ns) of the stand that red_light_patience counts from
         self.red_recent: deque[tuple[int, float]] = deque()  # (stamp ns, output) of its last patience_window s
         self.moved_off: float | None = None  # m driven since the car moved off from a stand for a red light
         self.stamp: int | None = None
@@ -625,10 +626,14 @@ class Controller:
         light, it read 0.92-0.93 at red, 0.75-0.79 at green and 0.89 at yellow, the car went on
         at yellow, stood again past the line at red and entered on red (session 21). The lowest
         of the whole stand was not the measure: at route 0's first light the car stood at
-        green reading 0.79-0.83, and later greens' 0.87 never ended the stop (session 22)."""
+        green reading 0.79-0.83, and later greens' 0.87 never ended the stop (session 22).
+        A creep's stand (`_after_stand`) counts the patience from the stand before it: at
+        route 1's light 4037 (session 26) the output ended a stand at green, fired again 0.3 m
+        on at 0.53 and read 0.47 standing there; 20 s counted anew outlasted the green, and
+        the car stood until the next one, about 25 s lost."""
         cfg = self.cfg
         if self.red_stand_since is not None:
-            if (stamp - self.red_stand_since) * 1e-9 >= cfg.red_light_patience:
+            if (stamp - self.patience_since) * 1e-9 >= cfg.red_light_patience:
                 rising = p > min(q for _, q in self.red_recent) + cfg.patience_margin
                 # until the output falls under its release (the light is behind)
                 self.red_light.relax(cfg.signal_drop if rising else cfg.patience_drop)
@@ -638,11 +643,14 @@ class Controller:
         on = self.red_light.step(p, stamp)
         if not on and self.red_stand_since is not None:
             self.moved_off = 0.0  # the stop ended: the car goes on
+            if cfg.commit_span == 0:  # no creep's stop to carry the patience over
+                self.patience_since = None
         if not on or speed >= cfg.brake_speed:
             self.red_stand_since = None
             self.red_recent.clear()
         elif self.red_stand_since is None:
             self.red_stand_since = stamp
+            self.patience_since = stamp if self.patience_since is None else self.patience_since
             self.red_recent.append((stamp, p))
         return on
 
@@ -671,10 +679,12 @@ class Controller:
         cfg = self.cfg
         if self.moved_off is None or cfg.commit_span == 0:
             return None
-        self.moved_off += speed * dt
+        before, self.moved_off = self.moved_off, self.moved_off + speed * dt
         if held and self.moved_off < cfg.commit_after:
             self.moved_off = None
             return "creep"
+        if before < cfg.commit_after <= self.moved_off:
+            self.patience_since = None  # a stand from here on is a stand of its own
         if self.moved_off >= cfg.commit_span and not held:
             self.moved_off = None
             return None

@@ -239,6 +239,34 @@ def test_a_red_light_firing_just_after_moving_off_from_a_stand_stands_the_car_ag
     assert ctrl.step(plan, 0.9, red, None, int(3.0 * S)).brake == 1.0  # 0.16 m to go: braking
 
 
+def test_a_creeps_stand_keeps_the_patience_of_the_stand_before_it():
+    """`long10` route 1, light 4037 (session 26): standing 1.1 m before the line from yellow, the
+    output read 0.99 at red and 0.07 at green, and the stop ended; 0.3 m on it fired at 0.53,
+    and standing it read 0.47 through the green. The creep's stand counted red_light_patience
+    (20 s) anew and outlasted the green, about 25 s lost; it now counts from the first stand."""
+    plan, dark = np.array([[0.5 * (k + 1), 0.0] for k in range(10)]), np.zeros(3)
+
+    def red(p: float) -> np.ndarray:
+        return np.array([p, 0, 0])
+
+    ctrl = Controller(CFG)
+    assert {ctrl.step(plan, 0.0, red(0.99), None, k * S // 2).reason for k in range(34)} == {"red_light"}
+    assert ctrl.step(plan, 0.0, red(0.07), None, 17 * S).reason == "red_light"  # green: held 2 s
+    assert ctrl.step(plan, 0.0, red(0.07), None, int(19.5 * S)).reason == "cruise"
+    for k in range(1, 5):  # 0.3 m at 0.75 m/s
+        ctrl.step(plan, 0.75, red(0.35), None, int((19.5 + 0.1 * k) * S))
+    assert ctrl.step(plan, 0.75, red(0.53), None, 20 * S).reason == "red_light"  # a creep's stop
+    reasons = [ctrl.step(plan, 0.0, red(0.47), None, int((20.5 + 0.5 * k) * S)).reason for k in range(12)]
+    assert reasons[0] == "red_light" and reasons[-1] == "cruise"  # 20 s after the first stand: a green's fall
+    # driven on past the junction (commit_span), a stand is one of its own: 0.88 at green 5 s in
+    # does not end it
+    for k in range(1, 22):
+        ctrl.step(plan, 10.0, dark, None, int((26.5 + 0.1 * k) * S))
+    assert ctrl.patience_since is None
+    later = [ctrl.step(plan, 0.0, red(0.99 if k < 10 else 0.88), None, (30 + k) * S // 2).reason for k in range(20)]
+    assert set(later) == {"red_light"}
+
+
 def test_a_car_gone_on_past_the_line_after_a_stand_does_not_stop_for_the_light_turning_yellow():
     """`long10` route 5 (session 24): held 0.3 m before the line at green, the car moved off;
     the light turned yellow 2.7 m on, its front 2.4 m past the line, and the output read 0.70."""
