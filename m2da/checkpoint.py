@@ -21,7 +21,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from .config import CONFIG_KEY, ConfigError, M2DAConfig
+from .config import CONFIG_KEY, ConfigError, M2DAConfig, config_differences
 from .model import M2DA, build
 
 STORAGE_KEY = "m2da_weights"
@@ -111,18 +111,6 @@ def digest(path: str | Path) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def config_differences(a: dict, b: dict, prefix: str = "") -> list[str]:
-    """Dotted names of fields that differ between two config dicts, with both values."""
-    diffs = []
-    for key in sorted(set(a) | set(b)):
-        va, vb = a.get(key), b.get(key)
-        if isinstance(va, dict) and isinstance(vb, dict):
-            diffs += config_differences(va, vb, f"{prefix}{key}.")
-        elif va != vb:
-            diffs.append(f"{prefix}{key}: checkpoint {va!r} != expected {vb!r}")
-    return diffs
-
-
 def load(path: str | Path, expect: M2DAConfig | None = None) -> tuple[M2DA, M2DAConfig]:
     """Rebuild the model from the checkpoint's config and load its weights.
 
@@ -136,7 +124,7 @@ def load(path: str | Path, expect: M2DAConfig | None = None) -> tuple[M2DA, M2DA
         want = expect.to_dict()
         for d in (got, want):
             d["backbone"] = {k: v for k, v in d["backbone"].items() if k not in ignore}
-        diffs = config_differences(got, want)
+        diffs = config_differences(got, want, ("checkpoint", "expected"))
         if diffs:
             raise CheckpointError(f"checkpoint {str(path)!r} does not match the expected config: "
                                   + "; ".join(diffs))

@@ -551,6 +551,19 @@ def override(cfg: M2DAConfig, *settings: str) -> M2DAConfig:
     return M2DAConfig.from_dict(data)
 
 
+def config_differences(a: dict, b: dict, names: tuple[str, str], prefix: str = "") -> list[str]:
+    """'section.field: A != B' for each field in which config dicts a and b differ, with
+    `names` for a and b."""
+    diffs = []
+    for key in sorted(set(a) | set(b)):
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            diffs += config_differences(va, vb, names, f"{prefix}{key}.")
+        elif va != vb:
+            diffs.append(f"{prefix}{key}: {names[0]} {va!r} != {names[1]} {vb!r}")
+    return diffs
+
+
 def _from_dict(cls, data, path: str):
     if not isinstance(data, dict):
         raise ConfigError(f"{path}={data!r}: expected a mapping of fields")

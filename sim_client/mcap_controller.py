@@ -15,8 +15,11 @@ the drive's start, without the model or a service, in about a tenth of the drive
   otherwise, and the recorded inputs after it are those of the drive that happened.
 
 The config: the one the service drove with, which recordings keep since session 23
-(metadata `drive.model_config`); for older ones, `--checkpoint` reads the checkpoint's,
-which must be the checkpoint that drove (its digest is checked).
+(metadata `drive.model_config`); with `--checkpoint` (which older ones need), the one this
+code runs that checkpoint with, which must be the checkpoint that drove (its digest is
+checked). The two differ where a default changed since the drive for a field the checkpoint
+does not store (`controller.commit_after` was 2 m in session 25 and 1 m since): a line on
+stderr names each such field.
 
 One line every `--every` s of simulated time and at the first difference: speed (m/s), the
 recorded and the replayed control (reason, target speed m/s, brake, steer), the replayed
@@ -38,7 +41,7 @@ import numpy as np
 
 from client import foxglove
 from client.messages import Control, Plan, State, Traffic
-from m2da.config import CONFIG_KEY, ConfigError, M2DAConfig, override
+from m2da.config import CONFIG_KEY, ConfigError, M2DAConfig, config_differences, override
 from m2da.controller import Controller
 from m2da.preprocess import lidar_bev, static_obstacles
 from m2da.tracking import Tracks
@@ -80,6 +83,28 @@ def drive_config(metadata: dict, checkpoint: str | Path | None, settings: list[s
         return override(cfg, *settings)
     except ConfigError as exc:
         raise RecordingError(f"--set: {exc}") from None
+
+
+def config_note(metadata: dict, checkpoint: str | Path | None) -> str | None:
+    """A line naming the fields in which the config the drive recorded differs from the one
+    this code runs the drive's checkpoint with (`checkpoint`, else the recorded path where that
+    file is still the one that drove), or None where they agree or either is missing. A
+    default changed since the drive, for a field the checkpoint does not store, is such a
+    field: the replay steps the recorded value unless given `--checkpoint`."""
+    drive = metadata.get("drive", {})
+    path = checkpoint if checkpoint is not None else drive.get("checkpoint")
+    if path is None or not Path(path).is_file() or (recorded := recorded_config(metadata)) is None:
+        return None
+    try:
+        now = checkpoint_config(path, drive.get("checkpoint_digest"))
+    except RecordingError:
+        return None  # another file at the recorded path (--checkpoint's own errors are drive_config's)
+    diffs = config_differences(recorded.to_dict(), now.to_dict(), ("recorded", "now"))
+    if not diffs:
+        return None
+    which = ("this code's is replayed" if checkpoint is not None
+             else f"the recorded one is replayed; --checkpoint {path} for this code's")
+    return f"the drive's config differs from this code's for its checkpoint ({which}): " + "; ".join(diffs)
 
 
 def recorded_config(metadata: dict) -> M2DAConfig | None:

@@ -371,8 +371,8 @@ def main(argv: list[str] | None = None) -> int:
     p_timeline.add_argument("--every", type=float, default=0.5, metavar="SECONDS", help="a line every so many s")
     p_control = sub.add_parser("controller", help="step the controller again on the recorded answers and compare")
     p_control.add_argument("file")
-    p_control.add_argument("--checkpoint", type=Path, help="the checkpoint that drove, for a recording that "
-                           "keeps no model config (before session 23)")
+    p_control.add_argument("--checkpoint", type=Path, help="the checkpoint that drove: step the config this code "
+                           "runs it with, not the recorded one (which recordings before session 23 lack)")
     p_control.add_argument("--set", nargs="+", default=[], metavar="SECTION.FIELD=VALUE", dest="settings",
                            help="config changes to try, e.g. controller.nudge_after=10")
     p_control.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
@@ -458,10 +458,12 @@ def main(argv: list[str] | None = None) -> int:
 def run_controller(args) -> int:
     """`m2da-mcap controller`: 1 where the controls differ from the recorded ones without
     --set (the controller no longer drives as it did), else 0."""
-    from .mcap_controller import CONTROLLER_TOPICS, controller_lines, drive_config, replay_controller
+    from .mcap_controller import CONTROLLER_TOPICS, config_note, controller_lines, drive_config, replay_controller
 
     small = Drive(args.file, CONTROLLER_TOPICS)
     cfg = drive_config(small.metadata, args.checkpoint, args.settings)
+    if note := config_note(small.metadata, args.checkpoint):
+        print(f"m2da-mcap: {note}", file=sys.stderr)
     differs = 0
 
     def counted(steps):

@@ -206,8 +206,20 @@ def test_the_controller_replay_reads_the_config_of_the_checkpoint_that_drove(tin
         mcap_controller.drive_config({"drive": {"checkpoint": "ckpt.safetensors"}}, None, [])
     with pytest.raises(mcap_tool.RecordingError, match=f"has digest {digest[:12]}, the drive ran 000000000000"):
         mcap_controller.drive_config({"drive": {"checkpoint_digest": "0" * 64}}, tiny_checkpoint, [])
+    # a value the drive ran that this code would not for the checkpoint (as commit_after, 2 m in session 25) is named
+    drove = mcap_controller.checkpoint_config(tiny_checkpoint, None).replace(controller={"commit_after": 2.0})
+    metadata = {"drive": {"checkpoint": str(tiny_checkpoint), "checkpoint_digest": digest,
+                          "model_config": json.dumps(drove.to_dict())}}
+    note = mcap_controller.config_note(metadata, None)
+    assert "controller.commit_after: recorded 2.0 != now 1.0" in note and f"--checkpoint {tiny_checkpoint}" in note
+    assert "this code's is replayed" in mcap_controller.config_note(metadata, tiny_checkpoint)
+    assert mcap_controller.drive_config(metadata, None, []).controller.commit_after == 2.0
+    assert mcap_controller.drive_config(metadata, tiny_checkpoint, []).controller.commit_after == 1.0
+    metadata["drive"]["model_config"] = json.dumps(mcap_controller.checkpoint_config(tiny_checkpoint, None).to_dict())
+    assert mcap_controller.config_note(metadata, None) is None  # as it drove
     garbage = tmp_path / "garbage.safetensors"
     garbage.write_bytes(b"\x05" * 64)
+    assert mcap_controller.config_note({"drive": {**metadata["drive"], "checkpoint": str(garbage)}}, None) is None
     with pytest.raises(mcap_tool.RecordingError, match="no model config in a safetensors header"):
         mcap_controller.drive_config({"drive": {}}, garbage, [])
     expert = tmp_path / "expert.mcap"
