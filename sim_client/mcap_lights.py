@@ -55,19 +55,16 @@ def bumper_to_line(route, k: int, entry: int, lane, pose: tuple[float, float, fl
     """m from the front bumper of a car at `pose` (x, y m, yaw rad), nearest route point `k`,
     to the stop line (`STOP_LINE_SETBACK` m before the junction) of `lane`, the lane arriving
     at the junction the route enters at point `entry`; negative past the line. Along that
-    lane's polyline where the front is on it or beside it (within 1.5 lane widths), where the
-    scorer's red light test puts the line; further back, along the route. The route's 1 m
-    points alone read the front 2.3 m past the line where it was 4.2 m past (`long10` route 8,
-    session 24), and 4 m on where it had moved 2.8 m (route 5, session 25)."""
+    line's normal where the front is on the lane or beside it (within 1.5 lane widths), the
+    line the scorer's red light test counts (`Lane.stop_line`); further back, along the route.
+    The route's 1 m points alone read the front 2.3 m past the line where it was 4.2 m past
+    (`long10` route 8, session 24), and 4 m on where it had moved 2.8 m (route 5, session 25)."""
     x, y, yaw = pose
     front = np.array([x + half_length * math.cos(yaw), y + half_length * math.sin(yaw)])
-    gap = np.hypot(*(lane.points - front).T)
-    j = int(np.argmin(gap))
-    if gap[j] > 1.5 * LANE_WIDTH:
+    if np.hypot(*(lane.points - front).T).min() > 1.5 * LANE_WIDTH:
         return float(route.s[entry] - route.s[k] - half_length - STOP_LINE_SETBACK)
-    h = lane.heading[j]
-    along = math.cos(h) * (front[0] - lane.points[j, 0]) + math.sin(h) * (front[1] - lane.points[j, 1])
-    return float(lane.length - STOP_LINE_SETBACK - (lane.s[j] + along))
+    line, h = lane.stop_line()
+    return float((line - front) @ np.array([math.cos(h), math.sin(h)]))
 
 
 def light_frames(drive: Drive) -> np.ndarray:

@@ -83,6 +83,13 @@ class Lane:
     def is_connector(self) -> bool:
         return self.road < 0
 
+    def stop_line(self) -> tuple[np.ndarray, float]:
+        """Where the lane's stop line crosses its centre, STOP_LINE_SETBACK m before its end
+        (x, y m), and the lane's heading there (rad): the line runs square to it."""
+        at = self.length - STOP_LINE_SETBACK
+        point = np.array([np.interp(at, self.s, self.points[:, 0]), np.interp(at, self.s, self.points[:, 1])])
+        return point, float(self.heading[min(int(np.searchsorted(self.s, at)), len(self.s) - 1)])
+
 
 @dataclass
 class Road:

@@ -65,9 +65,7 @@ def red_light_crossed(town: Town, pose: tuple[float, float, float], length: floa
     junction = town.junctions[lane.end_junction]
     if junction.light_state(lane.road, time) != "red":
         return None
-    at = lane.length - STOP_LINE_SETBACK
-    line = np.array([np.interp(at, lane.s, lane.points[:, 0]), np.interp(at, lane.s, lane.points[:, 1])])
-    h = lane.heading[min(int(np.searchsorted(lane.s, at)), len(lane.s) - 1)]
+    line, h = lane.stop_line()
     along, across = np.array([math.cos(h), math.sin(h)]), np.array([-math.sin(h), math.cos(h)])
     a_close, a_far = (close - line) @ along, (far - line) @ along
     if not a_far < 0 <= a_close:
