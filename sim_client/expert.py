@@ -124,12 +124,7 @@ class Expert:
     def _junction_limit(self, here: float) -> tuple[float, str]:
         """Speed cap from the next junction's light or stop sign on the route."""
         w, route = self.world, self.world.route
-        entry = route.next_junction_entry(self.index)
-        if entry is None and not route.in_junction[self.index] and not route.in_junction[-1]:
-            # a route ends where its last lane meets a junction, and that light or sign holds
-            # the line 4 m before it: on `long10` route 9 the expert ran the light at its end
-            # (session 24, once a red light counted at the stop line)
-            entry = len(route.s) - 1
+        entry = route.next_approach(self.index)  # a junction's entry, or the route's end before one
         self.junction_distance = math.inf
         if entry is None:
             return math.inf, ""

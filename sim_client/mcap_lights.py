@@ -39,7 +39,7 @@ def episode_of(drive: Drive):
 
 
 def junction_at(town, route, entry: int):
-    """(the lane arriving, its junction or None) at route point `entry`, where the route enters a junction."""
+    """(the lane arriving, its junction or None) at route point `entry`, one of `Route.approaches`."""
     lane = town.lanes[int(route.lanes[entry - 1])]
     return lane, town.junctions[lane.end_junction] if lane.end_junction is not None else None
 
@@ -77,8 +77,8 @@ def light_frames(drive: Drive) -> np.ndarray:
         raise RecordingError(f"recording {str(drive.path)!r} has no <vehicle>/traffic: no model answered in it")
     town, route = episode.town, episode.route
     half_length = episode.world.ego_params.length / 2
-    lights = {}  # route index of a junction entry with lights -> (the lane arriving, the junction)
-    for e in route.junction_entries:
+    lights = {}  # route index of an approach to lights -> (the lane arriving, the junction)
+    for e in route.approaches:
         lane, junction = junction_at(town, route, int(e))
         if junction is not None and junction.control == "lights":
             lights[int(e)] = (lane, junction)

@@ -73,7 +73,7 @@ def timeline(drive: Drive, start: float = 0.0, end: float = math.inf, every: flo
         offset = float(direction[0] * (y - points[k, 1]) - direction[1] * (x - points[k, 0]))
         along = float(s[k] + direction[0] * (x - points[k, 0]) + direction[1] * (y - points[k, 1]))
         heading = math.degrees(wrap_angle(yaw - math.atan2(direction[1], direction[0])))
-        entry = route.next_junction_entry(k)
+        entry = route.next_approach(k)
         line, there = math.nan, "-"
         if entry is not None:
             lane, junction = junction_at(town, route, entry)

@@ -54,6 +54,23 @@ class Route:
         """(J,) indices of the points where the route enters a junction, in route order."""
         return np.nonzero(np.diff(self.in_junction.astype(int)) == 1)[0] + 1
 
+    @cached_property
+    def approaches(self) -> np.ndarray:
+        """(A,) indices of the points where the route meets a junction from a road, in route
+        order: its junction entries, and its last point where the route ends on a road, whose
+        lane runs into a junction there; that junction's light or sign holds the line before
+        it (on `long10` route 9 the expert ran the light at the route's end, session 24)."""
+        end = [] if self.in_junction[-1] else [len(self.s) - 1]
+        return np.concatenate([self.junction_entries, end]).astype(int)
+
+    def next_approach(self, index: int) -> int | None:
+        """The index of the next of `approaches` from point `index` on; None while that point
+        is in a junction, or with none ahead."""
+        if self.in_junction[index]:
+            return None
+        k = int(np.searchsorted(self.approaches, index))
+        return int(self.approaches[k]) if k < len(self.approaches) else None
+
     def next_junction_entry(self, index: int) -> int | None:
         """The index of the point where the route next enters a junction after point `index`;
         None while that point is in one, or with none ahead."""

@@ -239,6 +239,11 @@ def test_the_expert_stops_at_the_red_light_where_its_route_ends():
         scorer.step(world.step(c.steer, c.throttle, c.brake))
     assert world.ego.speed < 0.05 and expert.stopping_for() == "red_light"
     assert scorer.infractions["red_light"] == []
+    route, end = world.route, len(world.route.s) - 1
+    assert list(route.approaches) == [end] and route.next_approach(0) == route.next_approach(end) == end
+    through = _bare_world(town, _junction_route(town, "lights")[2]).route  # into the junction and out
+    assert list(through.approaches) == list(through.junction_entries) + [len(through.s) - 1]
+    assert through.next_approach(int(through.junction_entries[0])) is None  # in the junction
 
 
 def test_a_late_stop_stands_the_expert_in_the_crosswalk_at_red_labelled_red_light():
