@@ -643,8 +643,6 @@ class Controller:
         on = self.red_light.step(p, stamp)
         if not on and self.red_stand_since is not None:
             self.moved_off = 0.0  # the stop ended: the car goes on
-            if cfg.commit_span == 0:  # no creep's stop to carry the patience over
-                self.patience_since = None
         if not on or speed >= cfg.brake_speed:
             self.red_stand_since = None
             self.red_recent.clear()
@@ -675,16 +673,22 @@ class Controller:
         (`creep_window`): on route 8 (session 25) the car, standing 1.7 m past the line at
         yellow, moved off, the light turned red 0.3 m on, and that stop rolled it 1.5 m further
         while the output read 0.86-0.97; there the output sagged, and the car crept on until
-        its tail crossed the line."""
+        its tail crossed the line.
+
+        The patience of a stand (`_red_light`) carries over to the next only through a creep's
+        stop: with the output off and no stand to creep from, or once the car has driven
+        commit_after m, a stand is one of its own."""
         cfg = self.cfg
         if self.moved_off is None or cfg.commit_span == 0:
+            if not held:
+                self.patience_since = self.red_stand_since
             return None
         before, self.moved_off = self.moved_off, self.moved_off + speed * dt
         if held and self.moved_off < cfg.commit_after:
             self.moved_off = None
             return "creep"
         if before < cfg.commit_after <= self.moved_off:
-            self.patience_since = None  # a stand from here on is a stand of its own
+            self.patience_since = self.red_stand_since
         if self.moved_off >= cfg.commit_span and not held:
             self.moved_off = None
             return None

@@ -239,7 +239,7 @@ def test_a_red_light_firing_just_after_moving_off_from_a_stand_stands_the_car_ag
     assert ctrl.step(plan, 0.9, red, None, int(3.0 * S)).brake == 1.0  # 0.16 m to go: braking
 
 
-def test_a_creeps_stand_keeps_the_patience_of_the_stand_before_it():
+def test_a_creeps_stand_keeps_the_patience_of_the_stand_before_it_and_no_other_stand_does():
     """`long10` route 1, light 4037 (session 26): standing 1.1 m before the line from yellow, the
     output read 0.99 at red and 0.07 at green, and the stop ended; 0.3 m on it fired at 0.53,
     and standing it read 0.47 through the green. The creep's stand counted red_light_patience
@@ -264,6 +264,14 @@ def test_a_creeps_stand_keeps_the_patience_of_the_stand_before_it():
         ctrl.step(plan, 10.0, dark, None, int((26.5 + 0.1 * k) * S))
     assert ctrl.patience_since is None
     later = [ctrl.step(plan, 0.0, red(0.99 if k < 10 else 0.88), None, (30 + k) * S // 2).reason for k in range(20)]
+    assert set(later) == {"red_light"}
+    # a stop that ends while the car rolls (no stand to creep from) carries nothing either: on
+    # `long10` route 6's replay a stand 25 s later ended at once
+    ctrl = Controller(CFG)
+    ctrl.step(plan, 0.3, red(0.9), None, 0)  # braking under brake_speed: a stand begins
+    ctrl.step(plan, 1.0, red(0.9), None, S // 2)  # and rolls on, the stop held
+    assert ctrl.step(plan, 1.0, dark, None, 3 * S).reason == "cruise"  # off while rolling
+    later = [ctrl.step(plan, 0.0, red(0.99 if k < 10 else 0.88), None, (50 + k) * S // 2).reason for k in range(20)]
     assert set(later) == {"red_light"}
 
 
