@@ -377,10 +377,8 @@ class ControllerConfig:
     only once its free distance is at least `start_gap` m.
     The safety program sweeps a `collision_buffer` (length, width) box along the plan; it was
     3.7 m long, shorter than the car, which let its bumper reach what it stopped for. Static
-    points already inside that box where the car stands, beside it behind its front axle
-    (x < wheelbase / 2), are swept with its body alone (`ego_size`): with the margin nothing
-    would be free, not even straight on; by the front overhang they keep the margin, which
-    the car's front swings into as it turns.
+    points already inside that box where the car stands are swept with its body alone
+    (`ego_size`): with the margin nothing would be free, not even straight on.
     """
 
     steering: str = "pure_pursuit"

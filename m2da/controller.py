@@ -243,16 +243,9 @@ def static_free(samples: np.ndarray, static: np.ndarray, cfg: ControllerConfig) 
     light output then held route 6's car inside the junction for 44 s, after which it nudged 60
     degrees left into the opposite lanes, and taken back; in session 26 no firing held it there,
     it drove on past the pole (DS 99.6), and the replays of routes 1, 2, 5, 7, 8 and 9 change
-    nowhere before main's own first change.
-
-    Only those beside the car behind its front axle (x < wheelbase / 2): the car turns about
-    its centre, so a point beside the front overhang comes nearer the body as soon as the car
-    turns toward it. On `long10` route 3 (session 27) a nudge round a car standing 30 degrees
-    askew in a junction ended with its corner 0.17 m off the right front (x 2.1-2.4 m), the
-    plan went straight for 2 m and then right, pure pursuit steered right at once and the car
-    struck the corner; route 6's pole stood at x 0.4-0.6 m."""
+    nowhere before main's own first change."""
     here = np.array([[0.0, 0.0, 0.0, *cfg.collision_buffer]])
-    inside = (point_box_gap(static, here)[0] <= 0) & (static[:, 0] < cfg.wheelbase / 2)
+    inside = point_box_gap(static, here)[0] <= 0
     free = min(free_distance_points(samples, static[~inside], cfg.collision_buffer),
                free_distance_points(samples, static[inside], cfg.ego_size))
     return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)

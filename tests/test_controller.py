@@ -734,19 +734,17 @@ def test_a_turn_blocked_by_a_pole_on_its_inside_is_put_off_by_going_straight_on_
         ControllerConfig(late_turn_after=CFG.nudge_after + 1)
 
 
-def test_a_point_inside_the_buffers_margin_beside_the_car_lets_it_go_on_and_one_by_its_front_does_not():
+def test_a_pole_inside_the_buffers_margin_at_the_cars_side_blocks_a_turn_into_it_not_straight_on():
     # `long10` route 6 (sessions 23 and 26) stood with a light pole 0.17 m off its right side,
-    # inside the swept box's 0.2 m margin: with the box nothing was free, not even straight on.
-    # It stood at x 0.4-0.6 m; on route 3 (session 27) the corner of a car standing askew, 0.17 m
-    # off the right front at x 2.1-2.4 m, was struck as the car turned right
+    # inside the swept box's 0.2 m margin: with the box nothing was free, not even straight on
     side = CFG.ego_size[1] / 2 + 0.17
+    pole = np.array([[1.8, -side]])  # by the front right corner
     s = np.arange(1, 11) * 1.5
     right = np.stack([8 * np.sin(s / 8), -8 * (1 - np.cos(s / 8))], 1)
-    for plan in (STRAIGHT, right):
-        beside = Controller(CFG).step(plan, 0.0, np.zeros(3), None, 0, np.array([[0.5, -side]]))
-        assert beside.reason == "cruise" and beside.s1 == pytest.approx(CFG.sweep_distance)
-        front = Controller(CFG).step(plan, 0.0, np.zeros(3), None, 0, np.array([[2.2, -side]]))
-        assert front.reason == "obstacle" and front.s1 == 0.0
+    straight = Controller(CFG).step(STRAIGHT, 0.0, np.zeros(3), None, 0, pole)
+    assert straight.reason == "cruise" and straight.s1 == pytest.approx(CFG.sweep_distance)
+    turning = Controller(CFG).step(right, 0.0, np.zeros(3), None, 0, pole)
+    assert turning.reason == "obstacle" and turning.s1 == 0.0
     # the same offset farther on is in the margin of the box swept there: it blocks as before
     ahead = np.array([[12.0, side]])
     assert Controller(CFG).step(STRAIGHT, 0.0, np.zeros(3), None, 0, ahead).s1 < CFG.sweep_distance
