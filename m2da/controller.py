@@ -630,7 +630,9 @@ class Controller:
         A creep's stand (`_after_stand`) counts the patience from the stand before it: at
         route 1's light 4037 (session 26) the output ended a stand at green, fired again 0.3 m
         on at 0.53 and read 0.47 standing there; 20 s counted anew outlasted the green, and
-        the car stood until the next one, about 25 s lost."""
+        the car stood until the next one, about 25 s lost. Driven so (session 27), that stop
+        ended at green, but 0.1 m on the output rose to 0.61-0.69, another creep's stop whose
+        rise over 0.47 held it (as a light turning yellow would) through that green."""
         cfg = self.cfg
         if self.red_stand_since is not None:
             if (stamp - self.patience_since) * 1e-9 >= cfg.red_light_patience:
