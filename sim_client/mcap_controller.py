@@ -131,9 +131,11 @@ def obstacle_cells(lidar: bytes, cfg: M2DAConfig) -> np.ndarray | None:
     return static_obstacles(lidar_bev(points, cfg.lidar), cfg.lidar, cfg.controller.lidar_obstacle_points)
 
 
+@functools.lru_cache(maxsize=4)
 def checkpoint_config(path: str | Path, digest: str | None) -> M2DAConfig:
     """The model config in a checkpoint's safetensors header, read without torch; `digest`
-    (sha256 hex, the drive's) must be the file's where given."""
+    (sha256 hex, the drive's) must be the file's where given. Read and hashed once per
+    (path, digest): `drive_config` and `config_note` both ask for it."""
     path = Path(path)
     try:
         data = path.read_bytes()

@@ -66,18 +66,20 @@ class Route:
     def next_approach(self, index: int) -> int | None:
         """The index of the next of `approaches` from point `index` on; None while that point
         is in a junction, or with none ahead."""
-        if self.in_junction[index]:
-            return None
-        k = int(np.searchsorted(self.approaches, index))
-        return int(self.approaches[k]) if k < len(self.approaches) else None
+        return self._next_of(self.approaches, index)
 
     def next_junction_entry(self, index: int) -> int | None:
         """The index of the point where the route next enters a junction after point `index`;
         None while that point is in one, or with none ahead."""
+        return self._next_of(self.junction_entries, index)
+
+    def _next_of(self, indices: np.ndarray, index: int) -> int | None:
+        """The first of the sorted point `indices` (J,) at or after point `index`, outside a
+        junction (an entry is the first point in one, so at `index` it is passed)."""
         if self.in_junction[index]:
             return None
-        k = int(np.searchsorted(self.junction_entries, index, side="right"))
-        return int(self.junction_entries[k]) if k < len(self.junction_entries) else None
+        k = int(np.searchsorted(indices, index))
+        return int(indices[k]) if k < len(indices) else None
 
 
 def build_route(town: Town, lane_ids: list[int], route_id: str = "route") -> Route:
