@@ -99,6 +99,7 @@ import numpy as np
 
 from .config import ControllerConfig
 from .geometry import boxes_overlap, point_box_gap, wrap_angle
+from .side_memory import SideMemory, steer_limits
 from .tracking import Tracks
 
 STANDING = 0.1  # m/s: below this the car stands (as the stop sign rule of the leaderboard counts it)
@@ -480,6 +481,7 @@ class Controller:
         self.speed.reset()
         self.nudge = Nudge(self.cfg)
         cfg = self.cfg
+        self.side_memory = SideMemory(cfg.side_band, cfg.ego_size)
         self.red_light = Held(cfg.signal_hold, cfg.red_light_threshold, cfg.signal_release * cfg.red_light_threshold,
                               cfg.signal_drop)
         self.stop_sign = Held(cfg.signal_hold, cfg.stop_sign_threshold)
@@ -513,6 +515,7 @@ class Controller:
 
         fixed = np.zeros((0, 2)) if static is None else np.asarray(static, dtype=float).reshape(-1, 2)
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
+        beside = self.side_memory.update(fixed, speed, yaw, stamp)  # with what it saw there and sees no more
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
         red_light = self._red_light(traffic[0], speed, stamp)
         after_stand = self._after_stand(red_light, speed, dt)
@@ -561,6 +564,9 @@ class Controller:
         steer = self._steer(waypoints, speed) if moving else 0.0
         if cfg.steering == "pid":
             steer = float(np.clip(self.turn.step(steer), -1.0, 1.0))
+        margin = (cfg.collision_buffer[1] - cfg.ego_size[1]) / 2
+        left, right = steer_limits(beside, cfg.ego_size[1], margin, cfg.wheelbase, math.radians(cfg.max_steer_angle))
+        steer = min(max(steer, -right), left)  # the inner side does not sweep into what stands beside it
         brake = target < cfg.brake_speed or speed > cfg.brake_ratio * target
         delta = float(np.clip(target - speed, 0.0, cfg.max_speed_delta))
         throttle = 0.0 if brake else float(np.clip(self.speed.step(delta), 0.0, cfg.max_throttle))
