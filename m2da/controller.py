@@ -85,6 +85,12 @@ counts from `static_gap` m before them, so that a car stopped behind one has roo
 around it: a car that has stood blocked by static obstacles for `nudge_after` s drives
 straight on, shifted sideways past them (`Nudge`). With the LiDAR brake alone, a car that had drifted to the
 kerb stood behind a parked car for good (`make demo`, `smoke_0`).
+
+What stands beside the body, from its centre to its front and within `side_band` m of its
+sides, limits the steer toward it, so that the turning car's inner side keeps the swept box's
+margin from it; the LiDAR does not see there, so the points it saw are remembered
+(`side_memory`). The sweep follows the plan, and pure pursuit cuts inside it: on `long10`
+route 3 (session 27) the car turned into the corner of a car standing askew beside it.
 """
 
 from __future__ import annotations
@@ -510,6 +516,8 @@ class Controller:
             raise ValueError(f"waypoints of shape {waypoints.shape}: expected (W >= 2, 2)")
         if not np.all(np.isfinite(waypoints)) or not math.isfinite(speed):
             raise ValueError("waypoints or speed hold NaN or infinite values")
+        if yaw is not None and not math.isfinite(yaw):
+            raise ValueError(f"yaw={yaw}: expected a finite compass heading in rad, or None")
         speed = max(speed, 0.0)
         desired = float(np.linalg.norm(waypoints[1] - waypoints[0])) / cfg.waypoint_dt
 

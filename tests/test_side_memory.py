@@ -105,3 +105,9 @@ def test_a_car_does_not_turn_its_side_into_the_corner_beside_it_that_the_lidar_n
 def test_a_negative_side_band_is_refused_by_name():
     with pytest.raises(ConfigError, match="controller.side_band=-1"):
         ControllerConfig(side_band=-1.0)
+
+
+def test_a_compass_that_reads_nan_is_refused_by_name():
+    with pytest.raises(ValueError, match="yaw=nan"):
+        Controller(ControllerConfig()).step(np.array([[1.0, 0.0], [2.0, 0.0]]), 1.0, np.zeros(3), None, 0,
+                                            np.zeros((0, 2)), math.nan)
