@@ -376,9 +376,9 @@ class ControllerConfig:
     the car goes straight on until the plan learnt there is free. A standing car moves off
     only once its free distance is at least `start_gap` m. Static points beside the body, from
     its centre to its front and at most `side_band` m off its sides (0: off), limit the steer
-    toward them, so that the body's inner side keeps the `collision_buffer`'s margin from them
-    in the turn; they are remembered there, moved with the car's own motion, where the LiDAR
-    cannot see them (`side_memory`).
+    toward them, so that the body's inner side keeps `side_margin` m from them in the turn;
+    they are remembered there, moved with the car's own motion, where the LiDAR cannot see
+    them (`side_memory`).
     The safety program sweeps a `collision_buffer` (length, width) box along the plan; it was
     3.7 m long, shorter than the car, which let its bumper reach what it stopped for. Static
     points already inside that box where the car stands are swept with its body alone
@@ -439,6 +439,7 @@ class ControllerConfig:
     late_turn_after: float = 2.0
     late_turn_max: float = 5.0
     side_band: float = 1.0
+    side_margin: float = 0.15
 
     def __post_init__(self):
         _check(self.pid_window >= 2, "controller.pid_window", self.pid_window, ">= 2")
@@ -484,7 +485,8 @@ class ControllerConfig:
         _check(0 <= self.late_turn_after <= self.nudge_after and self.late_turn_max >= 0, "controller.late_turn",
                (self.late_turn_after, self.late_turn_max), f"after in [0, nudge_after = {self.nudge_after}] s, "
                "max >= 0 m (0: never)")
-        _check(self.side_band >= 0, "controller.side_band", self.side_band, ">= 0 m (0: off)")
+        _check(self.side_band >= 0 and self.side_margin >= 0, "controller.side_band, side_margin",
+               (self.side_band, self.side_margin), ">= 0 m (side_band 0: off)")
         _check(self.lidar_obstacle_points >= 0, "controller.lidar_obstacle_points", self.lidar_obstacle_points,
                ">= 0 points (0: no LiDAR obstacles)")
 

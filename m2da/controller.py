@@ -87,8 +87,8 @@ straight on, shifted sideways past them (`Nudge`). With the LiDAR brake alone, a
 kerb stood behind a parked car for good (`make demo`, `smoke_0`).
 
 What stands beside the body, from its centre to its front and within `side_band` m of its
-sides, limits the steer toward it, so that the turning car's inner side keeps the swept box's
-margin from it; the LiDAR does not see there, so the points it saw are remembered
+sides, limits the steer toward it, so that the turning car's inner side keeps `side_margin` m
+from it; the LiDAR does not see there, so the points it saw are remembered
 (`side_memory`). The sweep follows the plan, and pure pursuit cuts inside it: on `long10`
 route 3 (session 27) the car turned into the corner of a car standing askew beside it.
 """
@@ -572,8 +572,8 @@ class Controller:
         steer = self._steer(waypoints, speed) if moving else 0.0
         if cfg.steering == "pid":
             steer = float(np.clip(self.turn.step(steer), -1.0, 1.0))
-        margin = (cfg.collision_buffer[1] - cfg.ego_size[1]) / 2
-        left, right = steer_limits(beside, cfg.ego_size[1], margin, cfg.wheelbase, math.radians(cfg.max_steer_angle))
+        left, right = steer_limits(beside, cfg.ego_size[1], cfg.side_margin, cfg.wheelbase,
+                                   math.radians(cfg.max_steer_angle))
         steer = min(max(steer, -right), left)  # the inner side does not sweep into what stands beside it
         brake = target < cfg.brake_speed or speed > cfg.brake_ratio * target
         delta = float(np.clip(target - speed, 0.0, cfg.max_speed_delta))

@@ -15,10 +15,15 @@ a m ahead of the centre stays at least m off it when
 
     R - w/2 >= (a^2 + g^2 - m^2) / (2 (g - m)),
 
-and `steer_limits` turns that into the most steer toward each side, with m the
-`collision_buffer`'s margin (0.2 m: a LiDAR cell of the shipped `lite` is 0.25 m, and the
-corner lay 0.12-0.15 m nearer than the centre of the nearest cell). A point at or inside
-that margin allows no turn toward it at all.
+and `steer_limits` turns that into the most steer toward each side, with m
+`controller.side_margin`. The points are the centres of LiDAR cells (0.25 m in the shipped
+`lite`), and what returned in a cell may lie half a cell nearer; route 3's corner lay 0.02-
+0.04 m nearer still than the nearest return. The margin is 0.15 m: 0.2 m (the swept box's)
+held route 6's car from the sharp right turn past its light pole that its drive of session 26
+had made without touching it (-0.58 for -0.83 in the replay); driven so, it came out of the
+turn 25 degrees off its route, into the lanes of the road it turned into, and stood there,
+and an oncoming car struck it as it nudged on (DS 41.7, `2cdd9a9`). A point at or inside the
+margin allows no turn toward it at all.
 
 `SideMemory` keeps the points it was given in the band from the centre to the front and at
 most `side_band` m off the sides, moves them with the car's own motion (speed and compass),

@@ -48,7 +48,7 @@ def test_side_memory_keeps_only_the_band_beside_the_body_and_a_standing_car_keep
 @pytest.mark.parametrize("x, gap", [(2.3, 0.1), (1.5, 0.3), (2.0, 0.6)])
 def test_the_steer_limit_is_the_sharpest_turn_whose_inner_side_keeps_the_margin_from_a_point(x, gap):
     """The simulator's car, turning right at the limit for a point beside it, passes it the
-    margin (0.2 m) off; a steer 0.05 sharper comes nearer."""
+    margin off; a steer 0.05 sharper comes nearer."""
     params, margin = VehicleParams(), 0.2
     point = np.array([[x, -(BODY[1] / 2 + margin + gap)]])
     left, right = steer_limits(point, BODY[1], margin, params.wheelbase, params.max_steer)
@@ -99,11 +99,11 @@ def _drive_past_an_askew_car(side_band: float) -> float:
 
 def test_a_car_does_not_turn_its_side_into_the_corner_beside_it_that_the_lidar_no_longer_sees():
     assert _drive_past_an_askew_car(0.0) < 0  # pure pursuit turns at once: the side strikes the corner
-    assert _drive_past_an_askew_car(ControllerConfig().side_band) > 0.05  # straight on until past it
+    assert _drive_past_an_askew_car(ControllerConfig().side_band) > 0.02  # straight on until past it (0.039 m)
 
 
 def test_a_negative_side_band_is_refused_by_name():
-    with pytest.raises(ConfigError, match="controller.side_band=-1"):
+    with pytest.raises(ConfigError, match=r"controller.side_band, side_margin=\(-1.0, 0.15\)"):
         ControllerConfig(side_band=-1.0)
 
 
