@@ -487,7 +487,7 @@ class Controller:
         self.speed.reset()
         self.nudge = Nudge(self.cfg)
         cfg = self.cfg
-        self.side_memory = SideMemory(cfg.side_band, cfg.ego_size)
+        self.side_memory = SideMemory(cfg.side_band, cfg.ego_size, STANDING)
         self.red_light = Held(cfg.signal_hold, cfg.red_light_threshold, cfg.signal_release * cfg.red_light_threshold,
                               cfg.signal_drop)
         self.stop_sign = Held(cfg.signal_hold, cfg.stop_sign_threshold)

@@ -42,15 +42,16 @@ import numpy as np
 from .geometry import wrap_angle
 
 GRID = 0.05  # m: remembered points nearer each other than this are one
-STANDING = 0.1  # m/s: below this the car has not moved
 
 
 class SideMemory:
     """update(points, speed, yaw, stamp) -> the points (N, 2) m in the ego frame beside the body, seen or remembered."""
 
-    def __init__(self, band: float, body: tuple[float, float]):
-        """band: m off the body's sides (0: none); body: (length, width) m."""
+    def __init__(self, band: float, body: tuple[float, float], standing: float):
+        """band: m off the body's sides (0: none); body: (length, width) m; standing: m/s below
+        which the car has not moved."""
         self.band = band
+        self.standing = standing
         self.front = body[0] / 2  # m: the body's front from its centre
         self.half_width = body[1] / 2
         self.points = np.zeros((0, 2))  # m, ego frame at the last update
@@ -76,7 +77,7 @@ class SideMemory:
         last_stamp, last_speed, last_yaw = self.last
         turned = 0.0 if yaw is None or last_yaw is None else wrap_angle(yaw - last_yaw)
         mean_speed = (speed + last_speed) / 2
-        driven = mean_speed * (stamp - last_stamp) * 1e-9 if mean_speed >= STANDING else 0.0
+        driven = mean_speed * (stamp - last_stamp) * 1e-9 if mean_speed >= self.standing else 0.0
         shifted = self.points - driven * np.array([math.cos(turned / 2), math.sin(turned / 2)])
         c, s = math.cos(turned), math.sin(turned)
         self.points = shifted @ np.array([[c, -s], [s, c]])  # rotated by -turned

@@ -21,7 +21,7 @@ def _in_ego_frame(points: np.ndarray, car: VehicleState) -> np.ndarray:
 def test_a_point_seen_beside_the_body_moves_with_the_car_through_a_turn_until_it_is_behind_its_centre():
     params, car = VehicleParams(), VehicleState(0.0, 0.0, 0.3, speed=2.0)
     world = np.array([[2.0 * math.cos(0.3) + 1.3 * math.sin(0.3), 2.0 * math.sin(0.3) - 1.3 * math.cos(0.3)]])
-    memory = SideMemory(1.0, BODY)
+    memory = SideMemory(1.0, BODY, 0.1)
     seen = memory.update(_in_ego_frame(world, car), car.speed, car.yaw, 0)
     np.testing.assert_allclose(seen, [[2.0, -1.3]], atol=1e-9)
     for k in range(1, 30):  # the LiDAR sees it no more; the car turns left at 2 m/s
@@ -36,13 +36,13 @@ def test_a_point_seen_beside_the_body_moves_with_the_car_through_a_turn_until_it
 
 
 def test_side_memory_keeps_only_the_band_beside_the_body_and_a_standing_car_keeps_it_where_it_was():
-    memory = SideMemory(1.0, BODY)
+    memory = SideMemory(1.0, BODY, 0.1)
     points = np.array([[1.0, -1.2], [1.0, 1.9], [2.0, -2.5], [3.0, -1.0], [-0.5, 1.0]])
     np.testing.assert_allclose(memory.update(points, 0.0, 0.0, 0), points[:2])
     for k in range(1, 200):  # 10 s at rest, its speedometer reading up to 0.09 m/s
         kept = memory.update(np.zeros((0, 2)), 0.09 * (k % 2), 0.0, k * 50_000_000)
     np.testing.assert_allclose(kept, points[:2])
-    assert len(SideMemory(0.0, BODY).update(points, 0.0, 0.0, 0)) == 0
+    assert len(SideMemory(0.0, BODY, 0.1).update(points, 0.0, 0.0, 0)) == 0
 
 
 @pytest.mark.parametrize("x, gap", [(2.3, 0.1), (1.5, 0.3), (2.0, 0.6)])
