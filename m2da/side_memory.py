@@ -65,7 +65,7 @@ class SideMemory:
         if self.last is not None:
             self._move(stamp, speed, yaw)
         self.last = (stamp, speed, yaw)
-        both = np.vstack([points[self._within(points)], self.points])
+        both = np.vstack([points, self.points])  # those given first: a point given now is kept as given
         both = both[self._within(both)]
         _, first = np.unique(np.round(both / GRID).astype(np.int64), axis=0, return_index=True)
         self.points = both[np.sort(first)]
