@@ -51,3 +51,10 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
                       np.stack([hl, -hw], 1)], 1)  # (N, 4, 2)
     rot = np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1)  # (N, 2, 2)
     return np.einsum("nij,nkj->nki", rot, local) + boxes[:, None, :2]
+
+
+def to_frame(xy: np.ndarray, x: float, y: float, yaw: float) -> np.ndarray:
+    """World points (N, 2) -> the frame of a pose (x, y, yaw) (x forward, y left), (N, 2) m."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = np.asarray(xy, dtype=float).reshape(-1, 2) - [x, y]
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])

@@ -12,7 +12,6 @@ goes): both answer `at(topic, stamp)`, `last_json` and `metadata`.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import cv2
@@ -22,7 +21,7 @@ from tqdm import tqdm
 
 from client import foxglove
 from client.messages import Control, Plan, State, Traffic
-from m2da.geometry import box_corners
+from m2da.geometry import box_corners, to_frame
 
 from .mcap_controller import obstacle_cells, recorded_config
 from .mcap_lights import ego_pose
@@ -186,9 +185,7 @@ def _pose(drive: Drive, stamp: int) -> tuple[float, float, float] | None:
 
 
 def _to_ego(xy: np.ndarray, pose: tuple[float, float, float]) -> np.ndarray:
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    d = np.asarray(xy, float) - pose[:2]
-    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+    return to_frame(xy, *pose)
 
 
 def _is_jpeg(payload: bytes) -> bool:

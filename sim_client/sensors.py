@@ -16,7 +16,7 @@ import numpy as np
 
 from m2da import objects
 from m2da.config import ObjectMapConfig
-from m2da.geometry import wrap_angle
+from m2da.geometry import to_frame, wrap_angle
 
 from .camera import CAMERAS, Renderer
 from .lidar import Lidar, LidarSpec
@@ -126,7 +126,4 @@ def future_waypoints(poses: np.ndarray, index: int, count: int = 10, every: int 
     if poses.ndim != 2 or poses.shape[1] != 3 or not 0 <= index < len(poses):
         raise ValueError(f"poses of shape {poses.shape}, index {index}: expected (T, 3) and 0 <= index < T")
     picks = np.minimum(index + every * np.arange(1, count + 1), len(poses) - 1)
-    x, y, yaw = poses[index]
-    d = poses[picks, :2] - [x, y]
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+    return to_frame(poses[picks, :2], *poses[index])

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from m2da.geometry import boxes_overlap, point_box_gap, wrap_angle
+from m2da.geometry import boxes_overlap, point_box_gap, to_frame, wrap_angle
 
 from . import vehicle
 from .route import Route
@@ -626,6 +626,4 @@ class World:
 
     def to_ego(self, xy: np.ndarray) -> np.ndarray:
         """World points (N, 2) -> ego frame (x forward, y left)."""
-        c, s = math.cos(self.ego.yaw), math.sin(self.ego.yaw)
-        d = np.asarray(xy, dtype=float).reshape(-1, 2) - self.ego.position
-        return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+        return to_frame(xy, self.ego.x, self.ego.y, self.ego.yaw)

@@ -5,7 +5,7 @@ import pytest
 
 from m2da.config import ConfigError, ControllerConfig
 from m2da.controller import Controller
-from m2da.geometry import box_corners, point_box_gap
+from m2da.geometry import box_corners, point_box_gap, to_frame
 from m2da.side_memory import SideMemory, steer_limits
 from sim_client.vehicle import VehicleParams, VehicleState, step
 
@@ -13,9 +13,7 @@ BODY = (4.6, 1.9)
 
 
 def _in_ego_frame(points: np.ndarray, car: VehicleState) -> np.ndarray:
-    c, s = math.cos(car.yaw), math.sin(car.yaw)
-    d = np.asarray(points, dtype=float).reshape(-1, 2) - car.position
-    return np.column_stack([c * d[:, 0] + s * d[:, 1], c * d[:, 1] - s * d[:, 0]])
+    return to_frame(points, car.x, car.y, car.yaw)
 
 
 def test_a_point_seen_beside_the_body_moves_with_the_car_through_a_turn_until_it_is_behind_its_centre():
