@@ -15,10 +15,13 @@ digest, so a stopped evaluation goes on where it stopped. --time-limit cuts ever
 expert's too, after that many seconds of driving (for machines too slow to drive whole
 routes); the table then compares the first seconds of each route.
 
---by-route drives each route as its own part, in --out-dir/<route id>/, and merges the parts
-into the files of the suite (`sim_client.merge_results`): a whole `long10` takes hours on a
-laptop CPU, and a stopped evaluation then goes on from the route it stopped in, with every
-route done before reused. --workers N drives N routes at once, each as its own vehicle
+--repetition K drives the K-th repetition alone (its traffic; files `..._r<K>.json`), so that
+the repetitions of a suite, too, can be driven one sitting at a time and joined by
+`sim_client.merge_results`. --by-route drives each route as its own part, in
+--out-dir/<route id>/, and merges the parts into the files of the suite
+(`sim_client.merge_results`): a whole `long10` takes hours on a laptop CPU, and a stopped
+evaluation then goes on from the route it stopped in, with every route done before reused.
+--workers N drives N routes at once, each as its own vehicle
 through one shared service, which batches their frames (for a GPU, or a CPU with cores to
 spare: the simulator takes one core a route). --connect drives through a service that is
 already running, e.g. on a GPU host:
@@ -82,12 +85,14 @@ class Serving:
 
 def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
              only: list[int] | None = None, deadline_s: float = 2.0, record: bool = False,
-             by_route: bool = False, serving: Serving = Serving()) -> list[Path]:
+             by_route: bool = False, serving: Serving = Serving(), repetition: int | None = None) -> list[Path]:
     """The results files: the expert's first, then one per checkpoint. record: each checkpoint's
     drives are also written as MCAP beside its results file: <checkpoint name>_<suite>.mcap for
     one drive, <checkpoint name>_<suite>_<route>_r<rep>.mcap for several (`run.Recording`).
     by_route: each route is driven into out_dir/<route id>/ and the parts merged, with
-    serving.workers > 1 that many at once (`drive_parts`)."""
+    serving.workers > 1 that many at once (`drive_parts`). repetition: instead of `repetitions`,
+    drive that one alone (1-based: the traffic the K-th repetition of any run has), into files
+    named <agent>_<suite>_r<K>.json, which `merge_results` joins with the other repetitions."""
     routes = load_suite(suite)
     indices = list(range(len(routes))) if only is None else list(only)
     bad = [i for i in indices if not 0 <= i < len(routes)]
@@ -95,21 +100,29 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
         raise ResultsError(f"route indices {bad} are not in suite {suite} (0-{len(routes) - 1})")
     if serving.connect is not None and len(checkpoints) != 1:
         raise ResultsError(f"a service at {serving.connect} serves one checkpoint; got {len(checkpoints)}")
+    if repetition is not None and repetition < 1:
+        raise ResultsError(f"repetition {repetition}: expected a repetition number >= 1")
     if by_route:
         if serving.workers > 1:
-            drive_parts(checkpoints, suite, repetitions, out_dir, time_limit_s, indices, deadline_s, record, serving)
+            drive_parts(checkpoints, suite, repetitions, out_dir, time_limit_s, indices, deadline_s, record, serving,
+                        repetition)
         parts = [evaluate(checkpoints, suite, repetitions, out_dir / routes[i]["route_id"], time_limit_s, [i],
-                          deadline_s, record, serving=serving) for i in indices]
+                          deadline_s, record, serving=serving, repetition=repetition) for i in indices]
         return [merged(out_dir / agent[0].name, agent) for agent in zip(*parts)]
     routes = [routes[i] for i in indices]
     out_dir.mkdir(parents=True, exist_ok=True)
     setup = {"suite": suite, "routes": [r["route_id"] for r in routes], "repetitions": repetitions,
              "time_limit_s": time_limit_s, "code": code_version()}
-    paths = [out_dir / f"expert_{suite}.json"]
+    driven: int | list[int] = repetitions
+    suffix = ""
+    if repetition is not None:  # that one alone: the results say so, and are not those of all `repetitions`
+        setup = {**setup, "repetitions": 1, "repetition": repetition}
+        driven, suffix = [repetition - 1], f"_r{repetition}"
+    paths = [out_dir / f"expert_{suite}{suffix}.json"]
     if not done(paths[0], setup):
-        write(paths[0], run_suite(routes, ExpertAgent, repetitions, time_limit_s=time_limit_s), setup)
+        write(paths[0], run_suite(routes, ExpertAgent, driven, time_limit_s=time_limit_s), setup)
     for ckpt in checkpoints:
-        path = out_dir / f"{Path(ckpt).stem}_{suite}.json"
+        path = out_dir / f"{Path(ckpt).stem}_{suite}{suffix}.json"
         of_this = {**setup, "checkpoint_digest": checkpoint_digest(ckpt)}  # other weights at that path: run again
         if not done(path, of_this):
             with serving.service(ckpt) as (client, info):
@@ -117,7 +130,7 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
                     print(f"evaluate: {ckpt} is UNTRAINED (random weights)", flush=True)
                 recording = (Recording(path.with_suffix(".mcap"), metadata={"suite": suite, **service_metadata(info)})
                              if record else None)
-                out = run_suite(routes, lambda: ServiceAgent(client, deadline_s), repetitions,
+                out = run_suite(routes, lambda: ServiceAgent(client, deadline_s), driven,
                                 time_limit_s=time_limit_s, recording=recording)
                 out["service"] = [info]
             write(path, out, of_this)
@@ -126,7 +139,8 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
 
 
 def drive_parts(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
-                indices: list[int], deadline_s: float, record: bool, serving: Serving) -> None:
+                indices: list[int], deadline_s: float, record: bool, serving: Serving,
+                repetition: int | None = None) -> None:
     """Drive the route parts `indices` of each checkpoint `serving.workers` at a time, each part
     in a child `evaluate` of its own (the expert's drive of that route first) as vehicle
     ego<index>, all sharing one service: the one at `serving.connect`, or one started here on
@@ -146,6 +160,7 @@ def drive_parts(checkpoints: list[str], suite: str, repetitions: int, out_dir: P
                        str(repetitions), "--only", str(i), "--out-dir", str(part), "--deadline-ms",
                        str(deadline_s * 1e3), "--connect", endpoint, "--vehicle", f"ego{i}",
                        *(["--time-limit", str(time_limit_s)] if time_limit_s is not None else []),
+                       *(["--repetition", str(repetition)] if repetition is not None else []),
                        *(["--record"] if record else [])]
                 jobs.append((cmd, part / f"{Path(ckpt).stem}.log"))
             failed = run_children(jobs, serving.workers, f"{Path(ckpt).stem} on {suite}")
@@ -230,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("checkpoints", nargs="+", help="checkpoints to evaluate, each in its own service")
     parser.add_argument("--suite", choices=SUITES, default="long10")
     parser.add_argument("--repetitions", type=int, default=3)
+    parser.add_argument("--repetition", type=int, metavar="K",
+                        help="instead of --repetitions, drive repetition K alone (1-based: the K-th one's "
+                             "traffic), into <agent>_<suite>_rK.json, for merge_results")
     parser.add_argument("--only", type=int, nargs="+", help="only these route indices")
     parser.add_argument("--time-limit", type=float, metavar="SECONDS", help="cut every route after this long")
     parser.add_argument("--deadline-ms", type=float, default=2000.0,
@@ -253,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"checkpoints {missing} do not exist")
     if args.repetitions < 1:
         parser.error(f"--repetitions {args.repetitions}: expected >= 1")
+    if args.repetition is not None and args.repetition < 1:
+        parser.error(f"--repetition {args.repetition}: expected a repetition number >= 1")
     if args.workers < 1 or (args.workers > 1 and not args.by_route):
         parser.error(f"--workers {args.workers}: expected >= 1, and more than 1 only with --by-route")
     if args.connect is not None:
@@ -263,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         paths = evaluate(args.checkpoints, args.suite, args.repetitions, args.out_dir, args.time_limit, args.only,
                          args.deadline_ms / 1e3, args.record, args.by_route,
-                         Serving(args.connect, args.vehicle, args.workers, args.device))
+                         Serving(args.connect, args.vehicle, args.workers, args.device), args.repetition)
         text = table(paths)
     except (ServiceExited, ResultsError, PartsFailed) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)

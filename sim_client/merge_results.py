@@ -3,12 +3,15 @@
     python -m sim_client.merge_results runs/whole*/m2da_lite_long10.json --out runs/long10/m2da_lite_long10.json
 
 On a machine that drives a whole route in half an hour, a suite is driven a route at a time
-(`sim_client.evaluate --only N`), over several sittings. The parts must hold the same agent
-(the expert, or one checkpoint digest), suite, repetitions and time limit, and no route twice.
-The code each part was driven with may differ: the merged file lists each part's file, routes
-and code under `evaluation.parts`. Records are put in the suite's route order, re-indexed, and
-scored again per repetition (`scoring.results`), so `sim_client.results_table` compares the
-merged file with an expert's of the same routes.
+(`sim_client.evaluate --only N`), and a repetition at a time (`--repetition K`), over several
+sittings. The parts must hold the same agent (the expert, or one checkpoint digest), suite and
+time limit, no route in the same repetition twice, and every repetition the same routes. A
+record's repetition is the one it says (`repetition`, the 0-based index `run_suite` keeps),
+else its place in its file (older files). The code each part was driven with may differ: the
+merged file lists each part's file, routes, repetitions and code under `evaluation.parts`.
+Records are put in repetition and then the suite's route order, re-indexed, and scored again
+per repetition (`scoring.results`), so `sim_client.results_table` compares the merged file
+with an expert's of the same routes.
 """
 
 from __future__ import annotations
@@ -23,18 +26,28 @@ from .run import SUITES, load_suite
 from .scoring import results
 
 
-def repetition_blocks(path: Path, out: dict) -> list[list[dict]]:
-    """The file's records split by repetition (they are stored repetition after repetition)."""
+def repetition_blocks(path: Path, out: dict) -> dict[int, list[dict]]:
+    """The file's records by the 0-based index of their repetition (they are stored repetition
+    after repetition; a record without 'repetition' is of its block's place in the file)."""
     records, count = out["_checkpoint"]["records"], out["repetitions"]["count"]
     if count < 1 or len(records) % count:
         raise ResultsError(f"{path}: {len(records)} records do not split into {count} repetitions")
     n = len(records) // count
-    blocks = [records[k * n:(k + 1) * n] for k in range(count)]
-    routes = [r["route_id"] for r in blocks[0]]
-    for k, block in enumerate(blocks[1:], 2):
+    blocks: dict[int, list[dict]] = {}
+    for k in range(count):
+        block = records[k * n:(k + 1) * n]
+        reps = {r.get("repetition", k) for r in block}
+        if len(reps) > 1:
+            raise ResultsError(f"{path}: the records of block {k + 1} say repetitions {sorted(reps)}")
+        rep = reps.pop()
+        if rep in blocks:
+            raise ResultsError(f"{path}: repetition {rep + 1} is in it twice")
+        blocks[rep] = block
+    routes = [r["route_id"] for r in next(iter(blocks.values()))]
+    for rep, block in blocks.items():
         if [r["route_id"] for r in block] != routes:
-            raise ResultsError(f"{path}: repetition {k} drove {[r['route_id'] for r in block]}, "
-                               f"repetition 1 {routes}")
+            raise ResultsError(f"{path}: repetition {rep + 1} drove {[r['route_id'] for r in block]}, "
+                               f"another {routes}")
     return blocks
 
 
@@ -54,31 +67,41 @@ def merge(paths: list[Path]) -> dict:
     agent = the_same(parts, "agent", agent_of)
     setup = {key: the_same(parts, key, lambda o, key=key: (o.get("evaluation") or {}).get(key))
              for key in ("suite", "time_limit_s")}
-    count = the_same(parts, "repetitions", lambda o: o["repetitions"]["count"])
     blocks = {p: repetition_blocks(p, o) for p, o in parts}
-    owner: dict[str, Path] = {}
+    owner: dict[tuple[str, int], Path] = {}
     for path, part in blocks.items():
-        for r in part[0]:
-            if r["route_id"] in owner:
-                raise ResultsError(f"route {r['route_id']} is in both {owner[r['route_id']]} and {path}")
-            owner[r["route_id"]] = path
+        for rep, block in part.items():
+            for r in block:
+                if (r["route_id"], rep) in owner:
+                    raise ResultsError(f"route {r['route_id']} of repetition {rep + 1} is in both "
+                                       f"{owner[r['route_id'], rep]} and {path}")
+                owner[r["route_id"], rep] = path
     suite_order = [r["route_id"] for r in load_suite(setup["suite"])] if setup["suite"] in SUITES else []
-    unknown = [route for route in owner if route not in suite_order]
+    unknown = sorted({route for route, _ in owner if route not in suite_order})
     if setup["suite"] in SUITES and unknown:
-        raise ResultsError(f"routes {unknown} ({[str(owner[r]) for r in unknown]}) are not in suite {setup['suite']}")
-    order = {route: i for i, route in enumerate(suite_order or owner)}
+        where = sorted({str(path) for (route, _), path in owner.items() if route in unknown})
+        raise ResultsError(f"routes {unknown} ({where}) are not in suite {setup['suite']}")
+    order = {route: i for i, route in enumerate(suite_order or dict.fromkeys(route for route, _ in owner))}
+    driven = sorted({rep for _, rep in owner})
+    routes = {rep: sorted((route for route, k in owner if k == rep), key=order.get) for rep in driven}
+    for rep in driven[1:]:
+        if routes[rep] != routes[driven[0]]:
+            raise ResultsError(f"the parts differ in repetitions: repetition {rep + 1} has routes {routes[rep]}, "
+                               f"repetition {driven[0] + 1} {routes[driven[0]]}")
     repetitions = []
-    for k in range(count):
-        records = sorted((r for part in blocks.values() for r in part[k]), key=lambda r: order[r["route_id"]])
-        repetitions.append([{**r, "index": i} for i, r in enumerate(records)])
+    for rep in driven:
+        records = sorted((r for part in blocks.values() for r in part.get(rep, [])), key=lambda r: order[r["route_id"]])
+        repetitions.append([{**r, "index": i, "repetition": rep} for i, r in enumerate(records)])
     out = results(repetitions)
     services = [s for _, o in parts for s in o.get("service") or []]
     if services:
         out["service"] = services
     out["evaluation"] = {
-        **setup, "routes": [r["route_id"] for r in repetitions[0]], "repetitions": count,
+        **setup, "routes": [r["route_id"] for r in repetitions[0]], "repetitions": len(driven),
+        "repetition_numbers": [rep + 1 for rep in driven],
         **({"checkpoint_digest": agent} if agent != "expert" else {}),
-        "parts": [{"file": str(p), "routes": [r["route_id"] for r in blocks[p][0]],
+        "parts": [{"file": str(p), "routes": [r["route_id"] for r in next(iter(blocks[p].values()))],
+                   "repetitions": [rep + 1 for rep in sorted(blocks[p])],
                    "code": (o.get("evaluation") or {}).get("code")} for p, o in parts]}
     return out
 

@@ -157,17 +157,21 @@ def suite_path(suite: str) -> Path:
     return SUITES_DIR / f"{suite}.json"
 
 
-def run_suite(routes: list[dict], agent_factory, repetitions: int = 1, render_dir: Path | None = None,
+def run_suite(routes: list[dict], agent_factory, repetitions: int | list[int] = 1, render_dir: Path | None = None,
               progress: bool = True, time_limit_s: float | None = None, recording: Recording | None = None) -> dict:
-    """Every route, `repetitions` times (traffic seeds differ per repetition): the results file."""
+    """Every route, `repetitions` times, or in the repetitions of those 0-based indices alone
+    (traffic seeds differ per repetition; `make_episode`): the results file. Each record
+    keeps its repetition's index under 'repetition', for `merge_results`."""
+    indices = list(range(repetitions)) if isinstance(repetitions, int) else list(repetitions)
     if recording is not None:
-        recording = dataclasses.replace(recording, many=len(routes) * repetitions > 1)
+        recording = dataclasses.replace(recording, many=len(routes) * len(indices) > 1)
     reps = []
-    for rep in range(repetitions):
+    for rep in indices:
         records = []
-        for i, spec in enumerate(tqdm(routes, desc=f"repetition {rep + 1}/{repetitions}", disable=not progress)):
-            records.append(run_route(spec, agent_factory(), i, rep, render_dir, progress=progress,
-                                     time_limit_s=time_limit_s, recording=recording))
+        for i, spec in enumerate(tqdm(routes, desc=f"repetition {rep + 1}", disable=not progress)):
+            record = run_route(spec, agent_factory(), i, rep, render_dir, progress=progress,
+                               time_limit_s=time_limit_s, recording=recording)
+            records.append({**record, "repetition": rep})
         reps.append(records)
     return results(reps)
 

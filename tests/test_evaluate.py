@@ -93,6 +93,7 @@ def test_a_local_service_ends_with_the_process_that_started_it(tiny_checkpoint, 
 
 def test_by_route_drives_each_route_as_a_part_and_merges_them(tmp_path):
     from sim_client.evaluate import evaluate
+    from sim_client.merge_results import merge
     from sim_client.results_table import ResultsError
     from sim_client.run import load_suite
 
@@ -109,6 +110,16 @@ def test_by_route_drives_each_route_as_a_part_and_merges_them(tmp_path):
     assert (tmp_path / ids[1] / "expert_smoke.json").is_file()  # driven again
     with pytest.raises(ResultsError, match=r"route indices \[7\] are not in suite smoke"):
         evaluate([], "smoke", 1, tmp_path, 1.0, only=[0, 7], by_route=True)
+    [second] = evaluate([], "smoke", 3, tmp_path, 1.0, only=[0], by_route=True, repetition=2)
+    assert second == tmp_path / "expert_smoke_r2.json"  # beside repetition 1's merged file, not over it
+    part = json.loads((tmp_path / ids[0] / "expert_smoke_r2.json").read_text())
+    assert part["evaluation"]["repetitions"] == 1 and part["evaluation"]["repetition"] == 2
+    assert [r["repetition"] for r in part["_checkpoint"]["records"]] == [1]
+    both = merge([tmp_path / ids[0] / "expert_smoke.json", tmp_path / ids[0] / "expert_smoke_r2.json"])
+    assert both["evaluation"]["repetition_numbers"] == [1, 2]
+    assert (tmp_path / ids[0] / "expert_smoke.json").stat().st_mtime_ns == stamps[ids[0]]  # repetition 1 untouched
+    with pytest.raises(ResultsError, match="repetition 0: expected a repetition number >= 1"):
+        evaluate([], "smoke", 1, tmp_path, 1.0, only=[0], repetition=0)
 
 
 @pytest.mark.slow

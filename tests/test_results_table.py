@@ -92,6 +92,32 @@ def test_parts_of_a_suite_merge_in_its_route_order_and_score_again(tmp_path, cap
     assert "| 63% |" in table([tmp_path / "e.json", tmp_path / "m.json"]).splitlines()[3]
 
 
+def test_repetitions_driven_one_at_a_time_merge_by_the_repetition_each_record_says(tmp_path):
+    lite = preset("lite")
+    first = suite_part(tmp_path / "r1.json", ["long10_0", "long10_1"], [[100.0, 50.0]], lite)
+    third = json.loads(suite_part(tmp_path / "r3.json", ["long10_1", "long10_0"], [[70.0, 90.0]], lite).read_text())
+    for r in third["_checkpoint"]["records"]:
+        r["repetition"] = 2  # as `evaluate --repetition 3` drives it
+    (tmp_path / "r3.json").write_text(json.dumps(third))
+    out = merge([tmp_path / "r3.json", first])
+    records = out["_checkpoint"]["records"]
+    assert [(r["route_id"], r["repetition"], r["index"]) for r in records] == [
+        ("long10_0", 0, 0), ("long10_1", 0, 1), ("long10_0", 2, 0), ("long10_1", 2, 1)]
+    # DS per repetition: (100 + 50) / 2 and (90 + 70) / 2
+    assert out["repetitions"]["scores"]["score_composed"]["mean"] == pytest.approx((75 + 80) / 2)
+    ev = out["evaluation"]
+    assert ev["repetitions"] == 2 and ev["repetition_numbers"] == [1, 3]
+    assert [p["repetitions"] for p in ev["parts"]] == [[3], [1]]
+    with pytest.raises(ResultsError, match="route long10_1 of repetition 3 is in both .*r3.json and .*r3b.json"):
+        again = tmp_path / "r3b.json"
+        again.write_text(json.dumps(third))
+        merge([first, tmp_path / "r3.json", again])
+    third["_checkpoint"]["records"][0]["repetition"] = 1
+    (tmp_path / "mixed.json").write_text(json.dumps(third))
+    with pytest.raises(ResultsError, match=r"mixed.json: the records of block 1 say repetitions \[1, 2\]"):
+        merge([first, tmp_path / "mixed.json"])
+
+
 def test_parts_that_do_not_merge_are_named(tmp_path, capsys):
     lite = preset("lite")
     a = suite_part(tmp_path / "a.json", ["long10_0"], [[50.0]], lite)
@@ -99,9 +125,10 @@ def test_parts_that_do_not_merge_are_named(tmp_path, capsys):
         merge([a, suite_part(tmp_path / "other.json", ["long10_1"], [[50.0]], lite, digest="9999")])
     with pytest.raises(ResultsError, match="differ in agent: .*a.json: abcdef.*expert.json: expert"):
         merge([a, suite_part(tmp_path / "expert.json", ["long10_1"], [[50.0]])])
-    with pytest.raises(ResultsError, match="differ in repetitions"):
+    with pytest.raises(ResultsError, match=r"differ in repetitions: repetition 2 has routes \['long10_1'\], "
+                                           r"repetition 1 \['long10_0', 'long10_1'\]"):
         merge([a, suite_part(tmp_path / "two.json", ["long10_1"], [[50.0], [60.0]], lite)])
-    with pytest.raises(ResultsError, match="route long10_0 is in both .*a.json and .*again.json"):
+    with pytest.raises(ResultsError, match="route long10_0 of repetition 1 is in both .*a.json and .*again.json"):
         merge([a, suite_part(tmp_path / "again.json", ["long10_0"], [[60.0]], lite)])
     with pytest.raises(ResultsError, match="routes \\['smoke_0'\\] .* are not in suite long10"):
         merge([a, suite_part(tmp_path / "smoke.json", ["smoke_0"], [[60.0]], lite)])
