@@ -89,37 +89,78 @@ def _clip_near(poly: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+@dataclass(frozen=True)
+class GroundLayer:
+    """One colour's ground polygons in flat arrays: verts (N, 3) world m (z 0), sizes (P,)
+    vertices per polygon, polygon (N,) each vertex's polygon, and each polygon's bounding
+    circle: centres (P, 2) m, radii (P,) m."""
+
+    color: tuple[int, int, int]
+    verts: np.ndarray
+    sizes: np.ndarray
+    polygon: np.ndarray
+    centres: np.ndarray
+    radii: np.ndarray
+
+    @classmethod
+    def of(cls, color, polys: list[np.ndarray]) -> GroundLayer:
+        verts = np.concatenate(polys)
+        sizes = np.array([len(p) for p in polys])
+        polygon = np.repeat(np.arange(len(polys)), sizes)
+        centres = np.array([p.mean(0) for p in polys])
+        radii = np.array([np.linalg.norm(p - c, axis=1).max() for p, c in zip(polys, centres)])
+        return cls(color, np.column_stack([verts, np.zeros(len(verts))]), sizes, polygon, centres, radii)
+
+    def in_depth(self, pos: np.ndarray, yaw: float) -> np.ndarray:
+        """(P,) bool: the polygons that may reach depths between NEAR and FAR from a camera at
+        `pos` (3,) m looking along `yaw`. A polygon's depths lie within its circle's radius of
+        its centre's, and one wholly behind NEAR or beyond FAR is not drawn
+        (`Renderer._draw_ground`); of a town's 90,000 ground vertices a camera keeps about a tenth."""
+        forward = (self.centres - pos[:2]) @ np.array([math.cos(yaw), math.sin(yaw)])
+        reach = self.radii + 1e-3  # m: rounding
+        return (forward + reach > NEAR) & (forward - reach < FAR)
+
+
 class Renderer:
     """Renders the three cameras of an ego; holds the town's ground polygons in flat arrays."""
 
     def __init__(self, ground: Ground, cameras=CAMERAS):
         self.cameras = cameras
-        self.layers = []
-        for color, polys in ground.layers:
-            verts = np.concatenate(polys)
-            sizes = np.array([len(p) for p in polys])
-            starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-            self.layers.append((color, np.column_stack([verts, np.zeros(len(verts))]), starts, sizes))
+        self.layers = [GroundLayer.of(color, polys) for color, polys in ground.layers]
+        self.backgrounds: dict[tuple[int, int, Look], np.ndarray] = {}  # `_background`'s
 
     def render(self, spec: CameraSpec, ego: tuple[float, float, float], prisms: list[Prism], panels: list[Panel],
                look: Look, rng: np.random.Generator | None = None) -> np.ndarray:
         """One camera's image, HxWx3 uint8 RGB."""
         pos, yaw = camera_pose(spec, ego)
-        img = np.empty((spec.height, spec.width, 3), np.uint8)
-        horizon = spec.height // 2
-        img[:horizon] = look.sky
-        img[horizon:] = self._shade(GRASS, 1.0, 40.0, look)
-        for color, verts, starts, sizes in self.layers:
-            shade = 1.0 - 0.35 * look.wet if color[0] < 100 else 1.0
-            self._draw_ground(img, spec, pos, yaw, verts, starts, sizes, color, shade, look)
+        img = self._background(spec.height, spec.width, look).copy()
+        for layer in self.layers:
+            kept = layer.in_depth(pos, yaw)
+            if kept.any():
+                shade = 1.0 - 0.35 * look.wet if layer.color[0] < 100 else 1.0
+                self._draw_ground(img, spec, pos, yaw, layer.verts[kept[layer.polygon]], layer.sizes[kept],
+                                  layer.color, shade, look)
         self._draw_bodies(img, spec, pos, yaw, prisms, panels, look)
         if look.rain > 0 and rng is not None:
             self._rain(img, look, rng)
         return img
 
-    def _draw_ground(self, img, spec, pos, yaw, verts, starts, sizes, color, lambert, look):
-        """One layer: polygons wholly in front go to fillPoly in batches by depth band (for
-        fog); those crossing the near plane are clipped one by one."""
+    def _background(self, height: int, width: int, look: Look) -> np.ndarray:
+        """The sky above the horizon and the grass below it, HxWx3 uint8: made once per size
+        and look, as filling 800x600 with a colour takes 3-4 ms and copying it 0.1 ms."""
+        key = (height, width, look)
+        if key not in self.backgrounds:
+            img = np.empty((height, width, 3), np.uint8)
+            img[:height // 2] = look.sky
+            img[height // 2:] = self._shade(GRASS, 1.0, 40.0, look)
+            self.backgrounds[key] = img
+        return self.backgrounds[key]
+
+    def _draw_ground(self, img, spec, pos, yaw, verts, sizes, color, lambert, look):
+        """One layer's polygons, vertices (N, 3) in order, sizes (P,): those wholly in front
+        go to fillPoly in batches by depth band (for fog); those crossing the near plane are
+        clipped one by one."""
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
         cam = to_camera(verts, pos, yaw)
         z = cam[:, 2]
         zmin, zmax = np.minimum.reduceat(z, starts), np.maximum.reduceat(z, starts)
@@ -129,12 +170,13 @@ class Renderer:
         visible = (zmax > NEAR) & (zmin < FAR) & (umax > -spec.width) & (umin < 2 * spec.width)
         uv = _fixed_point_pixels(spec, cam)
         bands: dict[int, list[np.ndarray]] = {}
+        near = self._shade(color, lambert, 1.0, look)  # the colour of those crossing the near plane
         for k in np.nonzero(visible)[0]:
             a, n = starts[k], sizes[k]
             if zmin[k] >= NEAR:
                 bands.setdefault(int(min(zmin[k], FAR) // 10), []).append(uv[a:a + n])
             else:
-                self._fill(img, spec, cam[a:a + n], self._shade(color, lambert, 1.0, look))
+                self._fill(img, spec, cam[a:a + n], near)
         for band, polys in bands.items():
             cv2.fillPoly(img, polys, self._shade(color, lambert, band * 10 + 5, look), lineType=cv2.LINE_8, shift=2)
 

@@ -6,7 +6,7 @@ import pytest
 
 from m2da.geometry import point_box_gap, wrap_angle
 from sim_client import vehicle
-from sim_client.camera import CAMERAS, camera_pose, project, to_camera
+from sim_client.camera import CAMERAS, FAR, NEAR, camera_pose, project, to_camera
 from sim_client.collect import LIGHT_LABEL_M, traffic_label
 from sim_client.expert import Expert
 from sim_client.route import RouteError, build_route, load_routes
@@ -140,6 +140,28 @@ def test_a_car_10_m_ahead_is_seen_where_projection_says():
     pixel = frame.images["front"][int(round(v)), int(round(u))]
     assert pixel[0] > 2 * pixel[1] and pixel[0] > 80, pixel  # the car's red, shaded
     assert np.all(frame.images["front"][int(round(v)), 20] != pixel)
+
+
+def test_the_ground_a_camera_skips_lies_wholly_behind_its_near_plane_or_beyond_its_far_one():
+    renderer = Sensors(make_episode(load_suite("long10")[0]).world).renderer
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        pos, yaw = np.array([*rng.uniform(0, 600, 2), 1.7]), rng.uniform(-math.pi, math.pi)
+        for layer in renderer.layers:
+            kept = layer.in_depth(pos, yaw)
+            z = to_camera(layer.verts, pos, yaw)[:, 2]
+            starts = np.concatenate([[0], np.cumsum(layer.sizes)[:-1]])
+            may_show = (np.maximum.reduceat(z, starts) > NEAR) & (np.minimum.reduceat(z, starts) < FAR)
+            assert not (may_show & ~kept).any()
+            assert kept.mean() < 0.5  # most of a town is behind a camera or far from it
+
+
+def test_a_camera_draws_each_image_on_a_clean_background():
+    world = make_episode(load_suite("smoke")[0]).world
+    sensors, fresh = Sensors(world), Sensors(world)
+    sensors.read()
+    world.step(0.0, 1.0, 0.0)
+    assert all(np.array_equal(a, b) for a, b in zip(sensors.read().images.values(), fresh.read().images.values()))
 
 
 def test_truth_holds_the_object_map_target():
