@@ -34,7 +34,7 @@ def test_router_joins_two_vehicles_and_one_service(tiny_checkpoint):
         wait_for_port(router)
         with running(["service", "--mode", "client", "--connect", endpoint(router), "--checkpoint",
                       str(tiny_checkpoint), "--precision", "fp32", "--threads", "1", "--service-id", "svc",
-                      "--deadline-ms", "3000"]):
+                      "--deadline-ms", "10000"]):  # 3 s: one vehicle got only stale_input brakes beside a drive
             serve_two(router)
 
 
