@@ -4,11 +4,16 @@
     model, cfg = load("ckpt.safetensors")                 # rebuilds the model from its config
     model, cfg = load("ckpt.safetensors", expect=my_cfg)  # refuses a checkpoint of another config
     save("ship.safetensors", model, weights="int8")      # a quarter of the size, for shipping
+    reconfigure("ship.safetensors", "tuned.safetensors", "controller.light_stop_distance=6.5")
 
 With weights="int8", every weight matrix and convolution kernel is stored as int8 with one
 fp32 scale per output channel (symmetric, scale = max |w| / 127) and dequantized to fp32 by
 `load`; biases, norms and buffers stay fp32. The bf16 inference path sees a difference of the
 same order as bf16 rounding itself (measured per checkpoint, see the model card).
+
+The controller and tracker run after the network and are not trained, yet a service runs the
+ones its checkpoint stores: `reconfigure` writes a copy with some of their settings changed,
+the same tensors under a new digest, and says in RECONFIGURED_KEY what it changed from what.
 """
 
 from __future__ import annotations
@@ -21,10 +26,12 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from .config import CONFIG_KEY, ConfigError, M2DAConfig, config_differences
+from .config import CONFIG_KEY, ConfigError, M2DAConfig, apply_settings, config_differences
 from .model import M2DA, build
 
 STORAGE_KEY = "m2da_weights"
+RECONFIGURED_KEY = "reconfigured"  # JSON list of {"from": digest, "settings": [...]}, oldest first
+RUNTIME_SECTIONS = ("tracker", "controller")  # config sections the weights do not depend on
 STORAGES = ("fp32", "int8")
 SCALE_SUFFIX = ".int8_scale"
 QUANTIZE_MIN_NUMEL = 4096  # smaller tensors gain nothing from int8
@@ -148,3 +155,33 @@ def load(path: str | Path, expect: M2DAConfig | None = None) -> tuple[M2DA, M2DA
                               f"unexpected {unexpected[:5]}, wrong shape {wrong[:5]}")
     model.load_state_dict(state)
     return model, cfg
+
+
+def reconfigure(path: str | Path, out: str | Path, *settings: str) -> Path:
+    """Write checkpoint `path` to `out` (which may be `path`) with `settings`
+    ('controller.light_stop_distance=6.5', see `config.override`) of RUNTIME_SECTIONS changed
+    in its stored config: the same tensors and other metadata, and RECONFIGURED_KEY extended
+    by this change. Fields the stored config lacks (added to the code after it was written)
+    stay absent unless set, so they keep today's defaults."""
+    if not settings:
+        raise CheckpointError("reconfigure: no settings given")
+    meta = read_metadata(path)
+    stored = json.loads(meta[CONFIG_KEY])
+    known = read_config(path).to_dict()
+    for setting in settings:
+        section = setting.partition(".")[0].strip()
+        if section not in RUNTIME_SECTIONS:
+            raise CheckpointError(f"setting {setting!r}: only {list(RUNTIME_SECTIONS)} can change without "
+                                  f"retraining, not {section!r}")
+    try:
+        M2DAConfig.from_dict(apply_settings(stored, settings, known))
+    except ConfigError as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r}: {exc}") from exc
+    history = json.loads(meta.get(RECONFIGURED_KEY, "[]"))
+    history.append({"from": digest(path), "settings": list(settings)})
+    meta = {**meta, CONFIG_KEY: json.dumps(stored, sort_keys=True), RECONFIGURED_KEY: json.dumps(history)}
+    out = Path(out)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    save_file(load_file(str(path)), str(tmp), metadata=meta)
+    tmp.replace(out)
+    return out

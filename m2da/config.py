@@ -544,19 +544,25 @@ def override(cfg: M2DAConfig, *settings: str) -> M2DAConfig:
     """A copy with fields set from text: 'heads.object_bev=0', 'camera.signal_size=[96, 256]'.
     Each value is read as JSON (a bare word as a string); the result is checked like a stored
     config once all are set, so settings that only agree together may be given together."""
-    data = cfg.to_dict()
+    return M2DAConfig.from_dict(apply_settings(cfg.to_dict(), settings, cfg.to_dict()))
+
+
+def apply_settings(data: dict, settings, known: dict) -> dict:
+    """`data`, a config dict whose sections may lack fields (a stored config older than
+    today's), with `settings` ('SECTION.FIELD=VALUE', see `override`) set in place; each
+    must name a field of `known`, a whole config dict."""
     for setting in settings:
         path, sep, text = setting.partition("=")
         section, dot, name = path.strip().partition(".")
-        if not sep or not dot or not isinstance(data.get(section), dict) or name not in data[section]:
+        if not sep or not dot or not isinstance(known.get(section), dict) or name not in known[section]:
             raise ConfigError(f"setting {setting!r}: expected SECTION.FIELD=VALUE with a field of "
-                              f"{sorted(k for k, v in data.items() if isinstance(v, dict))}")
+                              f"{sorted(k for k, v in known.items() if isinstance(v, dict))}")
         try:
             value = json.loads(text)
         except json.JSONDecodeError:
             value = text.strip()
-        data[section][name] = value
-    return M2DAConfig.from_dict(data)
+        data.setdefault(section, {})[name] = value
+    return data
 
 
 def config_differences(a: dict, b: dict, names: tuple[str, str], prefix: str = "") -> list[str]:

@@ -1,7 +1,12 @@
+import json
+
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
-from m2da.checkpoint import CheckpointError, digest, load, read_metadata, save
+from m2da import retune
+from m2da.checkpoint import RECONFIGURED_KEY, CheckpointError, digest, load, read_metadata, reconfigure, save
+from m2da.config import CONFIG_KEY
 
 
 def test_round_trip_gives_identical_outputs(tiny_model, tmp_path):
@@ -27,7 +32,6 @@ def test_mismatched_config_is_refused_with_the_field_named(tiny_model, tmp_path)
 
 
 def test_weights_that_do_not_fit_are_refused(tiny_model, tmp_path):
-    from safetensors.torch import load_file, save_file
     path = save(tmp_path / "ckpt.safetensors", tiny_model)
     state = load_file(str(path))
     state["traffic_head.linear.weight"] = torch.zeros(5, 32)
@@ -76,3 +80,44 @@ def test_int8_weights_are_a_quarter_of_the_size_and_close(tiny_model, tmp_path):
 def test_unknown_weight_storage_is_named(tiny_model, tmp_path):
     with pytest.raises(CheckpointError, match="weights='fp4'"):
         save(tmp_path / "x.safetensors", tiny_model, weights="fp4")
+
+
+
+def test_reconfigure_changes_only_the_named_runtime_settings_and_keeps_the_weights(tiny_model, tmp_path):
+    path = save(tmp_path / "ckpt.safetensors", tiny_model, extra={"epoch": "3"}, weights="int8")
+    stored = json.loads(read_metadata(path)[CONFIG_KEY])
+    del stored["controller"]["commit_after"]  # a field the code gained after the checkpoint was written
+    save_file(load_file(str(path)), str(path), metadata={**read_metadata(path), CONFIG_KEY: json.dumps(stored)})
+    out = reconfigure(path, tmp_path / "tuned.safetensors", "controller.light_stop_distance=6.5")
+    assert load(out)[1] == tiny_model.cfg.replace(controller={"light_stop_distance": 6.5})
+    assert "commit_after" not in json.loads(read_metadata(out)[CONFIG_KEY])["controller"]  # today's default
+    a, b = load_file(str(path)), load_file(str(out))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert read_metadata(out)["epoch"] == "3" and digest(out) != digest(path)
+    tuned = digest(out)
+    reconfigure(out, out, "tracker.max_age=3")  # in place, and a second change
+    assert load(out)[1].tracker.max_age == 3.0
+    assert json.loads(read_metadata(out)[RECONFIGURED_KEY]) == [
+        {"from": digest(path), "settings": ["controller.light_stop_distance=6.5"]},
+        {"from": tuned, "settings": ["tracker.max_age=3"]}]
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("transformer.encoder_layers=2", r"only \['tracker', 'controller'\] can change without retraining, not 'tr"),
+    ("controller.no_such=1", r"setting 'controller.no_such=1': expected SECTION.FIELD=VALUE"),
+    ("controller.light_stop_distance=-1", r"controller.light_stop_distance=-1"),
+])
+def test_reconfigure_refuses_what_would_not_run_and_writes_nothing(tiny_checkpoint, tmp_path, setting, message):
+    out = tmp_path / "tuned.safetensors"
+    with pytest.raises(CheckpointError, match=message):
+        reconfigure(tiny_checkpoint, out, setting)
+    assert not out.exists()
+
+
+def test_retune_prints_the_new_digest_and_names_a_bad_setting(tiny_checkpoint, tmp_path, capsys):
+    out = tmp_path / "tuned.safetensors"
+    assert retune.main([str(tiny_checkpoint), "--set", "controller.stop_decel=2.5", "--out", str(out)]) == 0
+    assert f"digest {digest(out)[:12]}, from {digest(tiny_checkpoint)[:12]} with controller.stop_decel=2.5" \
+        in capsys.readouterr().out
+    assert retune.main([str(tiny_checkpoint), "--set", "heads.gru_hidden=8", "--out", str(out)]) == 2
+    assert "not 'heads'" in capsys.readouterr().err
