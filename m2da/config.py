@@ -353,7 +353,8 @@ class ControllerConfig:
     falls under `signal_drop` times
     (after the car has stood for it `red_light_patience` s, longer than a light's 18 s from
     yellow to green, `patience_drop` times, unless it is more than `patience_margin` over the
-    lowest it read in the last `patience_window` s, longer than a yellow phase)
+    lowest it read in the last `patience_window` s, longer than a yellow phase; and any fall
+    while the learnt plan, not rising so, ends `patience_plan` m ahead or more (0: off))
     the highest it read since it fired (`controller.Held`); once on, the red light's stays on while it is at least
     `signal_release` times its threshold. After the car moved off from a stand for a red
     light, a firing within `commit_after` m stands it again at once, at stop_decel, and that
@@ -424,6 +425,7 @@ class ControllerConfig:
     patience_drop: float = 0.95
     patience_margin: float = 0.05
     patience_window: float = 5.0
+    patience_plan: float = 9.0
     lidar_obstacle_points: int = 2
     static_gap: float = 2.5
     nudge_after: float = 22.0
@@ -465,6 +467,7 @@ class ControllerConfig:
         _check(0 <= self.signal_drop < 1, "controller.signal_drop", self.signal_drop, "in [0, 1) (0: off)")
         _check(0 <= self.patience_margin < 1, "controller.patience_margin", self.patience_margin, "in [0, 1)")
         _check(self.patience_window > 0, "controller.patience_window", self.patience_window, "> 0 s")
+        _check(self.patience_plan >= 0, "controller.patience_plan", self.patience_plan, ">= 0 m (0: off)")
         _check(self.red_light_patience >= 0 and self.signal_drop <= self.patience_drop < 1,
                "controller.red_light_patience, patience_drop", (self.red_light_patience, self.patience_drop),
                f">= 0 s, and in [signal_drop, 1) = [{self.signal_drop}, 1)")

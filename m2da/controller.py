@@ -525,7 +525,7 @@ class Controller:
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
         beside = self.side_memory.update(fixed, speed, yaw, stamp)  # with what it saw there and sees no more
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
-        red_light = self._red_light(traffic[0], speed, stamp)
+        red_light = self._red_light(traffic[0], speed, stamp, float(np.linalg.norm(waypoints[-1])))
         after_stand = self._after_stand(red_light, speed, dt)
         red_light = red_light and after_stand != "gone_on"
         waypoints = self.nudge.step(waypoints, speed, fixed, dt, yaw, held=red_light)
@@ -629,14 +629,16 @@ class Controller:
         slack = self.cfg.stop_sign_slack
         return self.expert_left is not None and min(self.expert_left, self.stop_left) > slack
 
-    def _red_light(self, p: float, speed: float, stamp: int) -> bool:
-        """Whether the red light output `p` stops the car (`Held`). Once the car has stood for
-        it `red_light_patience` s, longer than any red phase, a fall to `patience_drop` of the
-        highest it read ends the stop: standing at `long10` route 0's first light, 0.7 m back,
-        `a9e04aef` read 1.00 at red and 0.86-0.88 at green, over signal_drop's 0.60, and the
-        car stood there until the route was declared blocked (session 17). A reading more than
-        `patience_margin` over the lowest of the last `patience_window` s (a rise: the light
-        turned yellow or red) does not end it: standing 0.7 m back at `long10` route 4's
+    def _red_light(self, p: float, speed: float, stamp: int, reach: float) -> bool:
+        """Whether the red light output `p` stops the car (`Held`); `reach`: how far ahead the
+        learnt plan ends (m). Once the car has stood for it `red_light_patience` s, longer
+        than any red phase, a fall to `patience_drop` of the highest it read ends the stop,
+        and so does any fall while the plan reaches `patience_plan` m (below). Standing at
+        `long10` route 0's first light, 0.7 m back, `a9e04aef` read 1.00 at red and 0.86-0.88
+        at green, over signal_drop's 0.60, and the car stood there until the route was
+        declared blocked (session 17). A reading more than `patience_margin` over the lowest
+        of the last `patience_window` s (a rise: the light turned yellow or red) does not end
+        it: standing 0.7 m back at `long10` route 4's
         light, it read 0.92-0.93 at red, 0.75-0.79 at green and 0.89 at yellow, the car went on
         at yellow, stood again past the line at red and entered on red (session 21). The lowest
         of the whole stand was not the measure: at route 0's first light the car stood at
@@ -646,13 +648,24 @@ class Controller:
         on at 0.53 and read 0.47 standing there; 20 s counted anew outlasted the green, and
         the car stood until the next one, about 25 s lost. Driven so (session 27), that stop
         ended at green, but 0.1 m on the output rose to 0.61-0.69, another creep's stop whose
-        rise over 0.47 held it (as a light turning yellow would) through that green."""
+        rise over 0.47 held it (as a light turning yellow would) through that green.
+
+        The nearer the line, the less the output tells green from red, and the more the plan
+        does: standing 0.5-0.6 m before a line it read 0.98-1.00 at red and 0.74-0.85 at green,
+        where the plan ended 1.2-2.4 m ahead at red, 3.8-4.5 m at yellow and 9.8-10.1 m at
+        green (`make demo`'s `smoke_0` on an AMD EPYC, and `long10` route 7's light at
+        junction 30 driven alone, session 30); on route 7 itself (session 29) the output read
+        0.95-0.96 at green, over patience_drop of its 1.00, the plan ended 11 m ahead, and
+        the car stood through six greens until the route was declared blocked. 1.5 m back
+        the plan ended 8.3-8.6 m ahead in the first seconds of a stand at red, hence the
+        patience before it counts."""
         cfg = self.cfg
         if self.red_stand_since is not None:
             if (stamp - self.patience_since) * 1e-9 >= cfg.red_light_patience:
                 rising = p > min(q for _, q in self.red_recent) + cfg.patience_margin
+                going = 0 < cfg.patience_plan <= reach and not rising
                 # until the output falls under its release (the light is behind)
-                self.red_light.relax(cfg.signal_drop if rising else cfg.patience_drop)
+                self.red_light.relax(1.0 if going else cfg.signal_drop if rising else cfg.patience_drop)
             self.red_recent.append((stamp, p))
             while (stamp - self.red_recent[0][0]) * 1e-9 > cfg.patience_window:
                 self.red_recent.popleft()

@@ -352,12 +352,13 @@ def test_after_standing_longer_than_a_red_phase_a_small_fall_of_the_red_light_ou
         ControllerConfig(patience_drop=0.5)
 
 
-def _stand_through(phases: list[tuple[float, float, float]]) -> dict[float, str]:
+def _stand_through(phases: list[tuple], cfg: ControllerConfig = CFG) -> dict[float, str]:
     """The reasons of a car standing at a light whose output reads p from start to end s, for
-    each (p, start, end) in phases, every 0.5 s."""
-    plan = np.array([[0.2 * (k + 1), 0.0] for k in range(10)])
-    ctrl, reasons = Controller(CFG), {}
-    for p, start, end in phases:
+    each (p, start, end[, reach]) in phases, every 0.5 s, with a plan straight on to `reach` m
+    (2 if not given)."""
+    ctrl, reasons = Controller(cfg), {}
+    for p, start, end, *reach in phases:
+        plan = np.array([[(reach or [2.0])[0] * (k + 1) / 10, 0.0] for k in range(10)])
         for k in range(int(2 * start), int(2 * end)):
             reasons[k / 2] = ctrl.step(plan, 0.0, np.array([p, 0, 0]), None, k * 500_000_000).reason
     return reasons
@@ -381,6 +382,26 @@ def test_after_the_patience_a_green_ends_the_stop_though_the_car_first_stood_at_
     reasons = _stand_through([(0.80, 0, 6), (1.0, 6, 24), (0.87, 24, 34)])
     assert {reasons[t] for t in reasons if t < 24} == {"red_light"}
     assert reasons[27.0] == "cruise"
+
+
+def test_after_the_patience_a_plan_that_goes_on_ends_the_stop_at_any_fall_of_the_output():
+    # long10 route 7 (session 29), 0.6 m before the line: 1.00 at red with the plan ending
+    # about 1.2 m ahead, 4.5 m at yellow, 0.95 at green with the plan ending 11 m ahead
+    phases = [(1.0, 0, 12, 1.2), (0.95, 12, 22, 11.0), (1.0, 22, 25, 4.5), (1.0, 25, 40, 1.2), (0.95, 40, 50, 11.0)]
+    reasons = _stand_through(phases)
+    assert {reasons[t] for t in reasons if t < 40} == {"red_light"}  # the first green is within the patience
+    assert reasons[43.0] == "cruise"  # the next ends it, signal_hold s on
+    off = _stand_through(phases, ControllerConfig(patience_plan=0.0))
+    assert {off[t] for t in off} == {"red_light"}  # 0.95 is not under patience_drop of 1.00
+    # a plan that stops short of patience_plan (8.6 m at red 1.5 m back), or an output that rises
+    # (the light turned yellow), keeps the stop
+    short = _stand_through([(1.0, 0, 25, 1.2), (0.95, 25, 35, 8.6)])
+    assert {short[t] for t in short} == {"red_light"}
+    rise = _stand_through([(1.0, 0, 5, 1.2), (0.80, 5, 19, 1.2), (0.95, 19, 30, 11.0)])
+    assert {rise[t] for t in rise if t < 24} == {"red_light"}  # 0.95 is over 0.80 + patience_margin
+    assert rise[27.0] == "cruise"  # once the 0.80 readings are patience_window s behind
+    with pytest.raises(ConfigError, match="controller.patience_plan=-1"):
+        ControllerConfig(patience_plan=-1)
 
 
 def test_a_red_light_stop_lasts_while_its_output_sags_and_ends_once_it_falls():
