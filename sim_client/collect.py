@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,7 +34,7 @@ from .route import random_route
 from .run import make_episode
 from .scoring import RouteScorer
 from .sensors import Sensors, future_waypoints, truth
-from .town import STOP_LINE_SETBACK, Town, TownParams
+from .town import LIGHT_PHASES, STOP_LINE_SETBACK, Town, TownParams
 from .weather import DAYLIGHTS, WEATHERS
 from .world import SCENARIOS
 
@@ -50,7 +51,9 @@ class CollectConfig:
     simulation steps between frames (10 = 2 Hz); max_episode_s: an episode's longest drive;
     perturb_*: the pushes (seconds between, seconds long, steering offset); late_stop_share:
     the share of lights the expert stands for late_stop_m m (uniform) past the line instead of
-    at it, in the crosswalk (labelled red light, as the light still says stop there)."""
+    at it, in the crosswalk (labelled red light, as the light still says stop there);
+    green_wait_share: the share of lights at which the expert, having stood for it, stands
+    green_wait_s s (uniform) more once it turns green (labelled no red light)."""
 
     out: Path
     towns: tuple[int, ...] = TRAINING_TOWNS
@@ -63,6 +66,8 @@ class CollectConfig:
     perturb_steer: tuple[float, float] = (0.2, 0.5)
     late_stop_share: float = 0.0
     late_stop_m: tuple[float, float] = (1.0, 3.5)
+    green_wait_share: float = 0.0
+    green_wait_s: tuple[float, float] = (1.0, 4.0)
 
     def __post_init__(self):
         bad = [t for t in self.towns if t in EVALUATION_TOWNS]
@@ -76,6 +81,11 @@ class CollectConfig:
         if not (0 <= self.late_stop_share <= 1 and 0 <= low <= high < STOP_LINE_SETBACK):
             raise ValueError(f"late_stop_share={self.late_stop_share}, late_stop_m={self.late_stop_m}: expected a "
                              f"share in [0, 1] and 0 <= low <= high < {STOP_LINE_SETBACK} m (the crosswalk's length)")
+        low, high = self.green_wait_s
+        green = dict(LIGHT_PHASES)["green"]
+        if not (0 <= self.green_wait_share <= 1 and 0 <= low <= high < green):
+            raise ValueError(f"green_wait_share={self.green_wait_share}, green_wait_s={self.green_wait_s}: expected a "
+                             f"share in [0, 1] and 0 <= low <= high < {green} s (a green phase)")
 
 
 def episode_spec(town_seed: int, index: int, rng: np.random.Generator) -> dict:
@@ -92,7 +102,9 @@ def drive_episode(spec: dict, cfg: CollectConfig, rng: np.random.Generator, samp
     dict (default frame_sample: every input and label); the drive does not depend on it."""
     sample = sample or frame_sample
     world = make_episode(spec).world
-    expert, sensors = Expert(world, late_stops(cfg, spec["seed"])), Sensors(world)
+    expert = Expert(world, per_light(cfg.late_stop_share, cfg.late_stop_m, [spec["seed"], 1]),
+                    per_light(cfg.green_wait_share, cfg.green_wait_s, [spec["seed"], 2]))
+    sensors = Sensors(world)
     scorer = RouteScorer(world.route.points, spec["route_id"])
     poses, pending, pushes = [], [], []  # pushes: (first step, last step)
     next_push = rng.uniform(*cfg.perturb_every_s)
@@ -122,18 +134,18 @@ def drive_episode(spec: dict, cfg: CollectConfig, rng: np.random.Generator, samp
     return frames
 
 
-def late_stops(cfg: CollectConfig, seed: int):
-    """late_stop(junction, road) for the Expert: for cfg.late_stop_share of the lights, drawn
-    once per light from their own generator (the pushes' draws stay as they were), the metres
-    past the line to stand at; 0 for the rest."""
-    rng, drawn = np.random.default_rng([seed, 1]), {}
+def per_light(share: float, span: tuple[float, float], seed) -> Callable[[int, int], float]:
+    """f(junction, road) for the Expert: for `share` of the lights, drawn once per light from
+    a generator of its own `seed` (the pushes' draws stay as they were), a value uniform in
+    `span` (metres past the line, seconds of green waited); 0 for the rest."""
+    rng, drawn = np.random.default_rng(seed), {}
 
-    def late_stop(junction: int, road: int) -> float:
+    def draw(junction: int, road: int) -> float:
         if (junction, road) not in drawn:
-            late = rng.random() < cfg.late_stop_share
-            drawn[junction, road] = float(rng.uniform(*cfg.late_stop_m)) if late else 0.0
+            chosen = rng.random() < share
+            drawn[junction, road] = float(rng.uniform(*span)) if chosen else 0.0
         return drawn[junction, road]
-    return late_stop
+    return draw
 
 
 def frame_sample(world, expert: Expert, sensors: Sensors) -> dict:
@@ -221,7 +233,7 @@ def _config_of(folder: Path, manifest: dict, seed: int | None) -> CollectConfig:
         return CollectConfig(folder, towns=towns, seed=seed)
     if seed is not None and seed != stored["seed"]:
         raise DataError(f"{str(folder)!r} was collected with seed {stored['seed']}, not {seed}")
-    pairs = ("perturb_every_s", "perturb_length_s", "perturb_steer", "late_stop_m")
+    pairs = ("perturb_every_s", "perturb_length_s", "perturb_steer", "late_stop_m", "green_wait_s")
     return CollectConfig(folder, **{**stored, "towns": tuple(stored["towns"]),
                                     **{k: tuple(stored[k]) for k in pairs if k in stored}})
 

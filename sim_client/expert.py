@@ -39,11 +39,19 @@ class ExpertControl:
 class Expert:
     """late_stop(junction id, road) -> m past its stop line to stand at that light (default
     none): `collect` moves some stops forward, so that the data holds frames standing in the
-    crosswalk at red, where a learnt stop that began late leaves the car."""
+    crosswalk at red, where a learnt stop that began late leaves the car. green_wait(junction
+    id, road) -> s to go on standing once a light the expert stood for turns green (default
+    none), so that it holds frames standing before the line at green too: without them the
+    red light head learnt that a car standing there sees red (it read 0.6-0.85 at green
+    0.5-3 m before lines, session 30)."""
 
-    def __init__(self, world: World, late_stop: Callable[[int, int], float] | None = None):
+    def __init__(self, world: World, late_stop: Callable[[int, int], float] | None = None,
+                 green_wait: Callable[[int, int], float] | None = None):
         self.world = world
         self.late_stop = late_stop or (lambda junction, road: 0.0)
+        self.green_wait = green_wait or (lambda junction, road: 0.0)
+        self.stood_for: tuple[int, int] | None = None  # the (junction, road) of the light it last stood for
+        self.go_at: float | None = None  # when it goes on at that light's green (s)
         self.index = 0  # progress along the route's points
         self.stopped_signs: set[int] = set()  # route indices of the junction entries it has stopped for
         self.light_decision: dict[tuple[int, int], str] = {}  # (junction, road) -> 'stop' or 'go' on yellow
@@ -141,10 +149,17 @@ class Expert:
             key = (jn.id, lane.road)
             if state == "green":
                 self.light_decision.pop(key, None)
+                if self.stood_for == key:
+                    self.go_at = w.time + self.green_wait(*key) if self.go_at is None else self.go_at
+                    if w.time < self.go_at:
+                        return 0.0, "green_wait"
+                self.stood_for = self.go_at = None
             elif state == "yellow" and key not in self.light_decision:  # decide once, then keep to it
                 self.light_decision[key] = "stop" if w.ego.speed ** 2 / (2 * 4.0) < distance else "go"
             going = self.light_decision.get(key) == "go" and (state == "yellow" or distance < 0.5)
             if state != "green" and not going:
+                if w.ego.speed < 0.1:
+                    self.stood_for = key
                 past = self.late_stop(jn.id, lane.road)
                 return self._stop_speed(distance + past - 1.0), f"{state}_light"  # 1 m for the speed loop's lag
         elif jn.control == "stop" and entry not in self.stopped_signs:  # a route may pass one sign twice

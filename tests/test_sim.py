@@ -285,13 +285,38 @@ def test_a_late_stop_stands_the_expert_in_the_crosswalk_at_red_labelled_red_ligh
     assert traffic_label(world, expert)[0] == 1
 
 
-def test_collect_draws_late_stops_per_light_and_checks_its_settings(tmp_path):
-    from sim_client.collect import CollectConfig, late_stops
-    every = late_stops(CollectConfig(tmp_path, late_stop_share=1.0), seed=4)
+def test_collect_draws_late_stops_and_green_waits_per_light_and_checks_its_settings(tmp_path):
+    from sim_client.collect import CollectConfig, per_light
+    every = per_light(1.0, (1.0, 3.5), [4, 1])
     assert 1.0 <= every(1, 2) <= 3.5 and every(1, 2) == every(1, 2)  # drawn once per light
-    assert late_stops(CollectConfig(tmp_path), seed=4)(1, 2) == 0.0
+    assert per_light(0.0, (1.0, 3.5), [4, 1])(1, 2) == 0.0
     with pytest.raises(ValueError, match="late_stop_m=.1.0, 4.5."):
         CollectConfig(tmp_path, late_stop_share=0.5, late_stop_m=(1.0, 4.5))
+    with pytest.raises(ValueError, match=r"green_wait_s=\(1.0, 12.0\): .* < 10.0 s \(a green phase\)"):
+        CollectConfig(tmp_path, green_wait_share=0.5, green_wait_s=(1.0, 12.0))
+    with pytest.raises(ValueError, match="green_wait_share=1.5"):
+        CollectConfig(tmp_path, green_wait_share=1.5)
+
+
+def test_a_green_wait_stands_the_expert_into_the_green_labelled_no_red_light():
+    town = Town.generate(3, SMALL)
+    lane, jn, lanes = _junction_route(town, "lights")
+    jn.light_state = lambda road, time: "red" if time < 20.0 else "green"
+    moved_off, labels = {}, []
+    for wait in (0.0, 3.0):
+        world = _bare_world(town, lanes)
+        expert = Expert(world, green_wait=lambda junction, road, wait=wait: wait)
+        while world.time < 30.0:
+            c = expert.act()  # a frame's labels are read here, before the step (`collect`)
+            if 19.5 < world.time < 20.0:
+                assert world.ego.speed < 0.05 and 0 < expert.junction_distance < 3  # stood at the line for red
+            if world.time >= 20.0 and world.ego.speed > 0.3:
+                moved_off.setdefault(wait, world.time)
+            if wait and 20.0 <= world.time < 22.9:
+                labels.append(int(traffic_label(world, expert)[0]))
+            world.step(c.steer, c.throttle, c.brake)
+    assert moved_off[0.0] < 21.0 and 23.0 <= moved_off[3.0] < 24.0
+    assert labels and set(labels) == {0}  # standing at green: no red light
 
 
 def test_red_light_label_starts_at_a_distance_not_a_speed():
