@@ -631,24 +631,23 @@ class Controller:
 
     def _red_light(self, p: float, speed: float, stamp: int, reach: float) -> bool:
         """Whether the red light output `p` stops the car (`Held`); `reach`: how far ahead the
-        learnt plan ends (m). Once the car has stood for it `red_light_patience` s, longer
-        than any red phase, a fall to `patience_drop` of the highest it read ends the stop,
-        and so does any fall while the plan reaches `patience_plan` m (below). Standing at
-        `long10` route 0's first light, 0.7 m back, `a9e04aef` read 1.00 at red and 0.86-0.88
-        at green, over signal_drop's 0.60, and the car stood there until the route was
-        declared blocked (session 17). A reading more than `patience_margin` over the lowest
-        of the last `patience_window` s (a rise: the light turned yellow or red) does not end
-        it: standing 0.7 m back at `long10` route 4's
-        light, it read 0.92-0.93 at red, 0.75-0.79 at green and 0.89 at yellow, the car went on
-        at yellow, stood again past the line at red and entered on red (session 21). The lowest
-        of the whole stand was not the measure: at route 0's first light the car stood at
-        green reading 0.79-0.83, and later greens' 0.87 never ended the stop (session 22).
-        A creep's stand (`_after_stand`) counts the patience from the stand before it: at
-        route 1's light 4037 (session 26) the output ended a stand at green, fired again 0.3 m
-        on at 0.53 and read 0.47 standing there; 20 s counted anew outlasted the green, and
-        the car stood until the next one, about 25 s lost. Driven so (session 27), that stop
-        ended at green, but 0.1 m on the output rose to 0.61-0.69, another creep's stop whose
-        rise over 0.47 held it (as a light turning yellow would) through that green.
+        learnt plan ends (m). Once the car has stood for it `red_light_patience` s, longer than any
+        red phase, a fall to `patience_drop` of the highest it read ends the stop, and so does any
+        fall while the plan reaches `patience_plan` m (below). Standing at `long10` route 0's first
+        light, 0.7 m back, `a9e04aef` read 1.00 at red and 0.86-0.88 at green, over signal_drop's
+        0.60, and the car stood there until the route was declared blocked (session 17). A reading
+        more than `patience_margin` over the lowest of the last `patience_window` s (a rise: the
+        light turned yellow or red) does not end it: standing 0.7 m back at `long10` route 4's
+        light, it read 0.92-0.93 at red, 0.75-0.79 at green and 0.89 at yellow, the car went on at
+        yellow, stood again past the line at red and entered on red (session 21). The lowest of the
+        whole stand was not the measure: at route 0's first light the car stood at green reading
+        0.79-0.83, and later greens' 0.87 never ended the stop (session 22). A creep's stand
+        (`_after_stand`) counts the patience from the stand before it: at route 1's light 4037
+        (session 26) the output ended a stand at green, fired again 0.3 m on at 0.53 and read 0.47
+        standing there; 20 s counted anew outlasted the green, and the car stood until the next one,
+        about 25 s lost. Driven so (session 27), that stop ended at green, but 0.1 m on the output
+        rose to 0.61-0.69, another creep's stop whose rise over 0.47 held it (as a light turning
+        yellow would) through that green.
 
         The nearer the line, the less the output tells green from red, and the more the plan
         does: standing 0.5-0.6 m before a line it read 0.98-1.00 at red and 0.74-0.85 at green,
