@@ -2,6 +2,8 @@
 
     python -m sim_client.evaluate checkpoints/m2da_lite.safetensors runs/ablation/*.safetensors \\
         --suite long10 --repetitions 3 --out-dir runs/eval --table docs/eval/long10.md
+    python -m sim_client.evaluate checkpoints/m2da_lite.safetensors --suite docs/eval/junction30_routes.json \\
+        --repetitions 1 --record      # a route file of your own: its files are named by its stem
 
 The expert drives the suite first (`expert_<suite>.json`); then each checkpoint is served by
 its own `m2da-service` on loopback and drives the same routes with the same repetitions
@@ -51,7 +53,8 @@ from .cli import service_metadata
 from .local_service import ServiceExited, checkpoint_digest, free_port, local_service, running_service
 from .merge_results import merge
 from .results_table import ResultsError, publish, table
-from .run import SUITES, ExpertAgent, Recording, load_suite, run_suite, summary_table
+from .route import RouteError
+from .run import SUITES, ExpertAgent, Recording, run_suite, suite_routes, summary_table
 from .service_agent import ServiceAgent
 
 SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code a drive runs
@@ -93,7 +96,10 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
     serving.workers > 1 that many at once (`drive_parts`). repetition: instead of `repetitions`,
     drive that one alone (1-based: the traffic the K-th repetition of any run has), into files
     named <agent>_<suite>_r<K>.json, which `merge_results` joins with the other repetitions."""
-    routes = load_suite(suite)
+    try:
+        name, routes = suite_routes(suite)
+    except RouteError as exc:
+        raise ResultsError(str(exc)) from exc
     indices = list(range(len(routes))) if only is None else list(only)
     bad = [i for i in indices if not 0 <= i < len(routes)]
     if bad:
@@ -118,11 +124,11 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
     if repetition is not None:  # that one alone: the results say so, and are not those of all `repetitions`
         setup = {**setup, "repetitions": 1, "repetition": repetition}
         driven, suffix = [repetition - 1], f"_r{repetition}"
-    paths = [out_dir / f"expert_{suite}{suffix}.json"]
+    paths = [out_dir / f"expert_{name}{suffix}.json"]
     if not done(paths[0], setup):
         write(paths[0], run_suite(routes, ExpertAgent, driven, time_limit_s=time_limit_s), setup)
     for ckpt in checkpoints:
-        path = out_dir / f"{Path(ckpt).stem}_{suite}{suffix}.json"
+        path = out_dir / f"{Path(ckpt).stem}_{name}{suffix}.json"
         of_this = {**setup, "checkpoint_digest": checkpoint_digest(ckpt)}  # other weights at that path: run again
         if not done(path, of_this):
             with serving.service(ckpt) as (client, info):
@@ -148,7 +154,7 @@ def drive_parts(checkpoints: list[str], suite: str, repetitions: int, out_dir: P
     longer than one; batched forwards may differ from single ones in the last bits, so a
     route's drive need not repeat exactly. A part already done returns at once; each
     child's output is <part>/<checkpoint name>.log. PartsFailed names the parts that failed."""
-    routes = load_suite(suite)
+    routes = suite_routes(suite)[1]
     for ckpt in checkpoints:
         port = None if serving.connect else free_port()
         endpoint = serving.connect or f"tcp/127.0.0.1:{port}"
@@ -243,7 +249,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_client.evaluate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoints", nargs="+", help="checkpoints to evaluate, each in its own service")
-    parser.add_argument("--suite", choices=SUITES, default="long10")
+    parser.add_argument("--suite", default="long10",
+                        help=f"one of {', '.join(SUITES)}, or a route file (JSON, see sim_client/suites/)")
     parser.add_argument("--repetitions", type=int, default=3)
     parser.add_argument("--repetition", type=int, metavar="K",
                         help="instead of --repetitions, drive repetition K alone (1-based: the K-th one's "

@@ -22,7 +22,8 @@ import sys
 from pathlib import Path
 
 from .results_table import ResultsError, agent_of, read_results
-from .run import SUITES, load_suite
+from .route import RouteError
+from .run import suite_routes
 from .scoring import results
 
 
@@ -76,9 +77,12 @@ def merge(paths: list[Path]) -> dict:
                     raise ResultsError(f"route {r['route_id']} of repetition {rep + 1} is in both "
                                        f"{owner[r['route_id'], rep]} and {path}")
                 owner[r["route_id"], rep] = path
-    suite_order = [r["route_id"] for r in load_suite(setup["suite"])] if setup["suite"] in SUITES else []
+    try:
+        suite_order = [r["route_id"] for r in suite_routes(setup["suite"])[1]] if setup["suite"] else []
+    except RouteError:
+        suite_order = []  # a route file no longer where it was driven from: the parts' order
     unknown = sorted({route for route, _ in owner if route not in suite_order})
-    if setup["suite"] in SUITES and unknown:
+    if suite_order and unknown:
         where = sorted({str(path) for (route, _), path in owner.items() if route in unknown})
         raise ResultsError(f"routes {unknown} ({where}) are not in suite {setup['suite']}")
     order = {route: i for i, route in enumerate(suite_order or dict.fromkeys(route for route, _ in owner))}

@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .expert import Expert
-from .route import Route, build_route, load_routes, random_route
+from .route import Route, RouteError, build_route, load_routes, random_route
 from .scoring import RouteScorer, results
 from .sensors import SensorFrame, Sensors, truth
 from .town import Town, TownParams
@@ -180,6 +180,16 @@ def load_suite(suite: str | None = None, route_file: str | None = None) -> list[
     if (suite is None) == (route_file is None):
         raise ValueError("give exactly one of a suite or a route file")
     return load_routes(suite_path(suite) if suite else route_file)
+
+
+def suite_routes(suite: str) -> tuple[str, list[dict]]:
+    """(the name its results files take, its routes) for a suite of SUITES or the path of a
+    route file (JSON, as `m2da-sim run --routes` takes), whose stem names its files."""
+    if suite in SUITES:
+        return suite, load_suite(suite)
+    if Path(suite).suffix != ".json" or not Path(suite).is_file():
+        raise RouteError(f"suite {suite!r}: expected one of {list(SUITES)} or a route file (.json) that exists")
+    return Path(suite).stem, load_suite(route_file=suite)
 
 
 def random_spec(seed: int, min_length: float = 300.0, max_length: float = 600.0) -> dict:

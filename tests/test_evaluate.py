@@ -122,6 +122,25 @@ def test_by_route_drives_each_route_as_a_part_and_merges_them(tmp_path):
         evaluate([], "smoke", 1, tmp_path, 1.0, only=[0], repetition=0)
 
 
+def test_a_route_file_is_a_suite_named_by_its_stem(tmp_path):
+    from sim_client.evaluate import evaluate
+    from sim_client.results_table import ResultsError
+    from sim_client.run import load_suite
+
+    smoke = load_suite("smoke")
+    routes = tmp_path / "my_junctions.json"
+    routes.write_text(json.dumps({"suite": "mine", "routes": [smoke[1], smoke[0]]}))
+    [expert] = evaluate([], str(routes), 1, tmp_path / "eval", 1.0, by_route=True)
+    assert expert == tmp_path / "eval" / "expert_my_junctions.json"
+    merged = json.loads(expert.read_text())
+    assert [r["route_id"] for r in merged["_checkpoint"]["records"]] == [smoke[1]["route_id"], smoke[0]["route_id"]]
+    with pytest.raises(ResultsError, match=r"suite 'long11': expected one of \['smoke', 'long10', 'longest36'\]"):
+        evaluate([], "long11", 1, tmp_path, 1.0)
+    routes.write_text(json.dumps({"routes": [{"route_id": "x"}]}))
+    with pytest.raises(ResultsError, match=r"my_junctions.json', route 0: missing \['daylight'"):
+        evaluate([], str(routes), 1, tmp_path, 1.0)
+
+
 @pytest.mark.slow
 def test_workers_drive_routes_at_once_through_one_service_and_merge(tiny_checkpoint, tmp_path):
     from sim_client.run import load_suite
