@@ -180,8 +180,15 @@ def reconfigure(path: str | Path, out: str | Path, *settings: str) -> Path:
     history = json.loads(meta.get(RECONFIGURED_KEY, "[]"))
     history.append({"from": digest(path), "settings": list(settings)})
     meta = {**meta, CONFIG_KEY: json.dumps(stored, sort_keys=True), RECONFIGURED_KEY: json.dumps(history)}
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {str(path)!r}: unreadable weights ({exc})") from exc
     out = Path(out)
     tmp = out.with_suffix(out.suffix + ".tmp")
-    save_file(load_file(str(path)), str(tmp), metadata=meta)
-    tmp.replace(out)
+    try:
+        save_file(tensors, str(tmp), metadata=meta)
+        tmp.replace(out)
+    except (SafetensorError, OSError) as exc:
+        raise CheckpointError(f"cannot write {str(out)!r}: {exc}") from exc
     return out

@@ -1,7 +1,7 @@
 """`m2da-retune`: a copy of a checkpoint with its controller or tracker settings changed.
 
     m2da-retune checkpoints/m2da_lite.safetensors --set controller.light_stop_distance=6.5 \\
-        --out checkpoints/m2da_lite.safetensors
+        --out tuned.safetensors      # --out may be the checkpoint itself
 
 A service runs the controller its checkpoint stores (the one of its shipping day, with the
 thresholds chosen on validation frames); fields added to the code since take today's

@@ -121,3 +121,6 @@ def test_retune_prints_the_new_digest_and_names_a_bad_setting(tiny_checkpoint, t
         in capsys.readouterr().out
     assert retune.main([str(tiny_checkpoint), "--set", "heads.gru_hidden=8", "--out", str(out)]) == 2
     assert "not 'heads'" in capsys.readouterr().err
+    nowhere = tmp_path / "no_such_folder" / "tuned.safetensors"
+    assert retune.main([str(tiny_checkpoint), "--set", "controller.stop_decel=2.5", "--out", str(nowhere)]) == 2
+    assert f"cannot write {str(nowhere)!r}" in capsys.readouterr().err
