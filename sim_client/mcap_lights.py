@@ -1,12 +1,14 @@
 """How the red light output of a recorded drive met the lights it approached (`m2da-mcap lights`).
 
-    m2da-mcap lights drive.mcap [more.mcap ...] --threshold 0.35 [--out lights.png]
+    m2da-mcap lights drive.mcap [more.mcap ...] --threshold 0.35 [--out lights.png] [--standing]
 
 For every frame before a junction with lights on the route (the next one): the state of the light
 facing the ego's lane (from the town the recording names, `route_spec`), the distance from
 the front bumper to its stop line (m, `bumper_to_line`; negative: past the line, not yet in
 the junction) and the model's red light probability (`<vehicle>/traffic`). Printed as a
-table by state and distance; the PNG plots the probability against the distance. Frames in
+table by state and distance; the PNG plots the probability against the distance; --standing
+keeps the frames in which the car stood (its speed under 0.1 m/s), where the controller's
+stops end or hold (session 30: at green 0.5-3 m before lines the output read 0.6-0.85). Frames in
 a junction are left out: the light "ahead" there is the next junction's, which the car, in
 one junction still, does not face yet (they made most of route 1's red frames 50 m or more
 out that read over the threshold, session 17).
@@ -25,9 +27,10 @@ from .mcap_tool import Drive, RecordingError
 from .run import make_episode
 from .town import LANE_WIDTH, STOP_LINE_SETBACK
 
-LIGHT_TOPICS = ("truth/ego_pose", "/traffic")  # all the table reads of a drive
+LIGHT_TOPICS = ("truth/ego_pose", "/traffic", "/state")  # all the table reads of a drive
 DISTANCE_BINS = (-5.0, 0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 50.0, np.inf)  # m, bumper to stop line
 STATES = ("red", "yellow", "green")
+STANDING = 0.1  # m/s: slower than this the car stands (as `m2da.controller` counts it)
 
 
 def episode_of(drive: Drive):
@@ -68,9 +71,10 @@ def bumper_to_line(route, k: int, entry: int, lane, pose: tuple[float, float, fl
 
 
 def light_frames(drive: Drive) -> np.ndarray:
-    """(F, 3) float: distance to the stop line (m), state index into STATES, red light
-    probability, for each frame outside junctions with a junction with lights still ahead on
-    the route (the next such; junctions without lights on the way are passed over)."""
+    """(F, 4) float: distance to the stop line (m), state index into STATES, red light
+    probability, the car's speed (m/s; NaN where no state was recorded), for each frame
+    outside junctions with a junction with lights still ahead on the route (the next such;
+    junctions without lights on the way are passed over)."""
     episode = episode_of(drive)
     traffic = drive.topic("traffic")
     if traffic is None:
@@ -95,8 +99,10 @@ def light_frames(drive: Drive) -> np.ndarray:
         lane, junction = lights[light]
         state = junction.light_state(lane.road, stamp * 1e-9)
         distance = bumper_to_line(route, k, light, lane, (x, y, yaw), half_length)
-        rows.append((distance, STATES.index(state), json.loads(data)["red_light"]))
-    return np.array(rows, float).reshape(-1, 3)
+        ego = drive.at("/state", stamp)
+        speed = json.loads(ego).get("speed", math.nan) if ego is not None else math.nan
+        rows.append((distance, STATES.index(state), json.loads(data)["red_light"], speed))
+    return np.array(rows, float).reshape(-1, 4)
 
 
 def light_table(frames: np.ndarray, threshold: float) -> list[str]:

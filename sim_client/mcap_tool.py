@@ -360,6 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     p_lights.add_argument("files", nargs="+")
     p_lights.add_argument("--threshold", type=float, default=0.35, help="the controller's red light threshold")
     p_lights.add_argument("--out", type=Path, help="also plot it, as a PNG")
+    p_lights.add_argument("--standing", action="store_true", help="only the frames in which the car stood")
     p_red = sub.add_parser("redlights", help="the drive's red lights under the scorer's rule now, and its score so")
     p_red.add_argument("files", nargs="+")
     p_red.add_argument("--results", type=Path, help="a results file holding the drive's route: rescore its record")
@@ -398,9 +399,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{args.out}: {len(args.files)} drive(s)")
             return 0
         if args.command == "lights":
-            from .mcap_lights import LIGHT_TOPICS, light_frames, light_table, lights_figure
+            from .mcap_lights import LIGHT_TOPICS, STANDING, light_frames, light_table, lights_figure
 
             frames = np.concatenate([light_frames(Drive(f, LIGHT_TOPICS)) for f in args.files])
+            if args.standing:
+                frames = frames[frames[:, 3] < STANDING]
             print("\n".join(light_table(frames, args.threshold)))
             if args.out:
                 lights_figure(frames, args.threshold, ", ".join(Path(f).name for f in args.files), args.out)

@@ -275,14 +275,18 @@ def test_paths_draws_the_drives_of_one_route_and_refuses_two_routes(tmp_path):
 def test_lights_sets_the_red_light_output_beside_the_light_ahead(service_drive, tmp_path, capsys):
     path, _ = service_drive
     frames = mcap_lights.light_frames(mcap_tool.Drive(path, mcap_lights.LIGHT_TOPICS))
-    distance, state, prob = frames.T
+    distance, state, prob, speed = frames.T
     assert len(frames) >= 10 and np.all((prob >= 0) & (prob <= 1)) and set(state) <= {0, 1, 2}
+    assert np.all(speed >= 0) and speed.max() > 1.0  # the car's own speed, frame by frame
     assert 100 < distance.min() and distance.max() < 117  # smoke_0's first light (a stop sign comes first)
     assert np.all(np.diff(distance) <= 1e-9)  # frames in time order, the car nearing it
     png = tmp_path / "lights.png"
     assert mcap_tool.main(["lights", str(path), "--threshold", "0.4", "--out", str(png)]) == 0
     out = capsys.readouterr().out
     assert "| light | bumper to line (m) | frames | p10 | median | p90 | >= 0.4 |" in out and "50 to inf" in out
+    assert mcap_tool.main(["lights", str(path), "--standing"]) == 0
+    rows = [line.split("|") for line in capsys.readouterr().out.splitlines() if " to " in line and "frames" not in line]
+    assert sum(int(row[3]) for row in rows) == int(np.sum(speed < mcap_lights.STANDING))  # the frames it stood
     assert cv2.imread(str(png)).shape[0] > 300
     expert = tmp_path / "expert.mcap"
     run_route(load_suite("smoke")[0], ExpertAgent(), time_limit_s=0.5, recording=Recording(expert))
