@@ -406,7 +406,9 @@ def main(argv: list[str] | None = None) -> int:
                 frames = frames[frames[:, 3] < STANDING]
             print("\n".join(light_table(frames, args.threshold)))
             if args.out:
-                lights_figure(frames, args.threshold, ", ".join(Path(f).name for f in args.files), args.out)
+                names = [Path(f).name for f in args.files]
+                title = ", ".join(names) if len(names) <= 3 else f"{len(names)} drives: {', '.join(names[:2])}, ..."
+                lights_figure(frames, args.threshold, title + (", standing" if args.standing else ""), args.out)
                 print(f"{args.out}: {len(frames)} frames")
             return 0
         if args.command == "redlights":
