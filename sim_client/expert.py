@@ -42,8 +42,8 @@ class Expert:
     crosswalk at red, where a learnt stop that began late leaves the car. green_wait(junction
     id, road) -> s to go on standing once a light the expert stood for turns green (default
     none), so that it holds frames standing before the line at green too: without them the
-    red light head learnt that a car standing there sees red (it read 0.6-0.85 at green
-    0.5-3 m before lines, session 30)."""
+    red light head learnt that a car standing there sees red (standing at green it read a
+    median 0.55 0-2 m before lines and 0.72 2-5 m before them, session 30)."""
 
     def __init__(self, world: World, late_stop: Callable[[int, int], float] | None = None,
                  green_wait: Callable[[int, int], float] | None = None):

@@ -7,8 +7,9 @@ facing the ego's lane (from the town the recording names, `route_spec`), the dis
 the front bumper to its stop line (m, `bumper_to_line`; negative: past the line, not yet in
 the junction) and the model's red light probability (`<vehicle>/traffic`). Printed as a
 table by state and distance; the PNG plots the probability against the distance; --standing
-keeps the frames in which the car stood (its speed under 0.1 m/s), where the controller's
-stops end or hold (session 30: at green 0.5-3 m before lines the output read 0.6-0.85). Frames in
+keeps the frames in which the car stood (under the controller's STANDING speed), where its
+stops end or hold (session 30: standing at green it read a median 0.55 0-2 m before lines,
+0.72 2-5 m before them). Frames in
 a junction are left out: the light "ahead" there is the next junction's, which the car, in
 one junction still, does not face yet (they made most of route 1's red frames 50 m or more
 out that read over the threshold, session 17).
@@ -30,7 +31,6 @@ from .town import LANE_WIDTH, STOP_LINE_SETBACK
 LIGHT_TOPICS = ("truth/ego_pose", "/traffic", "/state")  # all the table reads of a drive
 DISTANCE_BINS = (-5.0, 0.0, 2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 50.0, np.inf)  # m, bumper to stop line
 STATES = ("red", "yellow", "green")
-STANDING = 0.1  # m/s: slower than this the car stands (as `m2da.controller` counts it)
 
 
 def episode_of(drive: Drive):

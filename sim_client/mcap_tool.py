@@ -399,7 +399,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{args.out}: {len(args.files)} drive(s)")
             return 0
         if args.command == "lights":
-            from .mcap_lights import LIGHT_TOPICS, STANDING, light_frames, light_table, lights_figure
+            from m2da.controller import STANDING
+
+            from .mcap_lights import LIGHT_TOPICS, light_frames, light_table, lights_figure
 
             frames = np.concatenate([light_frames(Drive(f, LIGHT_TOPICS)) for f in args.files])
             if args.standing:

@@ -20,6 +20,7 @@ from client.messages import State
 from client.schema import validate
 from client.session import zenoh_config
 from m2da.config import preset
+from m2da.controller import STANDING
 from sim_client import mcap_controller, mcap_lights, mcap_paths, mcap_redlights, mcap_timeline, mcap_tool, vehicle
 from sim_client.cli import service_metadata
 from sim_client.recording import Infraction, Recorder, RouteResult
@@ -286,7 +287,7 @@ def test_lights_sets_the_red_light_output_beside_the_light_ahead(service_drive, 
     assert "| light | bumper to line (m) | frames | p10 | median | p90 | >= 0.4 |" in out and "50 to inf" in out
     assert mcap_tool.main(["lights", str(path), "--standing"]) == 0
     rows = [line.split("|") for line in capsys.readouterr().out.splitlines() if " to " in line and "frames" not in line]
-    assert sum(int(row[3]) for row in rows) == int(np.sum(speed < mcap_lights.STANDING))  # the frames it stood
+    assert sum(int(row[3]) for row in rows) == int(np.sum(speed < STANDING))  # the frames it stood
     assert cv2.imread(str(png)).shape[0] > 300
     expert = tmp_path / "expert.mcap"
     run_route(load_suite("smoke")[0], ExpertAgent(), time_limit_s=0.5, recording=Recording(expert))
