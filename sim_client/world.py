@@ -576,17 +576,23 @@ class World:
 
     def _walks_into_vehicle(self, a: Actor, position: np.ndarray) -> bool:
         """Whether a step of the walker to `position` (2,) would take it closer to a vehicle's
-        box that it is within WALKER_MARGIN of there (the ego's, or a moving NPC's), or into a
-        standing NPC's box. A walker waits rather than walk into a car's side: one that began
-        to cross beside the ego standing at a stop sign walked on into the ego as it drove off
-        (`long10` routes 1 and 5, sessions 17 and 18). A standing NPC gets no margin, because
-        it may be standing for the walker: on `long10` route 0 (session 21) a walker 0.1 m
-        before an NPC's front corner waited for the NPC, the NPC for the walker, and both stood
-        for good, with the ego behind them. A car can still drive into a walker."""
+        box that it is within WALKER_MARGIN of there (a moving vehicle's, or the standing
+        ego's beside its sides), or into any other vehicle's box. A walker waits rather than
+        walk into a car's side: one that began to cross beside the ego standing at a stop sign
+        walked on into the ego as it drove off (`long10` routes 1 and 5, sessions 17 and 18).
+        A standing car gets no margin ahead of its front or behind its rear, because it may be
+        standing for the walker: on `long10` route 0 (session 21) a walker 0.1 m before an
+        NPC's front corner waited for the NPC, the NPC for the walker, and both stood for good;
+        in `make demo` (session 30) a walker crossing 0.4 m before the front of the ego, which
+        had stopped on the crosswalk, waited 30 s for the ego and the ego for it. A standing
+        NPC gets no margin at its sides either. A car can still drive into a walker."""
         idx = np.nonzero(self._vehicle)[0]
         gaps = self._box_gap(np.stack([a.state.position, position]), idx) - a.width / 2
-        moving = (idx == len(self.actors)) | (self._speed[idx] > NPC_STANDING)
-        margin = np.where(moving, WALKER_MARGIN, 0.0)
+        ego = idx == len(self.actors)
+        moving = self._speed[idx] > NPC_STANDING
+        along = to_frame(position[None], self.ego.x, self.ego.y, self.ego.yaw)[0, 0]
+        beside_ego = ego & (abs(along) <= self.ego_params.length / 2)
+        margin = np.where(moving | beside_ego, WALKER_MARGIN, 0.0)
         return bool(((gaps[1] < margin) & (gaps[1] < gaps[0])).any())
 
     def _next_leg(self, a: Actor) -> bool:

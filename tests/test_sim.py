@@ -517,6 +517,14 @@ def test_npc_stops_for_the_corner_of_a_standing_car():
     assert scorer.infractions["collisions_vehicle"] == []
 
 
+def _add_walker(world: World, path: np.ndarray) -> Actor:
+    """A 0.5 m walker at the start of `path` (N, 2), walking it at 1.4 m/s."""
+    walker = Actor(world._next_id(), "pedestrian", 0.5, 0.5, 1.7, vehicle.VehicleState(*path[0], 0.0, 0.0),
+                   (200, 50, 50), "pedestrian_step_out", path, None, 0, 1.4)
+    world.actors.append(walker)
+    return walker
+
+
 def test_a_walker_waits_beside_a_car_instead_of_walking_into_its_side():
     """A walker whose path runs into the standing ego's right side stops short of it and
     walks on once the car has driven off (routes 1 and 5: walkers walked into the car)."""
@@ -526,9 +534,7 @@ def test_a_walker_waits_beside_a_car_instead_of_walking_into_its_side():
     forward = np.array([math.cos(world.ego.yaw), math.sin(world.ego.yaw)])
     left = np.array([-forward[1], forward[0]])
     path = world.ego.position + np.arange(-4.0, 4.5, 0.5)[:, None] * left  # from 4 m right to 4 m left
-    walker = Actor(world._next_id(), "pedestrian", 0.5, 0.5, 1.7, vehicle.VehicleState(*path[0], 0.0, 0.0),
-                   (200, 50, 50), "pedestrian_step_out", path, None, 0, 1.4)
-    world.actors.append(walker)
+    walker = _add_walker(world, path)
     scorer = RouteScorer(world.route.points, "walker")
     for _ in range(int(6 / vehicle.DT)):
         scorer.step(world.step(0.0, 0.0, 1.0))
@@ -537,6 +543,25 @@ def test_a_walker_waits_beside_a_car_instead_of_walking_into_its_side():
     for _ in range(int(12 / vehicle.DT)):
         scorer.step(world.step(0.0, 0.5, 0.0))
     assert walker.progress == len(path) - 1  # crossed behind the car
+    assert scorer.infractions["collisions_pedestrian"] == []
+
+
+def test_a_walker_crosses_before_the_front_of_the_standing_ego():
+    """A walker whose centre crosses 0.4 m before the front of the ego, which stands on the
+    crosswalk, walks on past its front (`make demo`, session 30: the walker waited 30 s for the ego and
+    the ego for the walker)."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=70.0)
+    world = _bare_world(town, [lane.id])
+    forward = np.array([math.cos(world.ego.yaw), math.sin(world.ego.yaw)])
+    left = np.array([-forward[1], forward[0]])
+    front = world.ego.position + (world.ego_params.length / 2 + 0.4) * forward
+    path = front + np.arange(3.0, -4.0, -0.5)[:, None] * left  # from the left, across the front, to the right
+    walker = _add_walker(world, path)
+    scorer = RouteScorer(world.route.points, "walker_front")
+    for _ in range(int(8 / vehicle.DT)):
+        scorer.step(world.step(0.0, 0.0, 1.0))
+    assert walker.progress == len(path) - 1  # it crossed
     assert scorer.infractions["collisions_pedestrian"] == []
 
 
@@ -554,9 +579,7 @@ def test_a_walker_in_front_of_an_npc_that_stands_for_it_walks_on_and_the_npc_fol
     left = np.array([-forward[1], forward[0]])
     front = npc.state.position + (npc.length / 2 + 0.1 + 0.25) * forward  # the walker's centre line, 0.1 m off
     path = front + np.arange(-(npc.width / 2 + 0.35), 4.0, 0.5)[:, None] * left  # from beside the corner to the left
-    walker = Actor(world._next_id(), "pedestrian", 0.5, 0.5, 1.7, vehicle.VehicleState(*path[0], 0.0, 0.0),
-                   (200, 50, 50), "pedestrian_step_out", path, None, 0, 1.4)
-    world.actors.append(walker)
+    walker = _add_walker(world, path)
     start = npc.state.position.copy()
     scorer = RouteScorer(world.route.points, "walker_npc")
     closest = np.inf
