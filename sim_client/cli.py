@@ -61,7 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     col.add_argument("--late-stop-share", type=float, default=0.0,
                      help="share of lights the expert stands for in the crosswalk, past the line (0-1)")
     col.add_argument("--green-wait-share", type=float, default=0.0,
-                     help="share of lights at which the expert, having stood for it, waits 1-4 s into the green (0-1)")
+                     help="share of lights at which the expert, having stood for it, waits into the green (0-1)")
+    col.add_argument("--green-wait-s", type=float, nargs=2, default=(1.0, 4.0), metavar=("LOW", "HIGH"),
+                     help="how long it waits there (s, uniform; under the 10 s green)")
     rel = sub.add_parser("relabel", help="recompute a collect folder's traffic labels by replaying its drives")
     rel.add_argument("folder", type=Path)
     rel.add_argument("--seed", type=int, help="the collect run's --seed (only for folders whose manifest lacks it)")
@@ -76,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "collect":
         try:
             cfg = CollectConfig(args.out, tuple(args.towns), args.frames, args.seed,
-                                late_stop_share=args.late_stop_share, green_wait_share=args.green_wait_share)
+                                late_stop_share=args.late_stop_share, green_wait_share=args.green_wait_share,
+                                green_wait_s=tuple(args.green_wait_s))
         except ValueError as exc:
             parser.error(str(exc))
         try:

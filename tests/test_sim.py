@@ -413,6 +413,15 @@ def test_cli_runs_a_seeded_route_and_writes_leaderboard_json(tmp_path, capsys):
     assert main(["run", "--routes", str(tmp_path / "none.json")]) == 2
 
 
+
+def test_cli_collect_names_a_green_wait_span_longer_than_the_green(tmp_path, capsys):
+    from sim_client.cli import main
+    with pytest.raises(SystemExit) as exit_:
+        main(["collect", "--out", str(tmp_path / "d"), "--green-wait-share", "1", "--green-wait-s", "2", "11"])
+    assert exit_.value.code == 2
+    assert "green_wait_s=(2.0, 11.0)" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
 @pytest.mark.parametrize("name", ["pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in",
                                   "unprotected_left", "obstacle"])
 def test_each_scenario_places_its_actors(name):
