@@ -590,7 +590,7 @@ class World:
         gaps = self._box_gap(np.stack([a.state.position, position]), idx) - a.width / 2
         ego = idx == len(self.actors)
         moving = self._speed[idx] > NPC_STANDING
-        along = to_frame(position[None], self.ego.x, self.ego.y, self.ego.yaw)[0, 0]
+        along = self.to_ego(position[None])[0, 0]
         beside_ego = ego & (abs(along) <= self.ego_params.length / 2)
         margin = np.where(moving | beside_ego, WALKER_MARGIN, 0.0)
         return bool(((gaps[1] < margin) & (gaps[1] < gaps[0])).any())

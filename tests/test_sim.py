@@ -413,7 +413,6 @@ def test_cli_runs_a_seeded_route_and_writes_leaderboard_json(tmp_path, capsys):
     assert main(["run", "--routes", str(tmp_path / "none.json")]) == 2
 
 
-
 def test_cli_collect_names_a_green_wait_span_longer_than_the_green(tmp_path, capsys):
     from sim_client.cli import main
     with pytest.raises(SystemExit) as exit_:
@@ -421,6 +420,7 @@ def test_cli_collect_names_a_green_wait_span_longer_than_the_green(tmp_path, cap
     assert exit_.value.code == 2
     assert "green_wait_s=(2.0, 11.0)" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
 
 @pytest.mark.parametrize("name", ["pedestrian_step_out", "red_light_runner", "slow_lead", "cut_in",
                                   "unprotected_left", "obstacle"])
@@ -556,9 +556,9 @@ def test_a_walker_waits_beside_a_car_instead_of_walking_into_its_side():
 
 
 def test_a_walker_crosses_before_the_front_of_the_standing_ego():
-    """A walker whose centre crosses 0.4 m before the front of the ego, which stands on the
-    crosswalk, walks on past its front (`make demo`, session 30: the walker waited 30 s for the ego and
-    the ego for the walker)."""
+    """A walker whose centre crosses 0.4 m before the front of the standing ego walks on past
+    its front (`make demo`, session 30: the ego had stopped on the crosswalk, and the walker
+    waited 30 s for the ego and the ego for the walker)."""
     town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
     lane = _straight_lane(town, min_length=70.0)
     world = _bare_world(town, [lane.id])
