@@ -255,6 +255,10 @@ class HeadsConfig:
     state), so that the plan can tell a red light from a green one; False in the paper.
     signal_only: the traffic outputs read from the signal branch alone, not the decoder's
     traffic query, which knows where the car stands rather than what a light shows.
+    traffic_own_signals: the traffic head reads a signal branch of its own (`M2DA.traffic_signals`,
+    as wide), while the waypoint GRU keeps `M2DA.signals`; imported from a checkpoint without
+    one, it starts as a copy of the shared branch. Fine-tuning what the traffic head reads then
+    leaves the plan as it was. Needs waypoint_signals (else the one branch is the traffic head's).
     """
 
     waypoints: int = 10
@@ -264,6 +268,7 @@ class HeadsConfig:
     traffic_signals: int = 0
     waypoint_signals: bool = False
     signal_only: tuple[str, ...] = ()
+    traffic_own_signals: bool = False
     traffic: tuple[str, str, str] = ("red_light", "stop_sign", "junction")
 
     def __post_init__(self):
@@ -277,6 +282,8 @@ class HeadsConfig:
                "() without a signal branch (heads.traffic_signals=0)")
         _check(set(self.signal_only) <= set(self.traffic), "heads.signal_only", self.signal_only,
                f"names among heads.traffic {self.traffic}")
+        _check(not self.traffic_own_signals or self.waypoint_signals, "heads.traffic_own_signals",
+               self.traffic_own_signals, "False unless the waypoint GRU reads signals (heads.waypoint_signals)")
 
 
 @dataclass(frozen=True)

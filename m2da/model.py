@@ -52,6 +52,7 @@ class M2DA(nn.Module):
         self.object_head = ObjectMapHead(t.d_model, cfg.heads.object_hidden, cfg.objects.grid,
                                          cfg.heads.object_bev if self.object_cells is not None else 0)
         self.signals = SignalFeatures(cfg.heads.traffic_signals) if cfg.heads.traffic_signals else None
+        self.traffic_signals = SignalFeatures(cfg.heads.traffic_signals) if cfg.heads.traffic_own_signals else None
         self.waypoint_head = WaypointGRU(t.d_model, cfg.heads.gru_hidden,
                                          self.signals.out_features if cfg.heads.waypoint_signals else 0)
         self.traffic_head = TrafficHead(t.d_model, len(cfg.heads.traffic),
@@ -126,12 +127,14 @@ class M2DA(nn.Module):
         tokens = self.tokenizer(features)
         fused = self.fusion(tokens) if self.fusion is not None else torch.cat([tokens[v] for v in self.views], 1)
         wp, perception, traffic = self.decoder(self.encoder(fused))
-        signals = self.signals(self.normalize(inputs["front_signals"])) if self.signals is not None else None
+        band = self.normalize(inputs["front_signals"]) if self.signals is not None else None
+        signals = self.signals(band) if band is not None else None
         out["waypoints"] = self.waypoint_head(wp, inputs["target_point"],
                                               signals if self.cfg.heads.waypoint_signals else None)
         cells = self.object_cells(inputs["lidar"]) if self.object_cells is not None else None
         out["objects"] = self.object_head(perception, cells)
-        out["traffic"] = self.traffic_head(traffic, signals)
+        out["traffic"] = self.traffic_head(traffic, self.traffic_signals(band) if self.traffic_signals is not None
+                                           else signals)
         return {k: v if k == "da_hidden" else v.float() for k, v in out.items()}
 
     def encode_cameras(self, images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -115,10 +115,18 @@ def split_shards(data: tuple[Path, ...], val_towns: tuple[int, ...]) -> tuple[li
     return train, held, val
 
 
+STARTS_FROM = {"traffic_signals.": "signals."}
+"""A part a checkpoint may lack, and the part of it that the import copies in its place."""
+
+
 def import_compatible(model: M2DA, path: Path, prefix: str = "") -> list[str]:
-    """Copy every tensor of checkpoint `path` whose name (starting with prefix) and shape fit."""
+    """Copy every tensor of checkpoint `path` whose name (starting with prefix) and shape fit;
+    a part it lacks takes its `STARTS_FROM` part's tensors. Returns the names filled."""
     other, _ = checkpoint.load(path)
     theirs, mine = other.state_dict(), model.state_dict()
+    for own, source in STARTS_FROM.items():
+        if not any(k.startswith(own) for k in theirs):
+            theirs.update({own + k[len(source):]: v for k, v in list(theirs.items()) if k.startswith(source)})
     taken = [k for k, v in theirs.items() if k.startswith(prefix) and k in mine and mine[k].shape == v.shape]
     model.load_state_dict({**mine, **{k: theirs[k] for k in taken}})
     return taken

@@ -16,10 +16,11 @@ import torch
 from zenoh_helpers import free_port
 
 from m2da import checkpoint
-from m2da.config import ControllerConfig, ObjectMapConfig, override, preset
+from m2da.config import ConfigError, ControllerConfig, ObjectMapConfig, override, preset
+from m2da.model import build
 from m2da.objects import encode
 from m2da.ship import best_f1, command_of, detection_match, detection_scores, imported_from, settings_of, ship
-from m2da.training import TrainConfig, frozen_parts, main, split_shards
+from m2da.training import TrainConfig, frozen_parts, import_compatible, main, split_shards
 from sim_client.collect import CollectConfig, collect
 
 
@@ -277,6 +278,36 @@ def test_stages_add_the_signal_branch_then_let_the_waypoint_head_read_it(data, t
     assert c["waypoint_head.embed_signals.weight"].abs().sum() > 0  # started at zero
     assert all(torch.equal(b[k], c[k]) for k in b if k.startswith(rest))
     assert run("drive", "--data", data, "--out", tmp_path / "d", "--set", "heads.bogus=1") == 2
+
+
+def test_a_traffic_head_of_its_own_signal_branch_learns_and_leaves_the_plan_as_it_was(data, tmp_path):
+    assert run("drive", "--data", data, "--out", tmp_path / "a", "--epochs", "1") == 0
+    shared = tmp_path / "a" / "last.safetensors"
+    before, cfg = checkpoint.load(shared)
+    own = build(override(cfg, "heads.traffic_own_signals=true"))
+    taken = import_compatible(own, shared)
+    a = before.state_dict()
+    copied = {"traffic_" + k for k in a if k.startswith("signals.")}
+    assert {k for k in taken if k.startswith("traffic_signals.")} == copied
+    assert all(torch.equal(own.state_dict()["traffic_" + k], a[k]) for k in a if k.startswith("signals."))
+
+    learn = ("traffic_signals.", "traffic_head.")
+    frozen = tuple(f"{name}." for name, _ in before.named_children() if not f"{name}.".startswith(learn))
+    assert run("drive", "--data", data, "--out", tmp_path / "b", "--epochs", "1",
+               "--set", "heads.traffic_own_signals=true", "--init", shared, "--mix-shards", "0",
+               "--freeze", *frozen) == 0
+    after, cfg = checkpoint.load(tmp_path / "b" / "last.safetensors")
+    b = after.state_dict()
+    assert cfg.heads.traffic_own_signals and all(torch.equal(a[k], b[k]) for k in a if not k.startswith(learn))
+    assert any(not torch.equal(b["traffic_" + k], a[k]) for k in a if k.startswith("signals."))
+    torch.manual_seed(0)
+    inputs = {v: torch.rand(1, *before.input_shape(v)) for v in before.input_names()}
+    inputs["target_point"] = torch.tensor([[12.0, -1.0]])
+    with torch.no_grad():
+        old, new = before.eval()(inputs), after.eval()(inputs)
+    assert torch.equal(old["waypoints"], new["waypoints"]) and not torch.equal(old["traffic"], new["traffic"])
+    with pytest.raises(ConfigError, match="heads.traffic_own_signals=True: expected False unless the waypoint GRU"):
+        override(cfg, "heads.waypoint_signals=false")
 
 
 def test_a_threshold_is_calibrated_only_where_it_is_right_more_often_than_wrong():
