@@ -81,15 +81,20 @@ def collapsed(sensitivity: dict[str, float]) -> bool:
     return max(sensitivity[f"decoder_{p}_relative_spread"] for p in ("waypoint", "perception", "traffic")) < COLLAPSED
 
 
+def spread(n: int, k: int) -> np.ndarray:
+    """At most k indices of range(n), evenly spread, first and last included."""
+    return np.unique(np.linspace(0, n - 1, min(k, n)).astype(int))
+
+
 def episode_batches(paths: list[Path], cfg, episodes: int = 4, per_episode: int = 8) -> list[tuple[dict, dict]]:
     """One batch of `per_episode` frames, evenly spread, from each of `episodes` shards
     (one shard is one episode) evenly spread over `paths`."""
     if not paths:
         raise ValueError("no shards to take frames from")
     batches = []
-    for s in np.unique(np.linspace(0, len(paths) - 1, min(episodes, len(paths))).astype(int)):
+    for s in spread(len(paths), episodes):
         data = ShardDataset([paths[s]], cfg)
-        picks = np.unique(np.linspace(0, len(data) - 1, min(per_episode, len(data))).astype(int))
+        picks = spread(len(data), per_episode)
         items = [data[int(i)] for i in picks]
         batches.append(tuple({k: torch.stack([it[j][k] for it in items]) for k in items[0][j]} for j in (0, 1)))
     return batches

@@ -7,10 +7,12 @@ Writes the checkpoint (weights int8 per output channel, see `m2da.checkpoint`) a
 the runs its --init weights came from), whether the model's outputs depend on its inputs at
 all (`m2da.probe`), the red light / stop sign thresholds chosen on validation frames (written
 into the shipped controller config, today's `ControllerConfig` otherwise: it is not trained,
-and the run's copy is the one of its training day), the object map's detection threshold chosen the same way
-and how well it then finds the labelled agents, and what storing int8 and running bf16 cost
-against the fp32 weights on validation frames (waypoints in m, traffic and occupancy
-probabilities, attention CC), so the accuracy of what ships is stated next to its size.
+and the run's copy is the one of its training day), what the red light output reads while the
+car stands at red, at green after a red stand and elsewhere, the object map's detection
+threshold chosen the same way and how well it then finds the labelled agents, and what
+storing int8 and running bf16 cost against the fp32 weights on validation frames (waypoints
+in m, traffic and occupancy probabilities, attention CC), so the accuracy of what ships is
+stated next to its size.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from .ablations import variant
 from .config import ControllerConfig, M2DAConfig, preset
 from .model import for_inference
 from .objects import decode
-from .probe import COLLAPSED, collapsed, episode_batches, input_sensitivity
+from .probe import COLLAPSED, collapsed, episode_batches, input_sensitivity, spread
 from .training import split_shards
 
 CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
@@ -43,6 +45,8 @@ MIN_PRECISION = 0.5  # a calibrated threshold must be right at least as often as
 # detection or stop brakes the car for nothing (an object map at precision 0.01 stood it on 3 of 5 routes)
 TRAFFIC = ("red_light", "stop_sign", "junction")  # the traffic head's outputs, in order
 SALIENCY = ("KLD", "CC", "SIM", "NSS")  # `saliency.scores`, in the card's order
+STANDING_MPS = 0.1  # slower than this the car stands (as the dataset summary's stopped_fraction)
+STANDS = ("moving at red", "standing at red", "standing at green after a red", "standing otherwise")
 
 
 def compare(reference: torch.nn.Module, other: torch.nn.Module, batches: list[tuple[dict, dict]]) -> dict:
@@ -119,6 +123,39 @@ def calibrate_stops(outputs: dict[str, np.ndarray], cfg) -> dict[str, dict]:
         best = best_f1([detection_scores(probs[:, k], labels[:, k], t) for t in THRESHOLDS])
         out[name] = {"chosen": best or at_config, "config": at_config, "learnt": best is not None,
                      "frames": len(labels), "positives": int(labels[:, k].sum())}
+    return out
+
+
+def light_stands(speed: np.ndarray, red: np.ndarray) -> np.ndarray:
+    """speed (F,) m/s and red light label (F,) bool of one episode -> each frame's name in
+    STANDS, '' for a moving frame without a red light. A stand that began at a red light is
+    standing at green once the label is off: the frames where a head that learnt that a car
+    standing at a line sees red (session 30) is wrong."""
+    kinds, began_red = [], False
+    for i, (v, r) in enumerate(zip(speed, red)):
+        standing = v < STANDING_MPS
+        if standing and (i == 0 or speed[i - 1] >= STANDING_MPS):
+            began_red = bool(r)
+        kinds.append(STANDS[1 if r else 2 if began_red else 3] if standing else STANDS[0] if r else "")
+    return np.array(kinds)
+
+
+def red_light_by_stand(outputs: dict[str, np.ndarray], shards: list[Path], threshold: float) -> dict[str, dict]:
+    """The red light output of `validation_outputs` over `shards` (CALIBRATION_PER_EPISODE
+    frames of each) by `light_stands`: frames, median and the share at or over threshold."""
+    kinds = []
+    for path in shards:
+        with np.load(path) as z:
+            kinds.append(light_stands(z["speed"], z["traffic"][:, 0] > 0.5)[spread(len(z["speed"]),
+                                                                                   CALIBRATION_PER_EPISODE)])
+    kinds, red = np.concatenate(kinds), outputs["traffic"][:, 0]
+    if len(kinds) != len(red):
+        raise ValueError(f"{len(red)} red light outputs for {len(kinds)} frames of {len(shards)} shards")
+    out = {}
+    for kind in STANDS:
+        of = red[kinds == kind]
+        out[kind] = {"frames": len(of), "median": float(np.median(of)) if len(of) else None,
+                     "over": float((of >= threshold).mean()) if len(of) else None}
     return out
 
 
@@ -248,6 +285,18 @@ def calibration_section(calibration: dict[str, dict]) -> list[str]:
     return lines + [""]
 
 
+def stand_section(stands: dict[str, dict], threshold: float) -> list[str]:
+    lines = ["### The red light output by how the car stood", "",
+             f"Validation frames by `light_stands` (stands under {STANDING_MPS:g} m/s); the share of the output at "
+             f"or over the chosen threshold {threshold:.2f}. The expert goes on when its light turns green, so "
+             "standing at green after a red is rare unless the data holds `collect --green-wait-share` frames.", "",
+             "| the car | frames | median | at or over the threshold |", "|---|---|---|---|"]
+    for kind, c in stands.items():
+        figures = "- | -" if c["median"] is None else f"{c['median']:.2f} | {c['over']:.2f}"
+        lines.append(f"| {kind} | {c['frames']} | {figures} |")
+    return lines + [""]
+
+
 def validation_shards(meta: dict) -> list[Path]:
     train_cfg = json.loads(meta["train_config"])
     return split_shards(tuple(Path(p) for p in train_cfg["data"]), tuple(json.loads(meta["val_towns"])))[1]
@@ -360,8 +409,8 @@ def imported_from(first: dict, out: Path) -> list[str]:
 
 
 def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: float, data_summaries: list,
-               sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict], objects: dict,
-               attention: list[str]) -> str:
+               sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict], stands: dict[str, dict],
+               objects: dict, attention: list[str]) -> str:
     cfg = drive["config"]
     lines = [f"# Model card: `{out.name}`", "",
              f"M2DA `{cfg['preset']}` trained here by imitation of the simulator's privileged expert "
@@ -392,7 +441,7 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
         f"{prior[name]:.3f} ({name.replace('_', ' ')})" for name in TRAFFIC) + ": a traffic head at or above "
         "that has not learnt its label.", ""]
     lines += [*sensitivity_section(sensitivity), *attention, *calibration_section(calibration),
-              *object_map_section(objects),
+              *stand_section(stands, calibration["red_light"]["chosen"]["threshold"]), *object_map_section(objects),
               "## What int8 storage and bf16 inference cost", "",
               f"Largest differences over {CARD_FRAMES} validation frames, against the fp32 weights run in fp32:", "",
               "| run as | waypoints (m) | traffic prob. | occupancy prob. | attention CC (min) |",
@@ -427,7 +476,9 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     thresholds = {f"{name}_threshold": c["chosen"]["threshold"] for name, c in calibration.items()}
     model.cfg = model.cfg.replace(controller=dataclasses.replace(ControllerConfig(), **thresholds),
                                   objects={"threshold": objects["chosen"]["threshold"]})
+    stands = red_light_by_stand(outputs, held, thresholds["red_light_threshold"])
     meta["stop_calibration"], meta["object_map"] = json.dumps(calibration), json.dumps(objects)
+    meta["red_light_by_stand"] = json.dumps(stands)
     checkpoint.save(out, model, meta, weights="int8")
     shipped, _ = checkpoint.load(out)
     shipped.eval()
@@ -444,7 +495,7 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     attention = attention_section(outputs["attention"], lineage(drive), figure)
     card = out.with_suffix(".md")
     card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries, sensitivity, prior,
-                                calibration, json.loads(meta["object_map"]), attention))
+                                calibration, stands, json.loads(meta["object_map"]), attention))
     return out, card
 
 

@@ -19,7 +19,16 @@ from m2da import checkpoint
 from m2da.config import ConfigError, ControllerConfig, ObjectMapConfig, override, preset
 from m2da.model import build
 from m2da.objects import encode
-from m2da.ship import best_f1, command_of, detection_match, detection_scores, imported_from, settings_of, ship
+from m2da.ship import (
+    best_f1,
+    command_of,
+    detection_match,
+    detection_scores,
+    imported_from,
+    light_stands,
+    settings_of,
+    ship,
+)
 from m2da.training import TrainConfig, frozen_parts, import_compatible, main, split_shards
 from sim_client.collect import CollectConfig, collect
 
@@ -130,6 +139,9 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
         ControllerConfig(), red_light_threshold=shipped_cfg.controller.red_light_threshold,
         stop_sign_threshold=shipped_cfg.controller.stop_sign_threshold)
     assert "## Stop thresholds" in text and "| red light" in text
+    stands = json.loads(meta["red_light_by_stand"])
+    assert sum(c["frames"] for c in stands.values()) <= calibration["red_light"]["frames"]
+    assert "### The red light output by how the car stood" in text and "| standing at green after a red |" in text
     # the DA predictor against the attention target, in figures and in a picture
     assert "## Driver attention" in text and "frozen in every stage above" in text
     assert re.search(r"\| mean \| \d+\.\d{3} \| -?0\.\d{3} \| 0\.\d{3} \| -?\d+\.\d{3} \|", text)
@@ -308,6 +320,14 @@ def test_a_traffic_head_of_its_own_signal_branch_learns_and_leaves_the_plan_as_i
     assert torch.equal(old["waypoints"], new["waypoints"]) and not torch.equal(old["traffic"], new["traffic"])
     with pytest.raises(ConfigError, match="heads.traffic_own_signals=True: expected False unless the waypoint GRU"):
         override(cfg, "heads.waypoint_signals=false")
+
+
+def test_a_stand_that_began_at_red_is_standing_at_green_once_the_light_turns():
+    speed = np.array([3.0, 1.0, 0.0, 0.0, 0.0, 2.0, 0.05, 0.0, 4.0])
+    red = np.array([0, 1, 1, 1, 0, 0, 0, 0, 0], bool)
+    assert light_stands(speed, red).tolist() == [
+        "", "moving at red", "standing at red", "standing at red", "standing at green after a red", "",
+        "standing otherwise", "standing otherwise", ""]
 
 
 def test_a_threshold_is_calibrated_only_where_it_is_right_more_often_than_wrong():
