@@ -19,10 +19,11 @@ MS = 1_000_000
 @pytest.fixture(scope="module")
 def service(tiny_checkpoint):
     # the deadline is far above a loaded machine's delay between one frame's parts (150 ms was
-    # missed once in CI on the first frame), yet short enough for the missing-LiDAR test to wait out
+    # missed once in CI on the first frame, 2 s once on a 2-core AMD EPYC in session 30), yet
+    # short enough for the missing-LiDAR test to wait out
     port = free_port()
     with running(["service", "--listen", endpoint(port), "--checkpoint", str(tiny_checkpoint), "--precision", "fp32",
-                  "--threads", "1", "--deadline-ms", "2000", "--service-id", "test-svc"]) as proc:
+                  "--threads", "1", "--deadline-ms", "5000", "--service-id", "test-svc"]) as proc:
         yield port, proc
 
 
@@ -79,7 +80,7 @@ def test_a_frame_missing_its_lidar_is_answered_with_a_stale_input_brake(client):
     payloads = client.encode(sensor_frame(stamp, rng))
     del payloads["sensor/lidar"]
     client.publish(payloads)
-    response = client.wait(stamp, 10)
+    response = client.wait(stamp, 15)
     assert response is not None and response.control.reason == "stale_input"
     assert response.control.brake == 1.0 and response.control.throttle == 0.0
     assert response.plan is None
