@@ -115,8 +115,7 @@ def split_shards(data: tuple[Path, ...], val_towns: tuple[int, ...]) -> tuple[li
     return train, held, val
 
 
-STARTS_FROM = {"traffic_signals.": "signals."}
-"""A part a checkpoint may lack, and the part of it that the import copies in its place."""
+STARTS_FROM = {"traffic_signals.": "signals."}  # a part a checkpoint may lack -> the part copied in its place
 
 
 def import_compatible(model: M2DA, path: Path, prefix: str = "") -> list[str]:
