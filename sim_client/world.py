@@ -478,7 +478,10 @@ class World:
         GAP_MARGIN) would touch an actor's box. A disc of the two widths round each actor's
         centre (about 2.2 m for two cars) missed a car's corners, 2.5 m from its centre: on
         `long10` route 9 the `cut_in` NPC drove into the rear corner of the ego standing at
-        a red light (session 18)."""
+        a red light (session 18). The standing ego gets no GAP_MARGIN, only its box: it may be
+        standing for the NPC. On `long10` route 5, repetition 2 (session 32), an NPC turning
+        in a junction, its path 1.18 m from the box of the expert standing behind it, waited
+        for the ego and the ego for it until the route was blocked."""
         ahead = a.path[a.progress:a.progress + 40]
         if len(ahead) < 2:
             return None, 0.0
@@ -489,7 +492,8 @@ class World:
         idx = np.nonzero(near)[0]
         a.blocker = None
         if len(idx):
-            inside = self._box_gap(ahead, idx) < a.width / 2 + GAP_MARGIN  # (K, M)
+            standing_ego = (idx == len(self.actors)) & (self._speed[idx] <= NPC_STANDING)
+            inside = self._box_gap(ahead, idx) < a.width / 2 + np.where(standing_ego, 0.0, GAP_MARGIN)  # (K, M)
             inside[0] = False
             rows = np.nonzero(inside.any(1))[0]
             if len(rows):

@@ -526,6 +526,33 @@ def test_npc_stops_for_the_corner_of_a_standing_car():
     assert scorer.infractions["collisions_vehicle"] == []
 
 
+def test_an_npc_passes_close_behind_the_standing_ego_instead_of_waiting_for_it():
+    """An NPC path across the ego's rear, its body 0.2 m off the box of the standing ego: it
+    drives on (`long10` route 5, repetition 2: an NPC 0.28 m off waited for the ego for good),
+    and stands for a moving ego's margin."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=70.0)
+    for ego_speed in (0.0, 0.5):
+        world = _bare_world(town, [lane.id])
+        forward = np.array([math.cos(world.ego.yaw), math.sin(world.ego.yaw)])
+        left = np.array([-forward[1], forward[0]])
+        npc = world._spawn_npc(lane.id, 0, cruise=6.0)
+        behind = world.ego_params.length / 2 + npc.width / 2 + 0.2
+        path = world.ego.position - behind * forward + np.arange(-25.0, 10.0)[:, None] * left
+        npc.path, npc.path_lanes, npc.progress = path, np.full(len(path), lane.id), 0
+        npc.state = vehicle.VehicleState(*path[0], math.atan2(left[1], left[0]), 6.0)
+        world.ego.speed = ego_speed
+        world.step(0.0, 0.0, 0.0)
+        world._gap_ahead(npc, world.actors.index(npc))
+        assert npc.blocker == (None if ego_speed == 0.0 else 0), ego_speed
+    scorer = RouteScorer(world.route.points, "behind")
+    world.ego.speed = 0.0
+    for _ in range(int(8 / vehicle.DT)):
+        scorer.step(world.step(0.0, 0.0, 1.0))
+    assert world.to_ego(npc.state.position)[0, 1] > 3.0  # past the ego's rear, to its left
+    assert scorer.infractions["collisions_vehicle"] == []
+
+
 def _add_walker(world: World, path: np.ndarray) -> Actor:
     """A 0.5 m walker at the start of `path` (N, 2), walking it at 1.4 m/s."""
     walker = Actor(world._next_id(), "pedestrian", 0.5, 0.5, 1.7, vehicle.VehicleState(*path[0], 0.0, 0.0),
