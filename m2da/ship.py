@@ -31,6 +31,7 @@ import torch
 from . import checkpoint, saliency
 from .ablations import variant
 from .config import ControllerConfig, M2DAConfig, preset
+from .controller import STANDING
 from .model import for_inference
 from .objects import decode
 from .probe import COLLAPSED, collapsed, episode_batches, input_sensitivity, spread
@@ -45,7 +46,6 @@ MIN_PRECISION = 0.5  # a calibrated threshold must be right at least as often as
 # detection or stop brakes the car for nothing (an object map at precision 0.01 stood it on 3 of 5 routes)
 TRAFFIC = ("red_light", "stop_sign", "junction")  # the traffic head's outputs, in order
 SALIENCY = ("KLD", "CC", "SIM", "NSS")  # `saliency.scores`, in the card's order
-STANDING_MPS = 0.1  # slower than this the car stands (as the dataset summary's stopped_fraction)
 STANDS = ("moving at red", "standing at red", "standing at green after a red", "standing otherwise")
 
 
@@ -133,8 +133,8 @@ def light_stands(speed: np.ndarray, red: np.ndarray) -> np.ndarray:
     standing at a line sees red (session 30) is wrong."""
     kinds, began_red = [], False
     for i, (v, r) in enumerate(zip(speed, red)):
-        standing = v < STANDING_MPS
-        if standing and (i == 0 or speed[i - 1] >= STANDING_MPS):
+        standing = v < STANDING
+        if standing and (i == 0 or speed[i - 1] >= STANDING):
             began_red = bool(r)
         kinds.append(STANDS[1 if r else 2 if began_red else 3] if standing else STANDS[0] if r else "")
     return np.array(kinds)
@@ -287,7 +287,7 @@ def calibration_section(calibration: dict[str, dict]) -> list[str]:
 
 def stand_section(stands: dict[str, dict], threshold: float) -> list[str]:
     lines = ["### The red light output by how the car stood", "",
-             f"Validation frames by `light_stands` (stands under {STANDING_MPS:g} m/s); the share of the output at "
+             f"Validation frames by `light_stands` (stands under {STANDING:g} m/s); the share of the output at "
              f"or over the chosen threshold {threshold:.2f}. The expert goes on when its light turns green, so "
              "standing at green after a red is rare unless the data holds `collect --green-wait-share` frames.", "",
              "| the car | frames | median | at or over the threshold |", "|---|---|---|---|"]
