@@ -6,8 +6,8 @@ stop for red and yellow lights and at stop signs, and brake for whatever is in t
 ahead (the ego included). Beyond LOD_DISTANCE from the ego they re-plan their speed every
 LOD_EVERY steps only, as CARLA's hybrid mode spares far actors. Pedestrians walk the
 sidewalks; at a sidewalk's end they turn back or cross at the crosswalk, once no
-vehicle is close. Parked cars and props stand beside the roads. Scenario actors
-(`SCENARIOS`) are placed along the ego's route.
+vehicle is close, and step round a standing NPC in their way. Parked cars and props stand
+beside the roads. Scenario actors (`SCENARIOS`) are placed along the ego's route.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ WALKER_MARGIN = 0.3  # m a walker keeps clear of the ego's box and of a moving N
 NPC_STANDING = 0.1  # m/s: an NPC slower than this stands
 LOD_DISTANCE, LOD_EVERY = 70.0, 4  # NPCs this far from the ego re-plan their speed every 4th step
 CUT_IN_HEADING = math.radians(30)  # a cut_in NPC cuts in only driving within this of the ego's heading
+DETOUR = np.radians(np.arange(15, 180, 15))  # turns (rad) a walker tries to step round a standing NPC in its way
 
 
 def red_light_crossed(town: Town, pose: tuple[float, float, float], length: float, time: float) -> int | None:
@@ -568,28 +569,35 @@ class World:
         target = path[a.progress + 1]
         d = target - a.state.position
         dist = float(np.hypot(*d))
-        step = a.cruise * vehicle.DT
+        step = min(a.cruise * vehicle.DT, dist)
         heading = math.atan2(d[1], d[0])
-        position = a.state.position + min(step, dist) * np.array([math.cos(heading), math.sin(heading)])
-        if self._walks_into_vehicle(a, position):
-            a.state = vehicle.VehicleState(a.state.x, a.state.y, heading, 0.0)
+        position = a.state.position + step * _unit(heading)
+        blockers = self._walked_into(a, position)
+        if len(blockers):
+            position = self._step_round(a, heading, step, blockers)
+            if position is None:
+                a.state = vehicle.VehicleState(a.state.x, a.state.y, heading, 0.0)
+                return
+            d = position - a.state.position
+            a.state = vehicle.VehicleState(float(position[0]), float(position[1]), math.atan2(d[1], d[0]), a.cruise)
             return
-        if dist <= step:
+        if step == dist:
             a.progress += 1
         a.state = vehicle.VehicleState(float(position[0]), float(position[1]), heading, a.cruise)
 
-    def _walks_into_vehicle(self, a: Actor, position: np.ndarray) -> bool:
-        """Whether a step of the walker to `position` (2,) would take it closer to a vehicle's
-        box that it is within WALKER_MARGIN of there (a moving vehicle's, or the standing
-        ego's beside its sides), or into any other vehicle's box. A walker waits rather than
-        walk into a car's side: one that began to cross beside the ego standing at a stop sign
-        walked on into the ego as it drove off (`long10` routes 1 and 5, sessions 17 and 18).
-        A standing car gets no margin ahead of its front or behind its rear, because it may be
-        standing for the walker: on `long10` route 0 (session 21) a walker 0.1 m before an
-        NPC's front corner waited for the NPC, the NPC for the walker, and both stood for good;
-        in `make demo` (session 30) a walker crossing 0.4 m before the front of the ego, which
-        had stopped on the crosswalk, waited 30 s for the ego and the ego for it. A standing
-        NPC gets no margin at its sides either. A car can still drive into a walker."""
+    def _walked_into(self, a: Actor, position: np.ndarray) -> np.ndarray:
+        """The vehicles (rows of the actor arrays, the ego's last) that a step of the walker to
+        `position` (2,) would take it closer to, where it is within WALKER_MARGIN of their box
+        there (a moving vehicle's, or the standing ego's beside its sides), or into the box of
+        any other vehicle. A walker waits rather than walk into a car's side: one that began to
+        cross beside the ego standing at a stop sign walked on into the ego as it drove off
+        (`long10` routes 1 and 5, sessions 17 and 18). A standing car gets no margin ahead of
+        its front or behind its rear, because it may be standing for the walker: on `long10`
+        route 0 (session 21) a walker 0.1 m before an NPC's front corner waited for the NPC,
+        the NPC for the walker, and both stood for good; in `make demo` (session 30) a walker
+        crossing 0.4 m before the front of the ego, which had stopped on the crosswalk, waited
+        30 s for the ego and the ego for it. A standing NPC gets no margin at its sides either.
+        A car can still drive into a walker."""
         idx = np.nonzero(self._vehicle)[0]
         gaps = self._box_gap(np.stack([a.state.position, position]), idx) - a.width / 2
         ego = idx == len(self.actors)
@@ -597,7 +605,30 @@ class World:
         along = self.to_ego(position[None])[0, 0]
         beside_ego = ego & (abs(along) <= self.ego_params.length / 2)
         margin = np.where(moving | beside_ego, WALKER_MARGIN, 0.0)
-        return bool(((gaps[1] < margin) & (gaps[1] < gaps[0])).any())
+        return idx[(gaps[1] < margin) & (gaps[1] < gaps[0])]
+
+    def _step_round(self, a: Actor, heading: float, step: float, blockers: np.ndarray) -> np.ndarray | None:
+        """Where (2,) a walker whose step of `step` m along `heading` (rad) runs into the
+        standing NPCs `blockers` (rows) steps instead: round the nearer end of the nearest one's
+        box, by the least turn off its way (`DETOUR`) towards that end that walks into no
+        vehicle; the same end every step until it is past. None where the ego or a moving
+        vehicle is among `blockers`, or no turn is clear: then it waits. On `long10` route 5,
+        repetition 2 (session 33), an NPC that had driven off at green stood with its nose on
+        the crosswalk for two walkers crossing there, and they, whose way ran through its nose,
+        stood for it until the route was blocked. The ego is not walked round: a walker
+        stepping out round its front as it drove off would be the ego's collision."""
+        if (blockers == len(self.actors)).any() or (self._speed[blockers] > NPC_STANDING).any():
+            return None
+        m = blockers[np.argmin(self._box_gap(a.state.position[None], blockers)[0])]
+        forward = _unit(float(self._yaw[m]))
+        end = forward if (a.state.position - self._pos[m]) @ forward >= 0 else -forward
+        way = _unit(heading)
+        side = 1.0 if way[0] * end[1] - way[1] * end[0] >= 0 else -1.0  # the turn towards `end`
+        for turn in DETOUR:
+            position = a.state.position + step * _unit(heading + side * turn)
+            if not len(self._walked_into(a, position)):
+                return position
+        return None
 
     def _next_leg(self, a: Actor) -> bool:
         """At a sidewalk's end: cross at the crosswalk (half the time, when no vehicle is
@@ -637,3 +668,8 @@ class World:
     def to_ego(self, xy: np.ndarray) -> np.ndarray:
         """World points (N, 2) -> ego frame (x forward, y left)."""
         return to_frame(xy, self.ego.x, self.ego.y, self.ego.yaw)
+
+
+def _unit(heading: float) -> np.ndarray:
+    """(2,) the unit vector of `heading` (rad)."""
+    return np.array([math.cos(heading), math.sin(heading)])

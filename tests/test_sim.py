@@ -601,10 +601,11 @@ def test_a_walker_crosses_before_the_front_of_the_standing_ego():
     assert scorer.infractions["collisions_pedestrian"] == []
 
 
-def test_a_walker_in_front_of_an_npc_that_stands_for_it_walks_on_and_the_npc_follows():
-    """A walker crossing 0.1 m before a standing NPC's front corner: the NPC stands for the
-    walker, and the walker must not wait for the NPC (`long10` route 0, session 21: both
-    stood for good, the ego behind them)."""
+def _walkers_by_a_standing_npc(paths) -> tuple[list[Actor], float, float]:
+    """An NPC standing 25 m ahead of the ego on a straight lane and walkers along `paths(npc,
+    forward, left)` (a list of (N, 2) paths; forward and left the NPC's unit vectors), stepped
+    15 s: the walkers, how far the NPC drove (m) and the closest a walker's centre came to
+    its box (m)."""
     town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
     lane = _straight_lane(town, min_length=70.0)
     world = _bare_world(town, [lane.id])
@@ -613,16 +614,40 @@ def test_a_walker_in_front_of_an_npc_that_stands_for_it_walks_on_and_the_npc_fol
     npc.state = vehicle.VehicleState(npc.state.x, npc.state.y, npc.state.yaw, 0.0)
     forward = np.array([math.cos(npc.state.yaw), math.sin(npc.state.yaw)])
     left = np.array([-forward[1], forward[0]])
-    front = npc.state.position + (npc.length / 2 + 0.1 + 0.25) * forward  # the walker's centre line, 0.1 m off
-    path = front + np.arange(-(npc.width / 2 + 0.35), 4.0, 0.5)[:, None] * left  # from beside the corner to the left
-    walker = _add_walker(world, path)
+    walkers = [_add_walker(world, path) for path in paths(npc, forward, left)]
     start = npc.state.position.copy()
     scorer = RouteScorer(world.route.points, "walker_npc")
     closest = np.inf
     for _ in range(int(15 / vehicle.DT)):
         scorer.step(world.step(0.0, 0.0, 1.0))
         box = np.array([[*npc.state.position, npc.state.yaw, npc.length, npc.width]])
-        closest = min(closest, float(point_box_gap(walker.state.position, box)[0, 0]))
-    assert walker.progress == len(path) - 1  # it crossed in front of the NPC
-    assert float(np.linalg.norm(npc.state.position - start)) > 5.0  # and the NPC drove on
+        closest = min(closest, *(float(point_box_gap(w.state.position, box)[0, 0]) for w in walkers))
+    return walkers, float(np.linalg.norm(npc.state.position - start)), closest
+
+
+def test_a_walker_in_front_of_an_npc_that_stands_for_it_walks_on_and_the_npc_follows():
+    """A walker crossing 0.1 m before a standing NPC's front corner: the NPC stands for the
+    walker, and the walker must not wait for the NPC (`long10` route 0, session 21: both
+    stood for good, the ego behind them)."""
+    def paths(npc, forward, left):
+        front = npc.state.position + (npc.length / 2 + 0.1 + 0.25) * forward  # the walker's centre line, 0.1 m off
+        return [front + np.arange(-(npc.width / 2 + 0.35), 4.0, 0.5)[:, None] * left]  # from beside the corner
+    (walker,), driven, closest = _walkers_by_a_standing_npc(paths)
+    assert walker.progress == len(walker.path) - 1  # it crossed in front of the NPC
+    assert driven > 5.0  # and the NPC drove on
     assert closest > 0.25 - 1e-6  # neither walked nor drove into the other
+
+
+def test_a_walker_whose_way_runs_through_a_standing_npcs_nose_steps_round_it():
+    """Two walkers crossing from either side along a line 0.4 m behind the front of an NPC that
+    stands for them: each steps round its nose, and the NPC drives on (`long10` route 5,
+    repetition 2, session 33: the NPC, which had driven off at green, stood with its nose on
+    the crosswalk for the walkers, they stood for it, and the route was blocked)."""
+    def paths(npc, forward, left):
+        line = npc.state.position + (npc.length / 2 - 0.4) * forward
+        beside = npc.width / 2 + 0.35  # the walkers start beside its sides, where it stands for them
+        return [line + np.array([[-beside], [4.0]]) * left, line + np.array([[beside], [-4.0]]) * left]
+    walkers, driven, closest = _walkers_by_a_standing_npc(paths)
+    assert [w.progress for w in walkers] == [1, 1]  # both crossed
+    assert driven > 5.0  # and the NPC drove on
+    assert closest > 0.25 - 1e-6  # no walker walked into the NPC's box
