@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .controller import STANDING
+
 COMMANDS = ("follow", "left", "right", "straight", "change_left", "change_right")
 IMAGE_SHAPE = (300, 400, 3)
 ATTENTION_SHAPE = (150, 200)
@@ -136,7 +138,7 @@ def summarize(paths: list[Path]) -> dict:
         return {"frames": 0, "shards": len(paths)}
     speed, agents, reach = np.concatenate(speed), np.concatenate(agents), np.concatenate(reach)
     return {"shards": len(paths), "frames": frames, "frames_by_town": towns, "frames_by_weather": weathers,
-            "speed_mean_mps": float(speed.mean()), "stopped_fraction": float((speed < 0.1).mean()),
+            "speed_mean_mps": float(speed.mean()), "stopped_fraction": float((speed < STANDING).mean()),
             "red_light_fraction": float(traffic[0] / frames), "stop_sign_fraction": float(traffic[1] / frames),
             "junction_fraction": float(traffic[2] / frames), "agents_per_frame": float(agents.mean()),
             "last_waypoint_distance_mean_m": float(reach.mean())}
