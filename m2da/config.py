@@ -367,7 +367,8 @@ class ControllerConfig:
     light, a firing within `commit_after` m stands it again at once, at stop_decel, and that
     stand's patience counts from the stand before it; from there
     until it has driven `commit_span` m (0: off) with the output off, it has gone on past the
-    line and does not stop for that output (`Controller._after_stand`). A
+    line and does not stop for that output (`Controller._after_stand`), nor drives slower than
+    `commit_speed` m/s where its plan would (0: off; the safety program still brakes). A
     LiDAR BEV cell with at least `lidar_obstacle_points` points above the ground is an obstacle
     for the safety program (0: the tracks alone); the car
     stops `static_gap` m before such obstacles, and after standing blocked by them for
@@ -425,6 +426,7 @@ class ControllerConfig:
     creep_window: float = 10.0
     commit_after: float = 1.0
     commit_span: float = 20.0
+    commit_speed: float = 2.5
     signal_hold: float = 2.0
     signal_release: float = 0.75
     signal_drop: float = 0.6
@@ -470,6 +472,8 @@ class ControllerConfig:
         _check(self.commit_after >= 0 and (self.commit_span == 0 or self.commit_after <= self.commit_span),
                "controller.commit_after, commit_span", (self.commit_after, self.commit_span),
                "0 <= commit_after <= commit_span m (commit_span 0: off)")
+        _check(0 <= self.commit_speed <= self.max_speed, "controller.commit_speed", self.commit_speed,
+               f"in [0, max_speed={self.max_speed}] m/s (0: off)")
         _check(self.signal_hold >= 0, "controller.signal_hold", self.signal_hold, ">= 0 s")
         _check(0 <= self.signal_drop < 1, "controller.signal_drop", self.signal_drop, "in [0, 1) (0: off)")
         _check(0 <= self.patience_margin < 1, "controller.patience_margin", self.patience_margin, "in [0, 1)")

@@ -539,7 +539,8 @@ class Controller:
             s2 = min(s2, free_distance(samples, np.vstack([now, *later]), cfg.collision_buffer))
         v_safe = safe_speed(speed, s1, s2, cfg)
 
-        target, reason = min(desired, cfg.max_speed), "cruise"
+        floor = cfg.commit_speed if after_stand == "gone_on" else 0.0  # past the line: clear it before red
+        target, reason = min(max(desired, floor), cfg.max_speed), "cruise"
         if nudging:
             target, reason = min(target, cfg.nudge_speed), "nudge"
         if target < cfg.brake_speed:
@@ -701,7 +702,10 @@ class Controller:
         (`creep_window`): on route 8 (session 25) the car, standing 1.7 m past the line at
         yellow, moved off, the light turned red 0.3 m on, and that stop rolled it 1.5 m further
         while the output read 0.86-0.97; there the output sagged, and the car crept on until
-        its tail crossed the line.
+        its tail crossed the line. Gone on, the car keeps at least `commit_speed` where the plan
+        would go slower: the plan reads the light too, and on route 1, repetition 2 (session
+        33) it crawled at 0.7 m/s from the yellow, the car's front 1.7 m past the line, and the
+        light turned red 3 s later with the tail on it.
 
         The patience of a stand (`_red_light`) carries over to the next only through a creep's
         stop: with the output off and no stand to creep from, or once the car has driven

@@ -147,6 +147,24 @@ def test_the_controller_knows_the_simulated_car():
         ControllerConfig(max_steer_angle=90)
 
 
+def test_a_car_gone_on_past_the_line_keeps_commit_speed_where_its_plan_crawls():
+    """`long10` route 1, repetition 2 (session 33): moved off from a stand 0.9 m before the
+    line, the car's front 1.7 m past it at yellow, the plan crawled at 0.7 m/s and the light
+    turned red with the tail on the line. Gone on, the target is commit_speed; with the rule
+    off it is the plan's."""
+    go, crawl, dark = STRAIGHT, np.array([[0.35 * (k + 1), 0.0] for k in range(10)]), np.zeros(3)  # 0.7 m/s
+    for cfg, gone_on in ((CFG, 2.5), (ControllerConfig(commit_speed=0.0), 0.7)):
+        ctrl = Controller(cfg)
+        ctrl.step(go, 0.0, np.array([0.9, 0, 0]), None, 0)
+        ctrl.step(crawl, 0.0, dark, None, int(2.5 * S))  # let go
+        for k in range(1, 11):  # 2 m/s for 1 s: 2 m on
+            ctrl.step(go, 2.0, dark, None, int((2.5 + 0.1 * k) * S))
+        c = ctrl.step(crawl, 2.0, np.array([0.9, 0, 0]), None, int(3.6 * S))
+        assert (c.reason, c.desired_speed, c.target_speed) == ("cruise", pytest.approx(0.7), pytest.approx(gone_on))
+    with pytest.raises(ConfigError, match="controller.commit_speed"):
+        ControllerConfig(commit_speed=6.0)
+
+
 def test_standing_at_a_stop_does_not_steer_after_its_plan():
     ctrl = Controller(CFG)
     stop_plan = np.array([[-0.09, -0.74]] + [[0.2, 0.4]] * 9) * 0.05  # centimetres, pointing anywhere
