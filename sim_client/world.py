@@ -56,7 +56,7 @@ def red_light_crossed(town: Town, pose: tuple[float, float, float], length: floa
     entered the junction on red: a car that crossed the line at green and cut the corner
     counted once its centre reached the junction's circle, at red (`long10` route 8, 159.9 s)."""
     x, y, yaw = pose
-    forward = np.array([math.cos(yaw), math.sin(yaw)])
+    forward = _unit(yaw)
     close = np.array([x, y]) - 0.8 * length / 2 * forward
     far = np.array([x, y]) - (length / 2 + 1.0) * forward
     hit = town.locate(far, yaw)
@@ -67,7 +67,7 @@ def red_light_crossed(town: Town, pose: tuple[float, float, float], length: floa
     if junction.light_state(lane.road, time) != "red":
         return None
     line, h = lane.stop_line()
-    along, across = np.array([math.cos(h), math.sin(h)]), np.array([-math.sin(h), math.cos(h)])
+    along, across = _unit(h), np.array([-math.sin(h), math.cos(h)])
     a_close, a_far = (close - line) @ along, (far - line) @ along
     if not a_far < 0 <= a_close:
         return None
@@ -297,7 +297,7 @@ class World:
             car_xy = p + right * (kerb + 1.1)
             self.actors.append(Actor(self._next_id(), "static", 4.5, 1.9, 1.5,
                                      vehicle.VehicleState(*car_xy, h), (120, 30, 30), "parked"))
-            start = car_xy + np.array([math.cos(h), math.sin(h)]) * 3.0
+            start = car_xy + _unit(h) * 3.0
             walk = np.array([start + right * 2.0, start, start - right * (2 * road.half_width + 3.0)])
             self.actors.append(Actor(self._next_id(), "pedestrian", 0.5, 0.5, 1.7,
                                      vehicle.VehicleState(*walk[0], math.atan2(-right[1], -right[0])), (200, 160, 40),
