@@ -68,8 +68,16 @@ class _Vehicle:
 
 
 class DrivePipeline:
-    def __init__(self, model: M2DA, precision: str = "fp32", device: str = "cpu", domain: str = "sim"):
+    def __init__(self, model: M2DA, precision: str = "fp32", device: str = "cpu", domain: str = "sim",
+                 forget_after_s: float = 2.0):
+        """forget_after_s: a vehicle whose frame is stamped more than this after its last one
+        starts afresh (it went away and came back), as does one whose stamps go back (a new
+        route). Stamps, not wall time: a slow forward or a lockstep simulator waiting for it is
+        no silence of the car's."""
+        if not forget_after_s > 0:
+            raise ValueError(f"forget_after_s={forget_after_s!r}: expected > 0")
         self.cfg = model.cfg
+        self.forget_after_ns = round(forget_after_s * 1e9)
         self.device = torch.device(device)
         self.model = for_inference(model, precision).to(self.device)
         self.domain = domain
@@ -79,9 +87,9 @@ class DrivePipeline:
 
     @classmethod
     def from_checkpoint(cls, path: str, precision: str = "fp32", device: str = "cpu",
-                        domain: str = "sim") -> DrivePipeline:
+                        domain: str = "sim", forget_after_s: float = 2.0) -> DrivePipeline:
         model, _ = load(path)
-        return cls(model, precision, device, domain)
+        return cls(model, precision, device, domain, forget_after_s)
 
     def reset(self, vehicle: str) -> None:
         """Forget a vehicle's recurrent, tracking and controller state."""
@@ -143,8 +151,9 @@ class DrivePipeline:
         states = []
         for v in ids:
             state = self.vehicles.get(v)
-            if state is None or (state.stamp is not None and frames[v].stamp <= state.stamp):
-                state = self.vehicles[v] = _Vehicle(self.model)  # new, or time went back
+            if state is None or (state.stamp is not None
+                                 and not 0 < frames[v].stamp - state.stamp <= self.forget_after_ns):
+                state = self.vehicles[v] = _Vehicle(self.model)  # new, time went back, or it was away
             states.append(state)
         inputs = {}
         for key in samples[0]:

@@ -75,7 +75,8 @@ def load_pipeline(cfg: ServiceConfig) -> tuple[DrivePipeline, dict]:
     path = ensure_checkpoint(cfg)
     meta = checkpoint.read_metadata(path)
     cfg.precision = resolve_precision(cfg.precision, cfg.device)
-    pipeline = DrivePipeline.from_checkpoint(str(path), cfg.precision, cfg.device)
+    pipeline = DrivePipeline.from_checkpoint(str(path), cfg.precision, cfg.device,
+                                              forget_after_s=cfg.forget_after_s)
     info = {**{k: v for k, v in meta.items() if k != checkpoint.CONFIG_KEY}, "path": str(path),
             "digest": checkpoint.digest(path), "trained": meta.get("trained", "true") == "true"}
     return pipeline, info

@@ -24,8 +24,8 @@ class ServiceConfig:
     from when the file is missing ('' refuses to start without one); device, precision,
     threads: where and how the model runs; deadline_ms: how long after a frame's first part
     the rest may arrive before the frame is answered with a 'stale_input' brake; max_batch:
-    most vehicles in one forward; forget_after_s: a vehicle silent this long starts afresh
-    (DA state, tracks, controller)."""
+    most vehicles in one forward; forget_after_s: a vehicle whose frame is stamped this long
+    after its last one starts afresh (DA state, tracks, controller)."""
 
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     namespace: str = "m2da"

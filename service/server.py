@@ -52,7 +52,7 @@ class Service:
         self.batch_sizes: dict[int, int] = {}
         self.rejected_by: dict[str, int] = {}
         self.last_error = ""
-        self.last_seen: dict[str, float] = {}
+        self.vehicles: set[str] = set()  # those served so far
         self.min_side = {"left": pipeline.cfg.camera.side_resize, "front": pipeline.cfg.camera.front_resize,
                          "right": pipeline.cfg.camera.side_resize}
         self._publishers: dict[str, dict[str, zenoh.Publisher]] = {}
@@ -170,10 +170,6 @@ class Service:
         taken = time.monotonic()
         good = []
         for pending in batch:
-            last = self.last_seen.get(pending.vehicle)
-            if last is not None and taken - last > self.cfg.forget_after_s:
-                self.pipeline.reset(pending.vehicle)  # it went away and came back: start afresh
-            self.last_seen[pending.vehicle] = taken
             errors = [v for v in pending.parts.values() if isinstance(v, SensorError)]
             if errors:
                 self._bad_input(pending, errors[0])
@@ -193,6 +189,7 @@ class Service:
                     self._bad_input(pending, exc)
         with self.cond:
             self.counters["batches"] += 1
+            self.vehicles.update(p.vehicle for p in batch)
             self.batch_sizes[len(batch)] = self.batch_sizes.get(len(batch), 0) + 1
         for pending in batch:
             if pending.vehicle in results:
@@ -259,7 +256,7 @@ class Service:
                 "counters": dict(self.counters), "assembly": vars(self.assembler.counters).copy(),
                 "batch_sizes": {str(k): v for k, v in sorted(self.batch_sizes.items())},
                 "rejected_by": dict(self.rejected_by), "last_error": self.last_error,
-                "vehicles": sorted(self.last_seen), "latency_ms": self.latencies.summary(),
+                "vehicles": sorted(self.vehicles), "latency_ms": self.latencies.summary(),
             }
 
     def _on_info(self, query: zenoh.Query) -> None:

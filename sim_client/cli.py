@@ -47,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     svc = run.add_argument_group("service agent")
     svc.add_argument("--vehicle", default="ego", help="this vehicle's id on the wire")
     svc.add_argument("--namespace", default="m2da")
-    svc.add_argument("--deadline-ms", type=float, default=2000.0,
-                     help="lockstep: how long to wait for a frame's control before braking")
+    svc.add_argument("--answer-timeout", type=float, default=60.0, metavar="SECONDS",
+                     help="lockstep: a service silent this long for a frame ends the drive with an error")
     svc.add_argument("--realtime", action="store_true", help="step at 20 Hz wall-clock, apply the newest control")
     svc.add_argument("--jpeg", action="store_true", help="send cameras as JPEG CompressedImage instead of RawImage")
     svc.add_argument("--wait-service", type=float, default=60.0, help="seconds to wait for a service to be up")
@@ -138,10 +138,11 @@ def service_metadata(info: dict) -> dict:
 
 
 def run_with_service(args, routes: list[dict], recording: Recording | None) -> dict | None:
-    """Drive the routes through the service; None (and a message) when no service is up."""
+    """Drive the routes through the service; None (and a message) when no service is up or
+    it stopped answering."""
     from client.client import M2DAClient
 
-    from .service_agent import ServiceAgent
+    from .service_agent import NoAnswer, ServiceAgent
 
     with M2DAClient(args.vehicle, ZenohSettings.from_args(args).config(), args.namespace, jpeg=args.jpeg,
                     block=not args.realtime) as client:  # real time drops a late frame; lockstep must not
@@ -156,8 +157,12 @@ def run_with_service(args, routes: list[dict], recording: Recording | None) -> d
                   f"({'trained' if ck.get('trained') else 'UNTRAINED: random weights, do not expect it to drive'})")
         if recording is not None and info:
             recording.metadata.update(service_metadata(info[0]))
-        out = run_suite(routes, lambda: ServiceAgent(client, args.deadline_ms / 1e3, args.realtime),
-                        args.repetitions, args.render, time_limit_s=args.time_limit, recording=recording)
+        try:
+            out = run_suite(routes, lambda: ServiceAgent(client, args.answer_timeout, args.realtime),
+                            args.repetitions, args.render, time_limit_s=args.time_limit, recording=recording)
+        except NoAnswer as exc:
+            print(f"m2da-sim: {exc}", file=sys.stderr)
+            return None
         out["service"] = info
         return out
 

@@ -17,7 +17,7 @@ from pathlib import Path
 from .cli import service_metadata
 from .local_service import ServiceExited, local_service
 from .run import SUITES, Recording, load_suite, run_suite, summary_table
-from .service_agent import ServiceAgent
+from .service_agent import NoAnswer, ServiceAgent
 
 DEFAULT_CHECKPOINT = "checkpoints/m2da_lite.safetensors"
 
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
             recording = Recording(args.record, metadata={"suite": args.suite, **service_metadata(info)})
             out = run_suite(routes, lambda: ServiceAgent(client), 1, time_limit_s=limit, recording=recording)
             out["service"] = [info]
-    except ServiceExited as exc:
+    except (ServiceExited, NoAnswer) as exc:
         print(f"demo: {exc}", file=sys.stderr)
         return 1
     print(summary_table(out))

@@ -55,7 +55,7 @@ from .merge_results import merge
 from .results_table import ResultsError, publish, table
 from .route import RouteError
 from .run import SUITES, ExpertAgent, Recording, run_suite, suite_routes, summary_table
-from .service_agent import ServiceAgent
+from .service_agent import NoAnswer, ServiceAgent
 
 SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code a drive runs
 
@@ -87,7 +87,7 @@ class Serving:
 
 
 def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
-             only: list[int] | None = None, deadline_s: float = 2.0, record: bool = False,
+             only: list[int] | None = None, answer_timeout_s: float = 60.0, record: bool = False,
              by_route: bool = False, serving: Serving = Serving(), repetition: int | None = None) -> list[Path]:
     """The results files: the expert's first, then one per checkpoint. record: each checkpoint's
     drives are also written as MCAP beside its results file: <checkpoint name>_<suite>.mcap for
@@ -110,10 +110,10 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
         raise ResultsError(f"repetition {repetition}: expected a repetition number >= 1")
     if by_route:
         if serving.workers > 1:
-            drive_parts(checkpoints, suite, repetitions, out_dir, time_limit_s, indices, deadline_s, record, serving,
-                        repetition)
+            drive_parts(checkpoints, suite, repetitions, out_dir, time_limit_s, indices, answer_timeout_s, record,
+                        serving, repetition)
         parts = [evaluate(checkpoints, suite, repetitions, out_dir / routes[i]["route_id"], time_limit_s, [i],
-                          deadline_s, record, serving=serving, repetition=repetition) for i in indices]
+                          answer_timeout_s, record, serving=serving, repetition=repetition) for i in indices]
         return [merged(out_dir / agent[0].name, agent) for agent in zip(*parts)]
     routes = [routes[i] for i in indices]
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -136,7 +136,7 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
                     print(f"evaluate: {ckpt} is UNTRAINED (random weights)", flush=True)
                 recording = (Recording(path.with_suffix(".mcap"), metadata={"suite": suite, **service_metadata(info)})
                              if record else None)
-                out = run_suite(routes, lambda: ServiceAgent(client, deadline_s), driven,
+                out = run_suite(routes, lambda: ServiceAgent(client, answer_timeout_s), driven,
                                 time_limit_s=time_limit_s, recording=recording)
                 out["service"] = [info]
             write(path, out, of_this)
@@ -145,7 +145,7 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
 
 
 def drive_parts(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
-                indices: list[int], deadline_s: float, record: bool, serving: Serving,
+                indices: list[int], answer_timeout_s: float, record: bool, serving: Serving,
                 repetition: int | None = None) -> None:
     """Drive the route parts `indices` of each checkpoint `serving.workers` at a time, each part
     in a child `evaluate` of its own (the expert's drive of that route first) as vehicle
@@ -163,8 +163,8 @@ def drive_parts(checkpoints: list[str], suite: str, repetitions: int, out_dir: P
             for i in indices:
                 part = out_dir / routes[i]["route_id"]
                 cmd = [sys.executable, "-m", "sim_client.evaluate", ckpt, "--suite", suite, "--repetitions",
-                       str(repetitions), "--only", str(i), "--out-dir", str(part), "--deadline-ms",
-                       str(deadline_s * 1e3), "--connect", endpoint, "--vehicle", f"ego{i}",
+                       str(repetitions), "--only", str(i), "--out-dir", str(part), "--answer-timeout",
+                       str(answer_timeout_s), "--connect", endpoint, "--vehicle", f"ego{i}",
                        *(["--time-limit", str(time_limit_s)] if time_limit_s is not None else []),
                        *(["--repetition", str(repetition)] if repetition is not None else []),
                        *(["--record"] if record else [])]
@@ -257,8 +257,9 @@ def main(argv: list[str] | None = None) -> int:
                              "traffic), into <agent>_<suite>_rK.json, for merge_results")
     parser.add_argument("--only", type=int, nargs="+", help="only these route indices")
     parser.add_argument("--time-limit", type=float, metavar="SECONDS", help="cut every route after this long")
-    parser.add_argument("--deadline-ms", type=float, default=2000.0,
-                        help="no control within this long counts as a brake (lockstep)")
+    parser.add_argument("--answer-timeout", type=float, default=60.0, metavar="SECONDS",
+                        help="a service silent this long for a frame ends the drive with an error (the "
+                             "simulator waits for every answer: lockstep)")
     parser.add_argument("--out-dir", type=Path, default=Path("runs/eval"))
     parser.add_argument("--table", type=Path, help="write the markdown table here too")
     parser.add_argument("--record", action="store_true",
@@ -289,10 +290,10 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--connect: {exc}")
     try:
         paths = evaluate(args.checkpoints, args.suite, args.repetitions, args.out_dir, args.time_limit, args.only,
-                         args.deadline_ms / 1e3, args.record, args.by_route,
+                         args.answer_timeout, args.record, args.by_route,
                          Serving(args.connect, args.vehicle, args.workers, args.device), args.repetition)
         text = table(paths)
-    except (ServiceExited, ResultsError, PartsFailed) as exc:
+    except (ServiceExited, NoAnswer, ResultsError, PartsFailed) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)
         return 1
     if args.time_limit:

@@ -11,6 +11,11 @@ process is sent SIGTERM (`kill`, `timeout`) while the service runs: without that
 service outlived an evaluation killed that way, holding its memory and port.
 `running_service` connects to a service it did not start, and refuses one that serves other
 weights than the checkpoint file's.
+
+The drives served so are lockstep, so nothing about them should hang on the machine's speed:
+the service started here gives a frame's parts `PARTS_DEADLINE_MS` to arrive (its default,
+100 ms, suits a car's real-time sensors; beside another drive, a test saw a frame's parts
+come more than 3 s apart, and each such frame is a 'stale_input' brake).
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ from contextlib import contextmanager
 
 from client.client import M2DAClient
 from client.session import zenoh_config
+
+PARTS_DEADLINE_MS = 10_000
 
 
 class ServiceExited(RuntimeError):
@@ -58,7 +65,8 @@ def local_service(checkpoint: str, init_untrained: str | None = None, extra_args
     vehicles may connect to tcp/127.0.0.1:<port>), a free one if None."""
     service_port = port or free_port()
     cmd = [sys.executable, "-m", "service", "--listen", f"tcp/127.0.0.1:{service_port}", "--checkpoint", checkpoint,
-           *(["--init-untrained", init_untrained] if init_untrained else []), *extra_args]
+           "--deadline-ms", str(PARTS_DEADLINE_MS), *(["--init-untrained", init_untrained] if init_untrained else []),
+           *extra_args]
     service = subprocess.Popen(cmd)
     on_main = threading.current_thread() is threading.main_thread()  # only there may signals be handled
     previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if on_main else None

@@ -113,30 +113,35 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
     bar = tqdm(total=round(ep.route.length), desc=spec["route_id"], unit="m", leave=False, disable=not progress)
     next_render = 0.0
     tracking = None
-    while True:
-        frame = suite_sensors.read() if suite_sensors is not None and (use_sensors or world.time >= next_render) \
-            else None
-        if render_dir is not None and frame is not None and world.time >= next_render:
-            from .render import write_frame
-            write_frame(Path(render_dir) / f"{spec['route_id']}_{world.step_count:06d}.png", world, frame)
-            next_render += render_every
-        steer, throttle, brake = agent.act(world, frame if agent.needs_sensors else None)
+    try:
+        while True:
+            frame = suite_sensors.read() if suite_sensors is not None and (use_sensors or world.time >= next_render) \
+                else None
+            if render_dir is not None and frame is not None and world.time >= next_render:
+                from .render import write_frame
+                write_frame(Path(render_dir) / f"{spec['route_id']}_{world.step_count:06d}.png", world, frame)
+                next_render += render_every
+            steer, throttle, brake = agent.act(world, frame if agent.needs_sensors else None)
+            if log is not None:
+                log.frame(world, frame, agent)
+            answer = getattr(agent, "last_response", None)
+            if answer is not None and answer.objects is not None and frame is not None and answer.stamp == frame.stamp:
+                tracking = tracking or TrackingEval()
+                tracking.update(answer.objects, truth(world))
+            status = scorer.step(world.step(steer, throttle, brake))
+            if log is not None:
+                log.step_done(scorer, frame.stamp)
+            if status is None and time_limit_s is not None and world.time >= time_limit_s:
+                status = scorer.finish(f"{STATUS_CUT} at {time_limit_s:g} s")
+            if world.step_count % 100 == 0:
+                bar.n = round(scorer.completion / 100 * ep.route.length)
+                bar.refresh()
+            if status:
+                break
+    except BaseException:  # a lost service, Ctrl-C: what was driven stays a readable recording
         if log is not None:
-            log.frame(world, frame, agent)
-        answer = getattr(agent, "last_response", None)
-        if answer is not None and answer.objects is not None and frame is not None and answer.stamp == frame.stamp:
-            tracking = tracking or TrackingEval()
-            tracking.update(answer.objects, truth(world))
-        status = scorer.step(world.step(steer, throttle, brake))
-        if log is not None:
-            log.step_done(scorer, frame.stamp)
-        if status is None and time_limit_s is not None and world.time >= time_limit_s:
-            status = scorer.finish(f"{STATUS_CUT} at {time_limit_s:g} s")
-        if world.step_count % 100 == 0:
-            bar.n = round(scorer.completion / 100 * ep.route.length)
-            bar.refresh()
-        if status:
-            break
+            log.recorder.close()
+        raise
     bar.close()
     record = scorer.record(index, time.perf_counter() - t0)
     if hasattr(agent, "report"):

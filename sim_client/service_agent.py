@@ -2,9 +2,11 @@
 
 Each step publishes the three cameras, the LiDAR and the ego state (GNSS position,
 compass, speed, target point, command) with the step's stamp. Lockstep (default): wait
-for the control of that stamp; none within the deadline brakes and is counted. Real
-time: step at 20 Hz of wall-clock time and apply the newest control that has come back
-(a control older than `max_age_s` of simulation time brakes instead).
+for the control of that stamp while the simulated clock stands still, so a slow model or
+a busy CPU costs wall time, not the drive (as CARLA's synchronous mode); a service silent
+for `timeout_s` ends the drive with `NoAnswer`. Real time: step at 20 Hz of wall-clock
+time and apply the newest control that has come back (a control older than `max_age_s`
+of simulation time brakes instead, and is counted).
 """
 
 from __future__ import annotations
@@ -29,13 +31,17 @@ def wire_frame(frame: SensorFrame) -> Frame:
     return Frame(frame.stamp, frame.images, frame.lidar, state)
 
 
+class NoAnswer(RuntimeError):
+    """Lockstep: the service sent no control for a frame within the timeout."""
+
+
 class ServiceAgent:
     needs_sensors = True
 
-    def __init__(self, client: M2DAClient, deadline_s: float = 2.0, realtime: bool = False, max_age_s: float = 0.5):
-        if not deadline_s > 0:
-            raise ValueError(f"deadline_s={deadline_s!r}: expected > 0")
-        self.client, self.deadline_s, self.realtime, self.max_age_s = client, deadline_s, realtime, max_age_s
+    def __init__(self, client: M2DAClient, timeout_s: float = 60.0, realtime: bool = False, max_age_s: float = 0.5):
+        if not timeout_s > 0:
+            raise ValueError(f"timeout_s={timeout_s!r}: expected > 0")
+        self.client, self.timeout_s, self.realtime, self.max_age_s = client, timeout_s, realtime, max_age_s
 
     def reset(self, world: World) -> None:
         self.frames = self.timeouts = self.overruns = 0
@@ -63,8 +69,12 @@ class ServiceAgent:
             self.sent = {k: v for k, v in self.sent.items() if k > (response.stamp if response else -1)}
             self._tick()
         else:
-            response = self.client.wait(frame.stamp, self.deadline_s)
-            if response is not None and response.received:
+            response = self.client.wait(frame.stamp, self.timeout_s)
+            if response is None:
+                raise NoAnswer(f"vehicle {self.client.vehicle!r}: no control for frame {frame.stamp} "
+                               f"({frame.stamp * 1e-9:.2f} s into the route) within {self.timeout_s:g} s; "
+                               "is the service still running? (its log says why it stopped)")
+            if response.received:
                 self.latencies.append((response.received - sent) * 1e3)
         if response is None:
             self.timeouts += 1

@@ -19,7 +19,7 @@ from sim_client.evaluate import code_version, main
 def test_expert_and_checkpoint_drive_the_same_routes_into_one_table(tiny_checkpoint, tmp_path, capsys):
     out_dir, table = tmp_path / "eval", tmp_path / "table.md"
     args = [str(tiny_checkpoint), "--suite", "smoke", "--only", "0", "--repetitions", "1", "--time-limit", "1.5",
-            "--deadline-ms", "60000", "--out-dir", str(out_dir), "--table", str(table), "--record"]
+            "--answer-timeout", "60", "--out-dir", str(out_dir), "--table", str(table), "--record"]
     assert main(args) == 0
     expert = json.loads((out_dir / "expert_smoke.json").read_text())
     served = json.loads((out_dir / "tiny_smoke.json").read_text())
@@ -147,7 +147,7 @@ def test_workers_drive_routes_at_once_through_one_service_and_merge(tiny_checkpo
 
     ids = [r["route_id"] for r in load_suite("smoke")]
     args = [str(tiny_checkpoint), "--suite", "smoke", "--repetitions", "1", "--time-limit", "1.0",
-            "--deadline-ms", "60000", "--out-dir", str(tmp_path), "--by-route", "--workers", "2"]
+            "--answer-timeout", "60", "--out-dir", str(tmp_path), "--by-route", "--workers", "2"]
     assert main(args) == 0
     served = [json.loads((tmp_path / i / "tiny_smoke.json").read_text()) for i in ids]
     assert len({s["service"][0]["service_id"] for s in served}) == 1  # one service drove both

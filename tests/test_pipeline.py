@@ -55,6 +55,18 @@ def test_da_state_carries_and_resets_when_time_goes_back(pipeline):
     assert torch.equal(pipeline.vehicles["a"].da_hidden, first)
 
 
+def test_a_vehicle_starts_afresh_only_when_its_stamps_skip_more_than_forget_after_s(tiny_model):
+    pipeline = DrivePipeline(tiny_model, forget_after_s=2.0)
+    pipeline.step({"a": _frame(0)})
+    kept = pipeline.vehicles["a"]
+    pipeline.step({"a": _frame(40 * NS)})  # 2 s on: a slow answer or a paused simulator, not an absence
+    assert pipeline.vehicles["a"] is kept
+    pipeline.step({"a": _frame(81 * NS)})  # 2.05 s on: it went away and came back
+    assert pipeline.vehicles["a"] is not kept
+    with pytest.raises(ValueError, match="forget_after_s=0"):
+        DrivePipeline(tiny_model, forget_after_s=0)
+
+
 def test_bad_frames_are_named(pipeline):
     frame = _frame(0)
     frame.lidar = None

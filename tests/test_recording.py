@@ -26,7 +26,7 @@ from sim_client.cli import service_metadata
 from sim_client.recording import Infraction, Recorder, RouteResult
 from sim_client.run import ExpertAgent, Recording, load_suite, make_episode, run_route
 from sim_client.scoring import INFRACTIONS, results
-from sim_client.service_agent import ServiceAgent
+from sim_client.service_agent import NoAnswer, ServiceAgent
 from sim_client.town import STOP_LINE_SETBACK
 
 SENSORS = ["sensor/camera/left", "sensor/camera/front", "sensor/camera/right", "sensor/lidar", "state"]
@@ -137,7 +137,7 @@ def service_drive(tiny_checkpoint, tmp_path_factory):
         config = zenoh_config(listen=[endpoint(free_port())], connect=[endpoint(port)])
         with M2DAClient("ego", config, block=True) as client:
             assert client.wait_for_service(60)
-            run_route(load_suite("smoke")[0], ServiceAgent(client, deadline_s=30), time_limit_s=0.5,
+            run_route(load_suite("smoke")[0], ServiceAgent(client, timeout_s=30), time_limit_s=0.5,
                       recording=Recording(path, metadata=service_metadata(client.info()[0])))
         yield path, port
 
@@ -152,6 +152,18 @@ def test_service_outputs_are_recorded_as_received(service_drive):
     result = mcap_tool.info(mcap_tool.Drive(path))["result"]
     assert result["tracking"]["frames"] == steps  # tracked agents were compared with the truth each frame
     assert result["agent"]["frames"] == steps and result["agent"]["no_answer"] == 0
+
+
+def test_a_lockstep_drive_whose_service_is_gone_stops_naming_the_frame_and_keeps_its_recording(tmp_path):
+    path = tmp_path / "lost.mcap"
+    with M2DAClient("ego", zenoh_config(listen=[endpoint(free_port())]), block=True) as client:  # nobody serves
+        with pytest.raises(NoAnswer, match=r"vehicle 'ego': no control for frame 0 \(0.00 s into the route\) "
+                                           r"within 0.3 s"):
+            run_route(load_suite("smoke")[0], ServiceAgent(client, timeout_s=0.3), recording=Recording(path))
+    with open(path, "rb") as f:  # finished: the seeking reader reads what was written before the loss
+        assert make_reader(f).get_summary() is not None
+        topics = {channel.topic for _, channel, _ in make_reader(f).iter_messages()}
+    assert "truth/route" in topics
 
 
 def test_replay_through_the_service_matches(service_drive, capsys):

@@ -21,7 +21,7 @@ def drive(vehicle: str, spec: dict, router: int, out: dict) -> None:
             return
         world = make_episode(spec).world
         sensors = Sensors(world)
-        agent = ServiceAgent(client, deadline_s=30.0)
+        agent = ServiceAgent(client, timeout_s=30.0)
         agent.reset(world)
         for _ in range(STEPS):
             world.step(*agent.act(world, sensors.read()))
