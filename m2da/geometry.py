@@ -1,5 +1,5 @@
 """Oriented boxes in the plane (numpy only): [x, y, yaw, length, width] rows, metres and radians;
-and angles wrapped to one turn."""
+angles wrapped to one turn; headings as unit vectors."""
 
 from __future__ import annotations
 
@@ -13,6 +13,11 @@ def wrap_angle(angle):
     if isinstance(angle, (int, float)):
         return (angle + math.pi) % (2 * math.pi) - math.pi
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def heading_vector(heading: float) -> np.ndarray:
+    """(2,) the unit vector of `heading` (rad, counter-clockwise from +x)."""
+    return np.array([math.cos(heading), math.sin(heading)])
 
 
 def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-from .geometry import wrap_angle
+from .geometry import heading_vector, wrap_angle
 
 GRID = 0.05  # m: remembered points nearer each other than this are one
 
@@ -78,7 +78,7 @@ class SideMemory:
         turned = 0.0 if yaw is None or last_yaw is None else wrap_angle(yaw - last_yaw)
         mean_speed = (speed + last_speed) / 2
         driven = mean_speed * (stamp - last_stamp) * 1e-9 if mean_speed >= self.standing else 0.0
-        shifted = self.points - driven * np.array([math.cos(turned / 2), math.sin(turned / 2)])
+        shifted = self.points - driven * heading_vector(turned / 2)
         c, s = math.cos(turned), math.sin(turned)
         self.points = shifted @ np.array([[c, -s], [s, c]])  # rotated by -turned
 

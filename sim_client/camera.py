@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from m2da.geometry import wrap_angle
+from m2da.geometry import heading_vector, wrap_angle
 
 from .scene import GRASS, Ground, Panel, Prism
 from .weather import Look
@@ -116,7 +116,7 @@ class GroundLayer:
         `pos` (3,) m looking along `yaw`. A polygon's depths lie within its circle's radius of
         its centre's, and one wholly behind NEAR or beyond FAR is not drawn
         (`Renderer._draw_ground`); of a town's 90,000 ground vertices a camera keeps about a tenth."""
-        forward = (self.centres - pos[:2]) @ np.array([math.cos(yaw), math.sin(yaw)])
+        forward = (self.centres - pos[:2]) @ heading_vector(yaw)
         reach = self.radii + 1e-3  # m: rounding
         return (forward + reach > NEAR) & (forward - reach < FAR)
 
@@ -183,7 +183,7 @@ class Renderer:
     def _draw_bodies(self, img, spec, pos, yaw, prisms, panels, look):
         """Every camera-facing side and top of the prisms, and the panels, far to near."""
         faces = []
-        light_dir = np.array([math.cos(look.sun_azimuth), math.sin(look.sun_azimuth)])
+        light_dir = heading_vector(look.sun_azimuth)
         half_fov = spec.fov / 2 + 0.45
         for p in prisms:
             rel = p.footprint.mean(0) - pos[:2]

@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 
+from m2da.geometry import heading_vector
+
 from .mcap_tool import Drive, RecordingError
 from .run import make_episode
 from .town import LANE_WIDTH, STOP_LINE_SETBACK
@@ -67,7 +69,7 @@ def bumper_to_line(route, k: int, entry: int, lane, pose: tuple[float, float, fl
     if np.hypot(*(lane.points - front).T).min() > 1.5 * LANE_WIDTH:
         return float(route.s[entry] - route.s[k] - half_length - STOP_LINE_SETBACK)
     line, h = lane.stop_line()
-    return float((line - front) @ np.array([math.cos(h), math.sin(h)]))
+    return float((line - front) @ heading_vector(h))
 
 
 def light_frames(drive: Drive) -> np.ndarray:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from m2da.geometry import box_corners, wrap_angle
+from m2da.geometry import box_corners, heading_vector, wrap_angle
 
 from .town import LANE_WIDTH, SIDEWALK_WIDTH, STOP_LINE_SETBACK, Town, offset_polyline
 
@@ -92,10 +92,10 @@ class Ground:
                     h = math.atan2(*(pts[-1] - pts[-2])[::-1])
                     right = np.array([math.sin(h), -math.cos(h)])
                     if jn.control == "lights":  # far side of the junction, right of the arriving lanes
-                        far = jn.center + np.array([math.cos(h), math.sin(h)]) * jn.radius * 0.8 + right * (hw + 1.0)
+                        far = jn.center + heading_vector(h) * jn.radius * 0.8 + right * (hw + 1.0)
                         self.lights.append(TrafficLight(jn.id, road.id, lanes.clear(far, right), h + math.pi))
                     else:
-                        near = pts[-1] - np.array([math.cos(h), math.sin(h)]) * STOP_LINE_SETBACK + right * (hw + 0.8)
+                        near = pts[-1] - heading_vector(h) * STOP_LINE_SETBACK + right * (hw + 0.8)
                         self.signs.append(StopSign(jn.id, road.id, lanes.clear(near, right), h + math.pi))
         for jn in town.junctions:
             t = np.linspace(0, 2 * math.pi, 24, endpoint=False)
@@ -213,7 +213,7 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
             parts.append((0.0, a.height, a.color, "static"))
         else:
             kind = "vehicle" if a.kind == "vehicle" else "static"
-            back = 0.1 * a.length * np.array([math.cos(box[2]), math.sin(box[2])])
+            back = 0.1 * a.length * heading_vector(box[2])
             boxes += [box, [box[0] - back[0], box[1] - back[1], box[2], 0.55 * a.length, 0.9 * a.width]]
             glass = tuple(int(0.5 * c + 40) for c in a.color)
             parts += [(0.25, 0.55 * a.height + 0.2, a.color, kind), (0.55 * a.height + 0.2, a.height, glass, kind)]
@@ -221,7 +221,7 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
         boxes += [[*light.position, 0.0, POLE_SIZE, POLE_SIZE], [*light.position, light.facing, 0.35, 0.45]]
         parts += [(0.0, 4.2, POLE, "pole"), (3.4, 4.6, (30, 30, 30), "pole")]
         state = world.town.junctions[light.junction].light_state(light.road, world.time)
-        centre = light.position + 0.18 * np.array([math.cos(light.facing), math.sin(light.facing)])
+        centre = light.position + 0.18 * heading_vector(light.facing)
         seen = _off_axis_deg(light.facing, ego - light.position) <= VISOR_DEG
         for k, name in enumerate(("red", "yellow", "green")):
             lit = seen and state == name
@@ -230,7 +230,7 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
     for sign in (sign for sign in world.ground.signs if near(sign.position)):
         boxes.append([*sign.position, 0.0, POLE_SIZE, POLE_SIZE])
         parts.append((0.0, 2.2, POLE, "pole"))
-        front = 0.05 * np.array([math.cos(sign.facing), math.sin(sign.facing)])
+        front = 0.05 * heading_vector(sign.facing)
         face = STOP_RED if _off_axis_deg(sign.facing, ego - sign.position) < 90 else SIGN_BACK
         panels.append(Panel(_disc(sign.position + front, sign.facing, 2.35, 0.38, n=8), face))
     if boxes:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from m2da.geometry import wrap_angle
+from m2da.geometry import heading_vector, wrap_angle
 
 LANE_WIDTH = 3.5
 SIDEWALK_WIDTH = 2.5
@@ -384,7 +384,7 @@ def _turn(h_in: float, h_out: float) -> str:
 
 
 def _bezier(p0, h0, p3, h3, step=1.0):
-    d0, d3 = np.array([math.cos(h0), math.sin(h0)]), np.array([math.cos(h3), math.sin(h3)])
+    d0, d3 = heading_vector(h0), heading_vector(h3)
     reach = np.linalg.norm(p3 - p0) / 2.5
     p1, p2 = p0 + d0 * reach, p3 - d3 * reach
     t = np.linspace(0, 1, 100)[:, None]

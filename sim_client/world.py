@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from m2da.geometry import boxes_overlap, point_box_gap, to_frame, wrap_angle
+from m2da.geometry import boxes_overlap, heading_vector, point_box_gap, to_frame, wrap_angle
 
 from . import vehicle
 from .route import Route
@@ -56,7 +56,7 @@ def red_light_crossed(town: Town, pose: tuple[float, float, float], length: floa
     entered the junction on red: a car that crossed the line at green and cut the corner
     counted once its centre reached the junction's circle, at red (`long10` route 8, 159.9 s)."""
     x, y, yaw = pose
-    forward = _unit(yaw)
+    forward = heading_vector(yaw)
     close = np.array([x, y]) - 0.8 * length / 2 * forward
     far = np.array([x, y]) - (length / 2 + 1.0) * forward
     hit = town.locate(far, yaw)
@@ -67,7 +67,7 @@ def red_light_crossed(town: Town, pose: tuple[float, float, float], length: floa
     if junction.light_state(lane.road, time) != "red":
         return None
     line, h = lane.stop_line()
-    along, across = _unit(h), np.array([-math.sin(h), math.cos(h)])
+    along, across = heading_vector(h), np.array([-math.sin(h), math.cos(h)])
     a_close, a_far = (close - line) @ along, (far - line) @ along
     if not a_far < 0 <= a_close:
         return None
@@ -297,7 +297,7 @@ class World:
             car_xy = p + right * (kerb + 1.1)
             self.actors.append(Actor(self._next_id(), "static", 4.5, 1.9, 1.5,
                                      vehicle.VehicleState(*car_xy, h), (120, 30, 30), "parked"))
-            start = car_xy + _unit(h) * 3.0
+            start = car_xy + heading_vector(h) * 3.0
             walk = np.array([start + right * 2.0, start, start - right * (2 * road.half_width + 3.0)])
             self.actors.append(Actor(self._next_id(), "pedestrian", 0.5, 0.5, 1.7,
                                      vehicle.VehicleState(*walk[0], math.atan2(-right[1], -right[0])), (200, 160, 40),
@@ -571,7 +571,7 @@ class World:
         dist = float(np.hypot(*d))
         step = min(a.cruise * vehicle.DT, dist)
         heading = math.atan2(d[1], d[0])
-        position = a.state.position + step * _unit(heading)
+        position = a.state.position + step * heading_vector(heading)
         blockers = self._walked_into(a, position)
         if len(blockers):
             position = self._step_round(a, heading, step, blockers)
@@ -620,12 +620,12 @@ class World:
         if (blockers == len(self.actors)).any() or (self._speed[blockers] > NPC_STANDING).any():
             return None
         m = blockers[np.argmin(self._box_gap(a.state.position[None], blockers)[0])]
-        forward = _unit(float(self._yaw[m]))
+        forward = heading_vector(float(self._yaw[m]))
         end = forward if (a.state.position - self._pos[m]) @ forward >= 0 else -forward
-        way = _unit(heading)
+        way = heading_vector(heading)
         side = 1.0 if way[0] * end[1] - way[1] * end[0] >= 0 else -1.0  # the turn towards `end`
         for turn in DETOUR:
-            position = a.state.position + step * _unit(heading + side * turn)
+            position = a.state.position + step * heading_vector(heading + side * turn)
             if not len(self._walked_into(a, position)):
                 return position
         return None
@@ -668,8 +668,3 @@ class World:
     def to_ego(self, xy: np.ndarray) -> np.ndarray:
         """World points (N, 2) -> ego frame (x forward, y left)."""
         return to_frame(xy, self.ego.x, self.ego.y, self.ego.yaw)
-
-
-def _unit(heading: float) -> np.ndarray:
-    """(2,) the unit vector of `heading` (rad)."""
-    return np.array([math.cos(heading), math.sin(heading)])
