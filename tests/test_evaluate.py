@@ -187,3 +187,15 @@ def test_workers_need_by_route_and_connect_an_endpoint(tiny_checkpoint, capsys):
     with pytest.raises(SystemExit):
         main([str(tiny_checkpoint), "--connect", "gpu-host:7447"])
     assert "--connect: zenoh endpoint 'gpu-host:7447': expected '<protocol>/<address>'" in capsys.readouterr().err
+
+
+def test_two_local_services_side_by_side_each_answer_only_their_own_vehicle(tiny_checkpoint):
+    """Two evaluations at once on one machine, both as vehicle 'ego' on namespace 'm2da': each
+    client finds only the service it started, so neither drives on the other's controls."""
+    from sim_client.local_service import local_service
+
+    with local_service(str(tiny_checkpoint)) as (a, a_info), local_service(str(tiny_checkpoint)) as (b, b_info):
+        time.sleep(2.0)  # time for any gossip between the two pairs of peers
+        assert a_info["service_id"] != b_info["service_id"]
+        assert [i["service_id"] for i in a.info()] == [a_info["service_id"]]
+        assert [i["service_id"] for i in b.info()] == [b_info["service_id"]]
