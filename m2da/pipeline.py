@@ -91,10 +91,6 @@ class DrivePipeline:
         model, _ = load(path)
         return cls(model, precision, device, domain, forget_after_s)
 
-    def reset(self, vehicle: str) -> None:
-        """Forget a vehicle's recurrent, tracking and controller state."""
-        self.vehicles.pop(vehicle, None)
-
     def camera_input(self, name: str, image: np.ndarray) -> np.ndarray:
         """One camera's model input: its crop, HxWx3 uint8 (front f x f, sides s x s)."""
         if not isinstance(image, np.ndarray):
