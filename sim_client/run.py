@@ -224,8 +224,8 @@ def summary_table(out: dict) -> str:
     if agents:
         frames, missed = sum(a["frames"] for a in agents), sum(a["no_answer"] for a in agents)
         p50 = float(np.median([a["latency_ms"]["p50"] for a in agents]))
-        lines.append(f"service: {frames} frames, {missed} without an answer in time (braked), "
-                     f"latency p50 {p50:.0f} ms (median over routes)")
+        answered = "each answered" if missed == 0 else f"{missed} without an answer in time (braked)"
+        lines.append(f"service: {frames} frames, {answered}, latency p50 {p50:.0f} ms (median over routes)")
     tracked = [r["tracking"] for r in out["_checkpoint"]["records"] if r.get("tracking", {}).get("matches")]
     if tracked:
         matches = sum(t["matches"] for t in tracked)
