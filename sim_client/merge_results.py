@@ -9,6 +9,8 @@ time limit, no route in the same repetition twice, and every repetition the same
 record's repetition is the one it says (`repetition`, the 0-based index `run_suite` keeps),
 else its place in its file (older files). The code each part was driven with may differ: the
 merged file lists each part's file, routes, repetitions and code under `evaluation.parts`.
+With `--replace` a route of a repetition that several parts hold is taken from the last of
+them on the command line (a route driven again since the merged file it is in).
 Records are put in repetition and then the suite's route order, re-indexed, and scored again
 per repetition (`scoring.results`), so `sim_client.results_table` compares the merged file
 with an expert's of the same routes.
@@ -60,8 +62,9 @@ def the_same(parts: list[tuple[Path, dict]], what: str, value) -> object:
     return next(iter(values.values()))
 
 
-def merge(paths: list[Path]) -> dict:
-    """The results file of every part's routes together."""
+def merge(paths: list[Path], replace: bool = False) -> dict:
+    """The results file of every part's routes together. replace: a route of a repetition in
+    several parts is the last part's (else that is an error)."""
     if not paths:
         raise ResultsError("no results files to merge")
     parts = [(Path(p), read_results(p)) for p in paths]
@@ -73,10 +76,13 @@ def merge(paths: list[Path]) -> dict:
     for path, part in blocks.items():
         for rep, block in part.items():
             for r in block:
-                if (r["route_id"], rep) in owner:
+                if (r["route_id"], rep) in owner and not replace:
                     raise ResultsError(f"route {r['route_id']} of repetition {rep + 1} is in both "
-                                       f"{owner[r['route_id'], rep]} and {path}")
+                                       f"{owner[r['route_id'], rep]} and {path} (--replace: take the last)")
                 owner[r["route_id"], rep] = path
+    blocks = {p: {rep: [r for r in block if owner[r["route_id"], rep] == p] for rep, block in part.items()}
+              for p, part in blocks.items()}
+    blocks = {p: {rep: block for rep, block in part.items() if block} for p, part in blocks.items()}
     try:
         suite_order = [r["route_id"] for r in suite_routes(setup["suite"])[1]] if setup["suite"] else []
     except RouteError:
@@ -104,7 +110,7 @@ def merge(paths: list[Path]) -> dict:
         **setup, "routes": [r["route_id"] for r in repetitions[0]], "repetitions": len(driven),
         "repetition_numbers": [rep + 1 for rep in driven],
         **({"checkpoint_digest": agent} if agent != "expert" else {}),
-        "parts": [{"file": str(p), "routes": [r["route_id"] for r in next(iter(blocks[p].values()))],
+        "parts": [{"file": str(p), "routes": [r["route_id"] for r in next(iter(blocks[p].values()), [])],
                    "repetitions": [rep + 1 for rep in sorted(blocks[p])],
                    "code": (o.get("evaluation") or {}).get("code")} for p, o in parts]}
     return out
@@ -115,9 +121,11 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("results", type=Path, nargs="+", help="results files of the same agent, other routes each")
     parser.add_argument("--out", type=Path, required=True, help="the merged results file")
+    parser.add_argument("--replace", action="store_true",
+                        help="a route in several parts is the last one's (one driven again since)")
     args = parser.parse_args(argv)
     try:
-        out = merge(args.results)
+        out = merge(args.results, args.replace)
     except ResultsError as exc:
         print(f"merge_results: {exc}", file=sys.stderr)
         return 2

@@ -117,6 +117,12 @@ def test_by_route_drives_each_route_as_a_part_and_merges_them(tmp_path):
     assert [r["repetition"] for r in part["_checkpoint"]["records"]] == [1]
     both = merge([tmp_path / ids[0] / "expert_smoke.json", tmp_path / ids[0] / "expert_smoke_r2.json"])
     assert both["evaluation"]["repetition_numbers"] == [1, 2]
+    again = [expert, tmp_path / ids[1] / "expert_smoke.json"]  # smoke_1 driven again after the merge
+    with pytest.raises(ResultsError, match=f"route smoke_1 of repetition 1 is in both {expert} and .*--replace"):
+        merge(again)
+    replaced = merge(again, replace=True)
+    assert [r["route_id"] for r in replaced["_checkpoint"]["records"]] == ids
+    assert [p["routes"] for p in replaced["evaluation"]["parts"]] == [[ids[0]], [ids[1]]]
     assert (tmp_path / ids[0] / "expert_smoke.json").stat().st_mtime_ns == stamps[ids[0]]  # repetition 1 untouched
     with pytest.raises(ResultsError, match="repetition 0: expected a repetition number >= 1"):
         evaluate([], "smoke", 1, tmp_path, 1.0, only=[0], repetition=0)
