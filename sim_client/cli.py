@@ -22,6 +22,7 @@ from .collect import CollectConfig, collect, relabel
 from .make_suites import TRAINING_TOWNS
 from .route import RouteError
 from .run import SUITES, ExpertAgent, Recording, load_suite, random_spec, run_suite, summary_table
+from .service_agent import ANSWER_TIMEOUT_S
 
 AGENTS = ("expert", "service")
 
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     svc = run.add_argument_group("service agent")
     svc.add_argument("--vehicle", default="ego", help="this vehicle's id on the wire")
     svc.add_argument("--namespace", default="m2da")
-    svc.add_argument("--answer-timeout", type=float, default=60.0, metavar="SECONDS",
+    svc.add_argument("--answer-timeout", type=float, default=ANSWER_TIMEOUT_S, metavar="SECONDS",
                      help="lockstep: a service silent this long for a frame ends the drive with an error")
     svc.add_argument("--realtime", action="store_true", help="step at 20 Hz wall-clock, apply the newest control")
     svc.add_argument("--jpeg", action="store_true", help="send cameras as JPEG CompressedImage instead of RawImage")

@@ -55,7 +55,7 @@ from .merge_results import merge
 from .results_table import ResultsError, publish, table
 from .route import RouteError
 from .run import SUITES, ExpertAgent, Recording, run_suite, suite_routes, summary_table
-from .service_agent import NoAnswer, ServiceAgent
+from .service_agent import ANSWER_TIMEOUT_S, NoAnswer, ServiceAgent
 
 SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code a drive runs
 
@@ -87,7 +87,7 @@ class Serving:
 
 
 def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path, time_limit_s: float | None,
-             only: list[int] | None = None, answer_timeout_s: float = 60.0, record: bool = False,
+             only: list[int] | None = None, answer_timeout_s: float = ANSWER_TIMEOUT_S, record: bool = False,
              by_route: bool = False, serving: Serving = Serving(), repetition: int | None = None) -> list[Path]:
     """The results files: the expert's first, then one per checkpoint. record: each checkpoint's
     drives are also written as MCAP beside its results file: <checkpoint name>_<suite>.mcap for
@@ -257,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
                              "traffic), into <agent>_<suite>_rK.json, for merge_results")
     parser.add_argument("--only", type=int, nargs="+", help="only these route indices")
     parser.add_argument("--time-limit", type=float, metavar="SECONDS", help="cut every route after this long")
-    parser.add_argument("--answer-timeout", type=float, default=60.0, metavar="SECONDS",
+    parser.add_argument("--answer-timeout", type=float, default=ANSWER_TIMEOUT_S, metavar="SECONDS",
                         help="a service silent this long for a frame ends the drive with an error (the "
                              "simulator waits for every answer: lockstep)")
     parser.add_argument("--out-dir", type=Path, default=Path("runs/eval"))

@@ -31,6 +31,9 @@ def wire_frame(frame: SensorFrame) -> Frame:
     return Frame(frame.stamp, frame.images, frame.lidar, state)
 
 
+ANSWER_TIMEOUT_S = 60.0  # lockstep: a service silent this long for a frame is gone
+
+
 class NoAnswer(RuntimeError):
     """Lockstep: the service sent no control for a frame within the timeout."""
 
@@ -38,7 +41,8 @@ class NoAnswer(RuntimeError):
 class ServiceAgent:
     needs_sensors = True
 
-    def __init__(self, client: M2DAClient, timeout_s: float = 60.0, realtime: bool = False, max_age_s: float = 0.5):
+    def __init__(self, client: M2DAClient, timeout_s: float = ANSWER_TIMEOUT_S, realtime: bool = False,
+                 max_age_s: float = 0.5):
         if not timeout_s > 0:
             raise ValueError(f"timeout_s={timeout_s!r}: expected > 0")
         self.client, self.timeout_s, self.realtime, self.max_age_s = client, timeout_s, realtime, max_age_s
