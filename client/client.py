@@ -199,14 +199,15 @@ class M2DAClient:
         for callback in callbacks:
             callback(response)
 
-    def wait(self, stamp: int, timeout: float) -> Response | None:
+    def wait(self, stamp: int, timeout: float, while_served: bool = False) -> Response | None:
         """Block until the answer of `stamp` is complete. After `timeout` seconds: what has
-        arrived if that includes the control, else None."""
+        arrived if that includes the control, else None. while_served: give up as soon as no
+        service is up (the last one's liveliness token went: it exited, or its host is lost)."""
         deadline = time.monotonic() + timeout
         with self._lock:
             while stamp not in self._done:
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if left <= 0 or (while_served and not self._services):
                     partial = self._pending.get(stamp)
                     return self._pending.pop(stamp) if partial is not None and partial.control else None
                 self._lock.wait(left)

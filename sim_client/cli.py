@@ -21,7 +21,7 @@ from client.session import ZenohSettings
 from .collect import CollectConfig, collect, relabel
 from .make_suites import TRAINING_TOWNS
 from .route import RouteError
-from .run import SUITES, ExpertAgent, Recording, load_suite, random_spec, run_suite, summary_table
+from .run import SUITES, ExpertAgent, Recording, failed_routes, load_suite, random_spec, run_suite, summary_table
 from .service_agent import ANSWER_TIMEOUT_S
 
 AGENTS = ("expert", "service")
@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     svc.add_argument("--vehicle", default="ego", help="this vehicle's id on the wire")
     svc.add_argument("--namespace", default="m2da")
     svc.add_argument("--answer-timeout", type=float, default=ANSWER_TIMEOUT_S, metavar="SECONDS",
-                     help="lockstep: a service silent this long for a frame ends the drive with an error")
+                     help="lockstep: a service silent this long for a frame ends the route as 'Failed - Agent "
+                          "crashed' (exit code 3 once every route is done)")
     svc.add_argument("--realtime", action="store_true", help="step at 20 Hz wall-clock, apply the newest control")
     svc.add_argument("--jpeg", action="store_true", help="send cameras as JPEG CompressedImage instead of RawImage")
     svc.add_argument("--wait-service", type=float, default=60.0, help="seconds to wait for a service to be up")
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(out, indent=1))
         print(f"results: {args.out}")
-    return 0
+    return 3 if failed_routes(out) else 0
 
 
 def service_metadata(info: dict) -> dict:
@@ -139,11 +140,11 @@ def service_metadata(info: dict) -> dict:
 
 
 def run_with_service(args, routes: list[dict], recording: Recording | None) -> dict | None:
-    """Drive the routes through the service; None (and a message) when no service is up or
-    it stopped answering."""
+    """Drive the routes through the service; None (and a message) when no service is up. A
+    route whose service stopped answering is 'Failed - Agent crashed' in the results."""
     from client.client import M2DAClient
 
-    from .service_agent import NoAnswer, ServiceAgent
+    from .service_agent import ServiceAgent
 
     with M2DAClient(args.vehicle, ZenohSettings.from_args(args).config(), args.namespace, jpeg=args.jpeg,
                     block=not args.realtime) as client:  # real time drops a late frame; lockstep must not
@@ -158,12 +159,8 @@ def run_with_service(args, routes: list[dict], recording: Recording | None) -> d
                   f"({'trained' if ck.get('trained') else 'UNTRAINED: random weights, do not expect it to drive'})")
         if recording is not None and info:
             recording.metadata.update(service_metadata(info[0]))
-        try:
-            out = run_suite(routes, lambda: ServiceAgent(client, args.answer_timeout, args.realtime),
-                            args.repetitions, args.render, time_limit_s=args.time_limit, recording=recording)
-        except NoAnswer as exc:
-            print(f"m2da-sim: {exc}", file=sys.stderr)
-            return None
+        out = run_suite(routes, lambda: ServiceAgent(client, args.answer_timeout, args.realtime),
+                        args.repetitions, args.render, time_limit_s=args.time_limit, recording=recording)
         out["service"] = info
         return out
 

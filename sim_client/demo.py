@@ -16,8 +16,8 @@ from pathlib import Path
 
 from .cli import service_metadata
 from .local_service import ServiceExited, local_service
-from .run import SUITES, Recording, load_suite, run_suite, summary_table
-from .service_agent import NoAnswer, ServiceAgent
+from .run import SUITES, Recording, failed_routes, load_suite, run_suite, summary_table
+from .service_agent import ServiceAgent
 
 DEFAULT_CHECKPOINT = "checkpoints/m2da_lite.safetensors"
 
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
             recording = Recording(args.record, metadata={"suite": args.suite, **service_metadata(info)})
             out = run_suite(routes, lambda: ServiceAgent(client), 1, time_limit_s=limit, recording=recording)
             out["service"] = [info]
-    except (ServiceExited, NoAnswer) as exc:
+    except ServiceExited as exc:
         print(f"demo: {exc}", file=sys.stderr)
         return 1
     print(summary_table(out))
@@ -67,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"checkpoint {ckpt.get('path')} is UNTRAINED (random weights): these scores show the stack runs end "
               f"to end, not that it drives. The trained default ships as {DEFAULT_CHECKPOINT} (see its model card "
               f"beside it).")
+    if failed_routes(out):
+        print("demo: the service stopped answering (above); its routes are scored on what was driven", file=sys.stderr)
+        return 1
     return 0
 
 

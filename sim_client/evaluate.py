@@ -54,8 +54,8 @@ from .local_service import ServiceExited, checkpoint_digest, free_port, local_se
 from .merge_results import merge
 from .results_table import ResultsError, publish, table
 from .route import RouteError
-from .run import SUITES, ExpertAgent, Recording, run_suite, suite_routes, summary_table
-from .service_agent import ANSWER_TIMEOUT_S, NoAnswer, ServiceAgent
+from .run import SUITES, ExpertAgent, Recording, failed_routes, run_suite, suite_routes, summary_table
+from .service_agent import ANSWER_TIMEOUT_S, ServiceAgent
 
 SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code a drive runs
 
@@ -230,10 +230,13 @@ def code_version() -> str:
 
 
 def done(path: Path, setup: dict) -> bool:
-    """Whether `path` holds results of this very setup (a file of another is run again)."""
+    """Whether `path` holds results of this very setup in which every route's agent went on to
+    the route's end (a file of another setup, or with a route whose service was lost, is run
+    again)."""
     try:
-        return json.loads(path.read_text()).get("evaluation") == setup
-    except (OSError, json.JSONDecodeError, AttributeError):
+        out = json.loads(path.read_text())
+        return out.get("evaluation") == setup and not failed_routes(out)
+    except (OSError, json.JSONDecodeError, AttributeError, KeyError, TypeError):
         return False
 
 
@@ -293,12 +296,17 @@ def main(argv: list[str] | None = None) -> int:
                          args.answer_timeout, args.record, args.by_route,
                          Serving(args.connect, args.vehicle, args.workers, args.device), args.repetition)
         text = table(paths)
-    except (ServiceExited, NoAnswer, ResultsError, PartsFailed) as exc:
+    except (ServiceExited, ResultsError, PartsFailed) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)
         return 1
     if args.time_limit:
         text += f"\n\nEvery route cut after {args.time_limit:g} s of driving, the expert's too."
     publish(text, args.table)
+    failed = [line for path in paths for line in failed_routes(json.loads(path.read_text()))]
+    if failed:
+        print(f"evaluate: {len(failed)} route(s) ended because the service stopped answering (scored on what was "
+              "driven; the same command drives them again):\n  " + "\n  ".join(failed), file=sys.stderr)
+        return 1
     return 0
 
 

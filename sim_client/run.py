@@ -2,7 +2,9 @@
 
 An agent gets the world (privileged agents read it) and, when it asks for them, the
 sensors of each step, and answers steer / throttle / brake. `run_route` loops until the
-scorer ends the route; `run_suite` does every route of a suite, repeated.
+scorer ends the route; `run_suite` does every route of a suite, repeated. An agent that
+cannot go on raises `AgentFailed`: its route ends 'Failed - Agent crashed', scored on what
+was driven, and the suite goes on with the next route (as the leaderboard does).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from tqdm import tqdm
 
 from .expert import Expert
 from .route import Route, RouteError, build_route, load_routes, random_route
-from .scoring import RouteScorer, results
+from .scoring import STATUS_AGENT_CRASHED, RouteScorer, results
 from .sensors import SensorFrame, Sensors, truth
 from .town import Town, TownParams
 from .tracking_eval import TrackingEval
@@ -28,6 +30,10 @@ from .world import World, WorldConfig
 SUITES_DIR = Path(__file__).parent / "suites"
 SUITES = ("smoke", "long10", "longest36")
 STATUS_CUT = "Failed - Cut short by the time limit"
+
+
+class AgentFailed(RuntimeError):
+    """The agent cannot go on with its route (e.g. its service is gone); the message says why."""
 
 
 class Agent(Protocol):
@@ -108,12 +114,12 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
         recorder.add_metadata("route_spec", {"json": json.dumps(spec)})
         log = DriveLog(recorder, spec, ep.route, recording.namespace, recording.vehicle, recording.jpeg)
     suite_sensors = Sensors(world) if use_sensors or render_dir else None
-    agent.reset(world)
     t0 = time.perf_counter()
     bar = tqdm(total=round(ep.route.length), desc=spec["route_id"], unit="m", leave=False, disable=not progress)
     next_render = 0.0
-    tracking = None
+    tracking = failure = None
     try:
+        agent.reset(world)
         while True:
             frame = suite_sensors.read() if suite_sensors is not None and (use_sensors or world.time >= next_render) \
                 else None
@@ -138,12 +144,17 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
                 bar.refresh()
             if status:
                 break
-    except BaseException:  # a lost service, Ctrl-C: what was driven stays a readable recording
+    except AgentFailed as exc:  # the route ends here, scored on what was driven
+        failure = str(exc)
+        scorer.finish(STATUS_AGENT_CRASHED)
+    except BaseException:  # Ctrl-C, a bug: what was driven stays a readable recording
         if log is not None:
             log.recorder.close()
         raise
     bar.close()
     record = scorer.record(index, time.perf_counter() - t0)
+    if failure is not None:
+        record["failure"] = failure
     if hasattr(agent, "report"):
         record["agent"] = agent.report()
     if tracking is not None:
@@ -236,5 +247,10 @@ def summary_table(out: dict) -> str:
                      f"{sum(t['missed_actors'] for t in tracked)} missed")
     per_km = out["_checkpoint"]["global_record"]["infractions"]
     lines.append("per km: " + ", ".join(f"{k} {v:.2f}" for k, v in per_km.items() if v))
-    return "\n".join(lines)
+    return "\n".join(lines + failed_routes(out))
+
+
+def failed_routes(out: dict) -> list[str]:
+    """A line for each route of the results `out` whose agent could not go on: route, index, status, why."""
+    return [f"{route} (index {i}) {why}" for route, i, why in out["_checkpoint"]["global_record"]["meta"]["exceptions"]]
 

@@ -15,7 +15,9 @@ leaderboard's rules and ends the route when they say so:
   sign (x0.80, leaving a stop zone without having gone below 0.1 m/s in it); outside route
   lanes (x(1 - p/100), p the percentage of driven distance outside the route's lanes);
 - blocked (below 0.1 m/s for 180 s), timeout (0.8 s/m x length + 5 s) and route deviation
-  (30 m from the route) end the route.
+  (30 m from the route) end the route; so does an agent that cannot go on (`finish` with
+  STATUS_AGENT_CRASHED), scored on what it drove, and listed, with what went wrong, under
+  the global record's `meta.exceptions` as (route id, index, status: failure).
 
 Driving score = route completion x infraction penalty. Results use the leaderboard's JSON
 layout (`_checkpoint.global_record`, `_checkpoint.records`), so its tooling reads them.
@@ -42,6 +44,7 @@ STATUS_COMPLETED = "Completed"
 STATUS_BLOCKED = "Failed - Agent got blocked"
 STATUS_TIMEOUT = "Failed - Agent timed out"
 STATUS_DEVIATED = "Failed - Agent deviated from the route"
+STATUS_AGENT_CRASHED = "Failed - Agent crashed"  # it could not go on (e.g. its service was lost)
 
 
 @dataclass(frozen=True)
@@ -232,7 +235,8 @@ def global_record(records: list[dict]) -> dict:
         "infractions": {k: sum(len(r["infractions"][k]) for r in records) / km for k in INFRACTIONS},
         "scores": scores,
         "scores_std_dev": std,
-        "meta": {"exceptions": [], "km_driven": km,
+        "meta": {"exceptions": [(r["route_id"], r["index"], f"{r['status']}: {r['failure']}")
+                                for r in records if "failure" in r], "km_driven": km,
                  "total_length": sum(r["meta"]["route_length"] for r in records),
                  "duration_game": sum(r["meta"]["duration_game"] for r in records),
                  "duration_system": sum(r["meta"]["duration_system"] for r in records)},

@@ -4,7 +4,9 @@ Each step publishes the three cameras, the LiDAR and the ego state (GNSS positio
 compass, speed, target point, command) with the step's stamp. Lockstep (default): wait
 for the control of that stamp while the simulated clock stands still, so a slow model or
 a busy CPU costs wall time, not the drive (as CARLA's synchronous mode); a service silent
-for `timeout_s` ends the drive with `NoAnswer`. Real time: step at 20 Hz of wall-clock
+for `timeout_s`, or gone (no service's liveliness token left), ends the route with
+`NoAnswer` (the route is 'Failed - Agent crashed', see run.py); so does a route that starts
+with no service up. Real time: step at 20 Hz of wall-clock
 time and apply the newest control that has come back (a control older than `max_age_s`
 of simulation time brakes instead, and is counted).
 """
@@ -18,6 +20,7 @@ import numpy as np
 from client.client import Frame, M2DAClient
 from client.messages import State
 
+from .run import AgentFailed
 from .sensors import SensorFrame
 from .vehicle import DT
 from .world import World
@@ -32,10 +35,11 @@ def wire_frame(frame: SensorFrame) -> Frame:
 
 
 ANSWER_TIMEOUT_S = 60.0  # lockstep: a service silent this long for a frame is gone
+SETUP_WAIT_S = 5.0  # at most this long for a service to be up when a route starts
 
 
-class NoAnswer(RuntimeError):
-    """Lockstep: the service sent no control for a frame within the timeout."""
+class NoAnswer(AgentFailed):
+    """Lockstep: no service, or no control for a frame within the timeout."""
 
 
 class ServiceAgent:
@@ -54,6 +58,9 @@ class ServiceAgent:
         self.sent: dict[int, float] = {}  # real time: stamp -> when it was sent, until answered
         self.next_tick = time.monotonic()
         self.last_payloads, self.last_stamp, self.last_response = {}, None, None
+        if not self.client.wait_for_service(min(self.timeout_s, SETUP_WAIT_S)):
+            raise NoAnswer(f"vehicle {self.client.vehicle!r}: no M2DA service is up at the start of the route "
+                           f"(waited {min(self.timeout_s, SETUP_WAIT_S):g} s)")
 
     def act(self, world: World, frame: SensorFrame | None) -> tuple[float, float, float]:
         if frame is None:
@@ -73,11 +80,12 @@ class ServiceAgent:
             self.sent = {k: v for k, v in self.sent.items() if k > (response.stamp if response else -1)}
             self._tick()
         else:
-            response = self.client.wait(frame.stamp, self.timeout_s)
+            response = self.client.wait(frame.stamp, self.timeout_s, while_served=True)
             if response is None:
+                why = (f"within {self.timeout_s:g} s, though the service is up" if self.client.services
+                       else "before the service left")
                 raise NoAnswer(f"vehicle {self.client.vehicle!r}: no control for frame {frame.stamp} "
-                               f"({frame.stamp * 1e-9:.2f} s into the route) within {self.timeout_s:g} s; "
-                               "is the service still running? (its log says why it stopped)")
+                               f"({frame.stamp * 1e-9:.2f} s into the route) {why}; its log says why")
             if response.received:
                 self.latencies.append((response.received - sent) * 1e3)
         if response is None:

@@ -205,3 +205,44 @@ def test_two_local_services_side_by_side_each_answer_only_their_own_vehicle(tiny
         assert a_info["service_id"] != b_info["service_id"]
         assert [i["service_id"] for i in a.info()] == [a_info["service_id"]]
         assert [i["service_id"] for i in b.info()] == [b_info["service_id"]]
+
+
+def test_a_service_lost_mid_suite_fails_its_routes_by_name_and_keeps_what_was_driven(tiny_checkpoint, tmp_path):
+    """As the leaderboard's 'Agent crashed': the route whose service dies ends there, scored on
+    what was driven, without waiting out the answer timeout; the next one fails at its start;
+    the results say which and why, and an evaluation does not reuse them."""
+    from sim_client import mcap_tool
+    from sim_client.evaluate import done, write
+    from sim_client.local_service import local_service
+    from sim_client.run import Recording, load_suite, run_suite
+    from sim_client.scoring import STATUS_AGENT_CRASHED
+    from sim_client.service_agent import ServiceAgent
+
+    with local_service(str(tiny_checkpoint)) as (client, info):
+        service_pid = int(info["service_id"].rsplit("-", 1)[1])
+
+        class KillsItsServiceAtFrame5(ServiceAgent):
+            def act(self, world, frame):
+                if self.frames == 5:
+                    os.kill(service_pid, signal.SIGKILL)
+                return super().act(world, frame)
+
+        t0 = time.monotonic()
+        out = run_suite(load_suite("smoke"), lambda: KillsItsServiceAtFrame5(client), 1, time_limit_s=2.0,
+                        recording=Recording(tmp_path / "lost.mcap"), progress=False)
+        waited = time.monotonic() - t0
+    lost, unserved = out["_checkpoint"]["records"]
+    assert lost["status"] == unserved["status"] == STATUS_AGENT_CRASHED
+    assert lost["failure"] == ("vehicle 'ego': no control for frame 250000000 (0.25 s into the route) before the "
+                               "service left; its log says why")
+    assert lost["agent"]["frames"] == 6 and lost["meta"]["duration_game"] == pytest.approx(0.25)
+    assert unserved["failure"] == "vehicle 'ego': no M2DA service is up at the start of the route (waited 5 s)"
+    assert unserved["agent"]["frames"] == 0 and unserved["scores"]["score_composed"] == 0.0
+    assert waited < 30  # not the 60 s answer timeout
+    exceptions = out["_checkpoint"]["global_record"]["meta"]["exceptions"]
+    assert [e[:2] for e in exceptions] == [("smoke_0", 0), ("smoke_1", 1)]
+    recorded = mcap_tool.info(mcap_tool.Drive(Path(lost["recording"]["path"])))["result"]
+    assert recorded["status"] == STATUS_AGENT_CRASHED and recorded["failure"] == lost["failure"]
+    path, setup = tmp_path / "tiny_smoke.json", {"suite": "smoke"}
+    write(path, out, setup)
+    assert json.loads(path.read_text())["evaluation"] == setup and not done(path, setup)  # driven again

@@ -25,8 +25,8 @@ from sim_client import mcap_controller, mcap_lights, mcap_paths, mcap_redlights,
 from sim_client.cli import service_metadata
 from sim_client.recording import Infraction, Recorder, RouteResult
 from sim_client.run import ExpertAgent, Recording, load_suite, make_episode, run_route
-from sim_client.scoring import INFRACTIONS, results
-from sim_client.service_agent import NoAnswer, ServiceAgent
+from sim_client.scoring import INFRACTIONS, STATUS_AGENT_CRASHED, results
+from sim_client.service_agent import ServiceAgent
 from sim_client.town import STOP_LINE_SETBACK
 
 SENSORS = ["sensor/camera/left", "sensor/camera/front", "sensor/camera/right", "sensor/lidar", "state"]
@@ -154,16 +154,16 @@ def test_service_outputs_are_recorded_as_received(service_drive):
     assert result["agent"]["frames"] == steps and result["agent"]["no_answer"] == 0
 
 
-def test_a_lockstep_drive_whose_service_is_gone_stops_naming_the_frame_and_keeps_its_recording(tmp_path):
+def test_a_lockstep_drive_with_no_service_fails_its_route_by_name_and_keeps_its_recording(tmp_path):
     path = tmp_path / "lost.mcap"
     with M2DAClient("ego", zenoh_config(listen=[endpoint(free_port())]), block=True) as client:  # nobody serves
-        with pytest.raises(NoAnswer, match=r"vehicle 'ego': no control for frame 0 \(0.00 s into the route\) "
-                                           r"within 0.3 s"):
-            run_route(load_suite("smoke")[0], ServiceAgent(client, timeout_s=0.3), recording=Recording(path))
-    with open(path, "rb") as f:  # finished: the seeking reader reads what was written before the loss
+        record = run_route(load_suite("smoke")[0], ServiceAgent(client, timeout_s=0.3), recording=Recording(path))
+    assert record["status"] == STATUS_AGENT_CRASHED and record["scores"]["score_route"] == 0.0
+    assert record["failure"] == "vehicle 'ego': no M2DA service is up at the start of the route (waited 0.3 s)"
+    with open(path, "rb") as f:  # finished: the seeking reader reads it
         assert make_reader(f).get_summary() is not None
         topics = {channel.topic for _, channel, _ in make_reader(f).iter_messages()}
-    assert "truth/route" in topics
+    assert {"truth/route", "results/route"} <= topics
 
 
 def test_replay_through_the_service_matches(service_drive, capsys):
