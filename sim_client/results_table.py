@@ -7,7 +7,9 @@ A row names its agent from the file: the expert, or the service's model (its pre
 it takes in and whether LVAFusion and the DA predictor are on), so the ablation rows of the
 paper's input and module studies label themselves. DS, RC and IS are the mean +- std over
 repetitions; "of expert" is the row's mean DS over the expert's; infractions are per km driven.
-Every file must hold the same routes as the expert's, or the comparison means nothing.
+Every file must hold the same routes as the expert's, or the comparison means nothing. Routes
+whose agent could not go on (the global record's `meta.exceptions`: its service stopped
+answering) are named under the table: their scores count only what was driven.
 """
 
 from __future__ import annotations
@@ -101,7 +103,13 @@ def table(paths: list[Path]) -> str:
     header = list(rows[0])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r[h] for h in header) + " |" for r in rows]
-    return "\n".join(lines)
+    notes = []
+    for r, (_, out) in zip(rows, results):
+        failed = [f"{route} ended '{why.split(': ', 1)[0]}'"  # why: 'status: what went wrong'
+                  for route, _, why in out["_checkpoint"]["global_record"]["meta"].get("exceptions", [])]
+        if failed:
+            notes.append(f"{r['agent']} ({r['checkpoint']}): {', '.join(failed)}, scored on what was driven")
+    return "\n".join(lines + ([""] + notes if notes else []))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,7 +8,7 @@ from m2da.config import preset
 from sim_client.merge_results import main as merge_main
 from sim_client.merge_results import merge
 from sim_client.results_table import ResultsError, main, table
-from sim_client.scoring import INFRACTIONS, STATUS_COMPLETED, results
+from sim_client.scoring import INFRACTIONS, STATUS_AGENT_CRASHED, STATUS_COMPLETED, results
 
 
 def record(route: str, rc: float, red_lights: int = 0) -> dict:
@@ -49,6 +49,17 @@ def test_rows_are_labelled_by_model_and_compared_to_the_expert(tmp_path, capsys)
     assert "| 0.45 |" in lines[3]
     assert main([str(expert), str(m2da), "--out", str(tmp_path / "t.md")]) == 0
     assert (tmp_path / "t.md").read_text().count("\n") == 4 and "expert" in capsys.readouterr().out
+
+
+def test_routes_whose_agent_could_not_go_on_are_named_under_the_table(tmp_path):
+    expert = write(tmp_path / "expert.json", [[record("a", 100.0), record("b", 100.0)]])
+    lost = {**record("b", 12.5), "status": STATUS_AGENT_CRASHED, "failure": "vehicle 'ego': no control for frame 5"}
+    m2da = write(tmp_path / "m2da.json", [[record("a", 80.0), lost]], preset("lite"))
+    lines = table([expert, m2da]).splitlines()
+    assert len(lines) == 6 and lines[4] == ""
+    assert lines[5] == ("lite: L+F+R+DA+LiDAR, LVAFusion, pre-norm (abcdef01): b ended 'Failed - Agent crashed', "
+                        "scored on what was driven")
+    assert len(table([expert]).splitlines()) == 3  # none: no note
 
 
 def test_files_that_do_not_compare_are_named(tmp_path, capsys):
