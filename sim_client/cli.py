@@ -94,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--repetitions={args.repetitions}: expected at least 1")
     if args.time_limit is not None and not args.time_limit > 0:
         parser.error(f"--time-limit={args.time_limit}: expected > 0 seconds")
+    if not args.answer_timeout > 0:
+        parser.error(f"--answer-timeout={args.answer_timeout}: expected > 0 seconds")
     try:
         routes = [random_spec(args.seed)] if args.seed is not None else load_suite(args.suite, args.routes)
     except RouteError as exc:

@@ -284,6 +284,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--repetitions {args.repetitions}: expected >= 1")
     if args.repetition is not None and args.repetition < 1:
         parser.error(f"--repetition {args.repetition}: expected a repetition number >= 1")
+    for flag, seconds in (("--time-limit", args.time_limit), ("--answer-timeout", args.answer_timeout)):
+        if seconds is not None and not seconds > 0:  # said now, not after the expert has driven
+            parser.error(f"{flag} {seconds}: expected > 0 seconds")
     if args.workers < 1 or (args.workers > 1 and not args.by_route):
         parser.error(f"--workers {args.workers}: expected >= 1, and more than 1 only with --by-route")
     if args.connect is not None:

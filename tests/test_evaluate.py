@@ -193,6 +193,10 @@ def test_workers_need_by_route_and_connect_an_endpoint(tiny_checkpoint, capsys):
     with pytest.raises(SystemExit):
         main([str(tiny_checkpoint), "--connect", "gpu-host:7447"])
     assert "--connect: zenoh endpoint 'gpu-host:7447': expected '<protocol>/<address>'" in capsys.readouterr().err
+    for flag in ("--answer-timeout", "--time-limit"):
+        with pytest.raises(SystemExit):
+            main([str(tiny_checkpoint), flag, "0"])
+        assert f"{flag} 0.0: expected > 0 seconds" in capsys.readouterr().err
 
 
 def test_two_local_services_side_by_side_each_answer_only_their_own_vehicle(tiny_checkpoint):

@@ -411,6 +411,9 @@ def test_cli_runs_a_seeded_route_and_writes_leaderboard_json(tmp_path, capsys):
     assert data["_checkpoint"]["records"][0]["route_id"] == "seed3"
     assert "global over 1 repetition" in capsys.readouterr().out
     assert main(["run", "--routes", str(tmp_path / "none.json")]) == 2
+    with pytest.raises(SystemExit):
+        main(["run", "--seed", "3", "--agent", "service", "--answer-timeout", "-1"])
+    assert "--answer-timeout=-1.0: expected > 0 seconds" in capsys.readouterr().err
 
 
 def test_cli_collect_names_a_green_wait_span_longer_than_the_green(tmp_path, capsys):
