@@ -98,7 +98,8 @@ def run_route(spec: dict, agent: Agent, index: int = 0, repetition: int = 0, ren
               time_limit_s: float | None = None, recording: Recording | None = None) -> dict:
     """Drive one route to its end and return its leaderboard record. time_limit_s: end the
     route after this much simulated time (status STATUS_CUT), e.g. for a quick look;
-    recording: write the drive to an MCAP file (see recording.py)."""
+    recording: write the drive to an MCAP file (see recording.py). An agent that raises
+    `AgentFailed` ends the route STATUS_AGENT_CRASHED, its message the record's `failure`."""
     ep = make_episode(spec, repetition)
     world = ep.world
     scorer = RouteScorer(ep.route.points, spec["route_id"])
