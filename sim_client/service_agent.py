@@ -8,12 +8,14 @@ for `timeout_s`, or gone (no service's liveliness token left), ends the route wi
 `NoAnswer` (the route is 'Failed - Agent crashed', see run.py); so does a route that starts
 with no service up. Real time: step at 20 Hz of wall-clock
 time and apply the newest control that has come back (a control older than `max_age_s`
-of simulation time brakes instead, and is counted).
+of simulation time brakes instead, and is counted); a frame without one once no service is
+up ends the route with `NoAnswer`.
 """
 
 from __future__ import annotations
 
 import time
+from typing import NoReturn
 
 import numpy as np
 
@@ -78,14 +80,14 @@ class ServiceAgent:
             if response is not None and response.stamp in self.sent:
                 self.latencies.append((response.received - self.sent[response.stamp]) * 1e3)
             self.sent = {k: v for k, v in self.sent.items() if k > (response.stamp if response else -1)}
+            if response is None and not self.client.services:  # late: brake; gone: the route ends
+                self._lost(frame, "in real time: the service left")
             self._tick()
         else:
             response = self.client.wait(frame.stamp, self.timeout_s, while_served=True)
             if response is None:
-                why = (f"within {self.timeout_s:g} s, though the service is up" if self.client.services
-                       else "before the service left")
-                raise NoAnswer(f"vehicle {self.client.vehicle!r}: no control for frame {frame.stamp} "
-                               f"({frame.stamp * 1e-9:.2f} s into the route) {why}; its log says why")
+                self._lost(frame, f"within {self.timeout_s:g} s, though the service is up" if self.client.services
+                           else "before the service left")
             if response.received:
                 self.latencies.append((response.received - sent) * 1e3)
         if response is None:
@@ -95,6 +97,10 @@ class ServiceAgent:
         c = response.control
         self.reasons[c.reason] = self.reasons.get(c.reason, 0) + 1
         return c.steer, c.throttle, c.brake
+
+    def _lost(self, frame: SensorFrame, why: str) -> NoReturn:
+        raise NoAnswer(f"vehicle {self.client.vehicle!r}: no control for frame {frame.stamp} "
+                       f"({frame.stamp * 1e-9:.2f} s into the route) {why}; its log says why")
 
     def _tick(self) -> None:
         self.next_tick += DT

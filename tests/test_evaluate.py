@@ -4,6 +4,7 @@ routes; results files are reused only for the same setup and weights; the table 
 import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -211,18 +212,14 @@ def test_two_local_services_side_by_side_each_answer_only_their_own_vehicle(tiny
         assert [i["service_id"] for i in b.info()] == [b_info["service_id"]]
 
 
-def test_a_service_lost_mid_suite_fails_its_routes_by_name_and_keeps_what_was_driven(tiny_checkpoint, tmp_path):
-    """As the leaderboard's 'Agent crashed': the route whose service dies ends there, scored on
-    what was driven, without waiting out the answer timeout; the next one fails at its start;
-    the results say which and why, and an evaluation does not reuse them."""
-    from sim_client import mcap_tool
-    from sim_client.evaluate import done, write
+def drive_killing_the_service_at_frame_5(checkpoint, routes, realtime=False, recording=None):
+    """The routes driven through a `local_service` that is SIGKILLed before the 5th frame of
+    the first route: (results, wall seconds)."""
     from sim_client.local_service import local_service
-    from sim_client.run import Recording, load_suite, run_suite
-    from sim_client.scoring import STATUS_AGENT_CRASHED
+    from sim_client.run import run_suite
     from sim_client.service_agent import ServiceAgent
 
-    with local_service(str(tiny_checkpoint)) as (client, info):
+    with local_service(str(checkpoint)) as (client, info):
         service_pid = int(info["service_id"].rsplit("-", 1)[1])
 
         class KillsItsServiceAtFrame5(ServiceAgent):
@@ -232,9 +229,22 @@ def test_a_service_lost_mid_suite_fails_its_routes_by_name_and_keeps_what_was_dr
                 return super().act(world, frame)
 
         t0 = time.monotonic()
-        out = run_suite(load_suite("smoke"), lambda: KillsItsServiceAtFrame5(client), 1, time_limit_s=2.0,
-                        recording=Recording(tmp_path / "lost.mcap"), progress=False)
-        waited = time.monotonic() - t0
+        out = run_suite(routes, lambda: KillsItsServiceAtFrame5(client, realtime=realtime), 1, time_limit_s=2.0,
+                        recording=recording, progress=False)
+        return out, time.monotonic() - t0
+
+
+def test_a_service_lost_mid_suite_fails_its_routes_by_name_and_keeps_what_was_driven(tiny_checkpoint, tmp_path):
+    """As the leaderboard's 'Agent crashed': the route whose service dies ends there, scored on
+    what was driven, without waiting out the answer timeout; the next one fails at its start;
+    the results say which and why, and an evaluation does not reuse them."""
+    from sim_client import mcap_tool
+    from sim_client.evaluate import done, write
+    from sim_client.run import Recording, load_suite
+    from sim_client.scoring import STATUS_AGENT_CRASHED
+
+    out, waited = drive_killing_the_service_at_frame_5(tiny_checkpoint, load_suite("smoke"),
+                                                       recording=Recording(tmp_path / "lost.mcap"))
     lost, unserved = out["_checkpoint"]["records"]
     assert lost["status"] == unserved["status"] == STATUS_AGENT_CRASHED
     assert lost["failure"] == ("vehicle 'ego': no control for frame 250000000 (0.25 s into the route) before the "
@@ -250,3 +260,14 @@ def test_a_service_lost_mid_suite_fails_its_routes_by_name_and_keeps_what_was_dr
     path, setup = tmp_path / "tiny_smoke.json", {"suite": "smoke"}
     write(path, out, setup)
     assert json.loads(path.read_text())["evaluation"] == setup and not done(path, setup)  # driven again
+
+
+def test_a_real_time_drive_whose_service_is_gone_ends_its_route_rather_than_brake_on(tiny_checkpoint):
+    from sim_client.run import load_suite
+    from sim_client.scoring import STATUS_AGENT_CRASHED
+
+    out, _ = drive_killing_the_service_at_frame_5(tiny_checkpoint, load_suite("smoke")[:1], realtime=True)
+    [lost] = out["_checkpoint"]["records"]
+    assert lost["status"] == STATUS_AGENT_CRASHED and lost["meta"]["duration_game"] < 1.5  # not the 2 s cut
+    assert re.fullmatch(r"vehicle 'ego': no control for frame \d+ \(\d\.\d\d s into the route\) in real time: the "
+                        r"service left; its log says why", lost["failure"])
