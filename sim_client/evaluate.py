@@ -261,8 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", type=int, nargs="+", help="only these route indices")
     parser.add_argument("--time-limit", type=float, metavar="SECONDS", help="cut every route after this long")
     parser.add_argument("--answer-timeout", type=float, default=ANSWER_TIMEOUT_S, metavar="SECONDS",
-                        help="a service silent this long for a frame ends the drive with an error (the "
-                             "simulator waits for every answer: lockstep)")
+                        help="a service silent this long for a frame ends the route as 'Failed - Agent crashed' "
+                             "(the simulator waits for every answer: lockstep)")
     parser.add_argument("--out-dir", type=Path, default=Path("runs/eval"))
     parser.add_argument("--table", type=Path, help="write the markdown table here too")
     parser.add_argument("--record", action="store_true",

@@ -8,8 +8,8 @@ it takes in and whether LVAFusion and the DA predictor are on), so the ablation 
 paper's input and module studies label themselves. DS, RC and IS are the mean +- std over
 repetitions; "of expert" is the row's mean DS over the expert's; infractions are per km driven.
 Every file must hold the same routes as the expert's, or the comparison means nothing. Routes
-whose agent could not go on (the global record's `meta.exceptions`: its service stopped
-answering) are named under the table: their scores count only what was driven.
+whose agent could not go on (records with a `failure`, as in the global record's
+`meta.exceptions`: its service stopped answering) are named under the table: their scores count only what was driven.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+from .scoring import crashed
 
 INFRACTION_COLUMNS = {  # column -> the leaderboard's infraction keys it sums
     "collisions/km": ("collisions_pedestrian", "collisions_vehicle", "collisions_layout"),
@@ -105,8 +107,7 @@ def table(paths: list[Path]) -> str:
     lines += ["| " + " | ".join(r[h] for h in header) + " |" for r in rows]
     notes = []
     for r, (_, out) in zip(rows, results):
-        failed = [f"{route} ended '{why.split(': ', 1)[0]}'"  # why: 'status: what went wrong'
-                  for route, _, why in out["_checkpoint"]["global_record"]["meta"].get("exceptions", [])]
+        failed = [f"{r['route_id']} ended '{r['status']}'" for r in crashed(out["_checkpoint"]["records"])]
         if failed:
             notes.append(f"{r['agent']} ({r['checkpoint']}): {', '.join(failed)}, scored on what was driven")
     return "\n".join(lines + ([""] + notes if notes else []))

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from .expert import Expert
 from .route import Route, RouteError, build_route, load_routes, random_route
-from .scoring import STATUS_AGENT_CRASHED, RouteScorer, results
+from .scoring import STATUS_AGENT_CRASHED, RouteScorer, crashed, results
 from .sensors import SensorFrame, Sensors, truth
 from .town import Town, TownParams
 from .tracking_eval import TrackingEval
@@ -253,5 +253,6 @@ def summary_table(out: dict) -> str:
 
 def failed_routes(out: dict) -> list[str]:
     """A line for each route of the results `out` whose agent could not go on: route, index, status, why."""
-    return [f"{route} (index {i}) {why}" for route, i, why in out["_checkpoint"]["global_record"]["meta"]["exceptions"]]
+    return [f"{r['route_id']} (index {r['index']}) {r['status']}: {r['failure']}"
+            for r in crashed(out["_checkpoint"]["records"])]
 

@@ -220,6 +220,11 @@ class RouteScorer:
         }
 
 
+def crashed(records: list[dict]) -> list[dict]:
+    """The route records whose agent could not go on (they hold its `failure`)."""
+    return [r for r in records if "failure" in r]
+
+
 def global_record(records: list[dict]) -> dict:
     """Means over routes of DS, RC and IS; infractions per km (sum of counts / sum of km driven)."""
     if not records:
@@ -236,7 +241,7 @@ def global_record(records: list[dict]) -> dict:
         "scores": scores,
         "scores_std_dev": std,
         "meta": {"exceptions": [(r["route_id"], r["index"], f"{r['status']}: {r['failure']}")
-                                for r in records if "failure" in r], "km_driven": km,
+                                for r in crashed(records)], "km_driven": km,
                  "total_length": sum(r["meta"]["route_length"] for r in records),
                  "duration_game": sum(r["meta"]["duration_game"] for r in records),
                  "duration_system": sum(r["meta"]["duration_system"] for r in records)},

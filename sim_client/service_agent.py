@@ -41,7 +41,8 @@ SETUP_WAIT_S = 5.0  # at most this long for a service to be up when a route star
 
 
 class NoAnswer(AgentFailed):
-    """Lockstep: no service, or no control for a frame within the timeout."""
+    """No service at a route's start, or no control for a frame: in lockstep within the
+    timeout or before the service left, in real time once no service is up."""
 
 
 class ServiceAgent:
@@ -60,9 +61,10 @@ class ServiceAgent:
         self.sent: dict[int, float] = {}  # real time: stamp -> when it was sent, until answered
         self.next_tick = time.monotonic()
         self.last_payloads, self.last_stamp, self.last_response = {}, None, None
-        if not self.client.wait_for_service(min(self.timeout_s, SETUP_WAIT_S)):
+        wait_s = min(self.timeout_s, SETUP_WAIT_S)
+        if not self.client.wait_for_service(wait_s):
             raise NoAnswer(f"vehicle {self.client.vehicle!r}: no M2DA service is up at the start of the route "
-                           f"(waited {min(self.timeout_s, SETUP_WAIT_S):g} s)")
+                           f"(waited {wait_s:g} s)")
 
     def act(self, world: World, frame: SensorFrame | None) -> tuple[float, float, float]:
         if frame is None:
