@@ -375,7 +375,8 @@ class ControllerConfig:
     `nudge_after` s (longer than a light's 18 s from yellow to green, so that a car queued at
     a red light is waited for; the count stops while the red light output holds the car),
     it steers around them, at most at `nudge_speed` m/s, by the least sideways
-    shift (at most `nudge_max` m; 0: never) that frees `nudge_clear` m (`controller.Nudge`).
+    shift (at most `nudge_max` m; 0: never) that frees `nudge_clear` m, as the car would drive
+    it (`controller.Nudge`).
     With a plan that goes on straight (its end within `nudge_heading` degrees) it drives straight
     on, keeping to the heading it began with by the compass, and tries the overtaking side
     `pass_side` first; with a turning plan it drives that

@@ -258,6 +258,37 @@ def static_free(samples: np.ndarray, static: np.ndarray, cfg: ControllerConfig) 
     return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)
 
 
+def driven(waypoints: np.ndarray, speed: float, cfg: ControllerConfig) -> np.ndarray:
+    """Poses (S, 4) like `path_samples`' (every `sweep_step` m up to `sweep_distance`) of the
+    car following the plan (W, 2), continued straight past its end, as the controller steers
+    it at `speed` m/s: pure pursuit toward the point `max(aim_distance, aim_time * speed)` m
+    on along the plan from the nearest, through a kinematic bicycle (`wheelbase`,
+    `max_steer_angle`). The car lags a plan that turns harder than it can: on `long10` route
+    3 (repetition 3, session 35) a nudge's plan went 3.5 m left within 4 m, its sweep was
+    free, and the car, at full lock for 1 m and less after it, met the corner of the box it
+    was steering round."""
+    step = cfg.sweep_step
+    look = max(cfg.aim_distance, cfg.aim_time * speed)
+    path = path_samples(waypoints, step, cfg.sweep_distance + look)[:, :2].tolist()  # floats: ~100 small steps
+    lead = int(round(look / step))
+    max_steer = math.radians(cfg.max_steer_angle)
+    poses = []
+    x = y = heading = 0.0
+    nearest = 0
+    for i in range(int(round(cfg.sweep_distance / step)) + 1):
+        poses.append((x, y, heading, i * step))
+        while nearest + 1 < len(path) and (math.dist(path[nearest + 1], (x, y)) <= math.dist(path[nearest], (x, y))):
+            nearest += 1
+        ax, ay = path[min(nearest + lead, len(path) - 1)]
+        c, s = math.cos(heading), math.sin(heading)
+        ax, ay = (ax - x) * c + (ay - y) * s, (ay - y) * c - (ax - x) * s  # in the car's frame at this pose
+        wheel = min(max(math.atan(cfg.wheelbase * 2 * ay / max(ax * ax + ay * ay, 1e-6)), -max_steer), max_steer)
+        turn = step * math.tan(wheel) / cfg.wheelbase  # pure pursuit's circle through the aim, at most full lock
+        mid = heading + turn / 2
+        x, y, heading = x + step * math.cos(mid), y + step * math.sin(mid), heading + turn
+    return np.array(poses)
+
+
 def shifted(waypoints: np.ndarray, offset: float, ramp: float) -> np.ndarray:
     """The plan (W, 2) moved `offset` m to its left (negative: right), square to its own
     direction, by an amount that grows from 0 at the car to all of it at `ramp` m along."""
@@ -335,11 +366,20 @@ class Nudge:
     inside the swept box's margin, where nothing is free. Nor is a plan free for a frame free
     for the next: at route 8's second right turn a car that turned as soon as it was, 0.4 m
     on, had its free distance fall from 25 m to 0.5 within 0.15 s, and again at 186 s.
+
+    A shift frees the way only if the path the car drives on it (`driven`, at `nudge_speed`)
+    is free too, and while the car nudges the safety program sweeps that path as well as the
+    plan. A shift is tried over `aim_distance` m first, then over a half and a quarter of it,
+    which the car drives at full lock for longer. On `long10` route 3 (repetition 3, session
+    35) the car stood 3.3 m behind the `obstacle` scenario's broken-down car, askew in its
+    lane; the pass's plan went 3.5 m left within 4 m, its sweep was free, and the car, at full
+    lock for 1 m and less after it, met the broken-down car's corner at 95 s with its own.
     """
 
     STEP = 0.25  # m between the offsets tried
     LATE_STEP = 1.0  # m between the distances a turn may be put off by
     MARGIN = 2  # steps added to the least freeing offset: the car lags its path as it turns out
+    RAMPS = np.array([1.0, 0.5, 0.25])  # times aim_distance: the lengths over which a shift is tried, gentlest first
 
     def __init__(self, cfg: ControllerConfig):
         self.cfg = cfg
@@ -358,6 +398,13 @@ class Nudge:
     def free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
         """`static_free` along the plan (W, 2)."""
         return static_free(path_samples(waypoints, self.cfg.sweep_step, self.cfg.sweep_distance), static, self.cfg)
+
+    def driven_free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
+        """`static_free` along the plan (W, 2) and along the path the car drives on it at
+        `nudge_speed` (`driven`), the least of the two."""
+        free = self.free(waypoints, static)
+        return free if free < self.cfg.nudge_clear else min(free, static_free(
+            driven(waypoints, self.cfg.nudge_speed, self.cfg), static, self.cfg))
 
     @property
     def active(self) -> bool:
@@ -429,12 +476,15 @@ class Nudge:
         ks = range(0 if self.left is not None else 1, steps + 1)
         # in a turn the least offset on either side; straight on, all of the first side first
         order = [(k, side) for k in ks for side in sides] if self.turning else [(k, side) for side in sides for k in ks]
-        for k, side in order:
-            if self.free(shifted(ahead, side * k * self.STEP, cfg.aim_distance), static) >= cfg.nudge_clear:
-                if self.left is None:
-                    self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
-                self.offset = self.side * min(k + self.MARGIN, steps) * self.STEP if k else 0.0
-                return shifted(ahead, self.offset, cfg.aim_distance)
+        for ramp in self.RAMPS * cfg.aim_distance:  # the gentlest first; steeper where the car would lag it
+            for k, side in order:
+                offset = side * min(k + self.MARGIN, steps) * self.STEP if k else 0.0
+                if (self.free(shifted(ahead, side * k * self.STEP, ramp), static) >= cfg.nudge_clear
+                        and self.driven_free(shifted(ahead, offset, ramp), static) >= cfg.nudge_clear):
+                    if self.left is None:
+                        self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
+                    self.offset = offset
+                    return shifted(ahead, self.offset, ramp)
         if self.left is not None and speed >= cfg.brake_speed:  # nothing frees it now: the widest, and
             self.offset = self.side * steps * self.STEP  # the safety program brakes
             return shifted(ahead, self.offset, cfg.aim_distance)
@@ -532,6 +582,9 @@ class Controller:
         nudging = self.nudge.active
         samples = path_samples(waypoints, cfg.sweep_step, cfg.sweep_distance)
         s1 = s2 = static_free(samples, fixed, cfg)
+        if nudging:  # the car lags a nudge's plan: sweep the path it drives on it too
+            samples = driven(waypoints, cfg.nudge_speed, cfg)
+            s1 = s2 = min(s1, static_free(samples, fixed, cfg))
         if tracks is not None and len(tracks):
             now = tracks.boxes
             s1 = min(s1, free_distance(samples, np.vstack([now, tracks.predicted_boxes(0)]), cfg.collision_buffer))

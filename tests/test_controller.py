@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
+from m2da import controller
 from m2da.config import ConfigError, ControllerConfig
-from m2da.controller import Controller, free_distance, path_samples, pure_pursuit, safe_speed, shifted
-from m2da.geometry import box_corners, boxes_overlap, point_box_gap
+from m2da.controller import Controller, driven, free_distance, path_samples, pure_pursuit, safe_speed, shifted
+from m2da.geometry import box_corners, boxes_overlap, point_box_gap, to_frame
 from m2da.tracking import Tracks
 
 CFG = ControllerConfig()
@@ -747,8 +748,8 @@ def test_a_turn_blocked_by_a_pole_on_its_inside_is_put_off_by_going_straight_on_
     assert late.reason == "nudge" and ctrl.nudge.late_least == 1.0 and 0 < late.target_speed <= CFG.nudge_speed
     assert late.steer == pytest.approx(0.0, abs=1e-6)  # straight on, not the plan's turn
     # 0.5 m on the learnt plan is free, but a plan free once is not free for good: on to 1 m first
-    for t, driven in ((2.25, 0.25), (2.5, 0.5), (2.75, 0.75)):
-        on = step(t, pole - [driven, 0.0], 1.0)
+    for t, gone in ((2.25, 0.25), (2.5, 0.5), (2.75, 0.75)):
+        on = step(t, pole - [gone, 0.0], 1.0)
         assert on.reason == "nudge" and on.steer == pytest.approx(0.0, abs=1e-6)
     turns = step(3.0, pole - [1.0, 0.0], 1.0)
     assert turns.reason == "cruise" and turns.steer < 0 and not ctrl.nudge.active
@@ -789,3 +790,62 @@ def test_a_pole_inside_the_buffers_margin_at_the_cars_side_blocks_a_turn_into_it
     assert Controller(CFG).step(STRAIGHT, 0.0, np.zeros(3), None, 0, ahead).s1 < CFG.sweep_distance
     with pytest.raises(ConfigError, match="controller.ego_size"):
         ControllerConfig(ego_size=(5.5, 1.9))
+
+
+def _drive_past(ctrl: Controller, obstacle: np.ndarray, seconds: float) -> tuple[list, bool]:
+    """Close the loop: the vehicle model (`sim_client.vehicle`) at 20 Hz under `ctrl`, from
+    standing at the origin heading +x, with a world-fixed straight plan along +x and the
+    LiDAR's points on the faces of `obstacle` (a world box [x, y, yaw, length, width]) that
+    face the car. Returns the car's poses and whether its body ever touched the box."""
+    from sim_client import vehicle
+
+    x, y, yaw, length, width = obstacle
+    along = np.arange(-length / 2, length / 2 + 1e-9, 0.25)
+    across = np.arange(-width / 2, width / 2 + 1e-9, 0.25)
+    faces = np.vstack([np.column_stack([np.full_like(across, -length / 2), across]),  # its back
+                       np.column_stack([along, np.full_like(along, width / 2)])])  # its left side
+    c, s = math.cos(yaw), math.sin(yaw)
+    points = faces @ np.array([[c, s], [-s, c]]) + [x, y]
+    plan = STRAIGHT
+    params, car = vehicle.VehicleParams(), vehicle.VehicleState(0.0, 0.0, 0.0)
+    poses, touched = [], False
+    for k in range(int(seconds / vehicle.DT)):
+        waypoints = to_frame(plan + [car.x, 0.0], car.x, car.y, car.yaw)  # the lane's line, from abreast of the car on
+        seen = to_frame(points, car.x, car.y, car.yaw)
+        control = ctrl.step(waypoints, car.speed, np.zeros(3), None, k * 50_000_000, seen, car.yaw)
+        car = vehicle.step(car, control.steer, control.throttle, control.brake, params)
+        poses.append((car.x, car.y, car.yaw))
+        touched |= bool(boxes_overlap(np.array([car.box(params)]), obstacle[None])[0, 0])
+    return poses, touched
+
+
+def test_a_pass_begun_close_behind_a_broken_down_car_steers_as_hard_as_it_must_and_clears_it(monkeypatch):
+    # `long10` route 3, repetition 3 (session 35): the car stood 3.3 m behind a broken-down car
+    # askew in its lane, 0.4 m left of the car's line; the pass's plan went 3.5 m left within
+    # 4 m, its sweep was free, and the car, at full lock for 1 m and less after, met the car's
+    # corner. Here it stands 0.6 m left. Checked as driven (`driven`), that plan lags; a
+    # steeper one, driven at full lock for longer, clears it
+    broken_down = np.array([8.35, 0.6, math.radians(2.4), 4.5, 1.9])
+    cfg = ControllerConfig(nudge_after=3.0, pass_after=3.0)
+    poses, touched = _drive_past(Controller(cfg), broken_down, 16.0)
+    assert not touched
+    assert poses[-1][0] > broken_down[0] + 10.0 and abs(poses[-1][1]) < 0.5  # past it and back in its lane
+    assert max(y for _, y, _ in poses) < 4.0  # within the next lane
+
+    # as before session 36: the plan swept, not the path the car drives on it, and one ramp
+    monkeypatch.setattr(controller, "driven", lambda w, speed, cfg: path_samples(w, cfg.sweep_step, cfg.sweep_distance))
+    monkeypatch.setattr(controller.Nudge, "RAMPS", np.array([1.0]))
+    _, touched = _drive_past(Controller(cfg), broken_down, 16.0)
+    assert touched
+
+
+def test_the_driven_path_follows_a_straight_plan_and_lags_one_that_turns_harder_than_full_lock():
+    on = driven(STRAIGHT, 1.5, CFG)
+    assert on[:, 1] == pytest.approx(0.0) and on[-1, 3] == pytest.approx(CFG.sweep_distance)
+    ahead = np.column_stack([np.arange(1.0, 15.0), np.zeros(14)])
+    lagged = driven(shifted(ahead, 3.5, 4.0), 1.5, CFG)
+    at_4 = lagged[np.argmin(np.abs(lagged[:, 0] - 4.0))]
+    assert at_4[1] < 2.5  # 3.5 m planned there
+    radius = CFG.wheelbase / math.tan(math.radians(CFG.max_steer_angle))
+    assert np.abs(np.diff(lagged[:, 2])).max() <= CFG.sweep_step / radius + 1e-9  # at most full lock
+    assert lagged[-1, 1] == pytest.approx(3.5, abs=0.1)  # and on the shifted line in the end
