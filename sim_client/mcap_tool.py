@@ -9,6 +9,7 @@
     m2da-mcap redlights A.mcap [B.mcap ...]   # red lights under the scorer's rule now, the score so
     m2da-mcap timeline FILE.mcap --from 90 --to 130 --every 0.5   # step by step: pose, reason, outputs
     m2da-mcap controller FILE.mcap --set controller.nudge_after=10 --from 90   # the controller again, offline
+    m2da-mcap clearance FILE.mcap --below 0.5     # close passes: how near the car came to each actor
 """
 
 from __future__ import annotations
@@ -379,6 +380,11 @@ def main(argv: list[str] | None = None) -> int:
     p_control.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
     p_control.add_argument("--to", dest="end", type=float, default=math.inf, metavar="SECONDS")
     p_control.add_argument("--every", type=float, default=0.5, metavar="SECONDS", help="a line every so many s")
+    p_clear = sub.add_parser("clearance", help="close passes: how near the car's body came to each actor's box")
+    p_clear.add_argument("file")
+    p_clear.add_argument("--below", type=float, default=0.5, metavar="M", help="a pass: an actor under so many m")
+    p_clear.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
+    p_clear.add_argument("--to", dest="end", type=float, default=math.inf, metavar="SECONDS")
     from client.session import ZenohSettings
 
     ZenohSettings.add_arguments(p_replay)
@@ -438,6 +444,12 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "controller":
             return run_controller(args)
+        if args.command == "clearance":
+            from .mcap_clearance import CLEARANCE_TOPICS, clearance_lines
+
+            for line in clearance_lines(Drive(args.file, CLEARANCE_TOPICS), args.below, args.start, args.end):
+                print(line)
+            return 0
         until = int(args.at * 1e9) if args.command == "render" else None  # one frame needs a message a topic
         drive = Drive(args.file, INFO_TOPICS if args.command in ("info", "replay") else None, until)
         if args.command == "info":

@@ -3,6 +3,7 @@ often enough that a killed drive loses about a second; recover, render and repla
 
 import hashlib
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -21,7 +22,16 @@ from client.schema import validate
 from client.session import zenoh_config
 from m2da.config import preset
 from m2da.controller import STANDING
-from sim_client import mcap_controller, mcap_lights, mcap_paths, mcap_redlights, mcap_timeline, mcap_tool, vehicle
+from sim_client import (
+    mcap_clearance,
+    mcap_controller,
+    mcap_lights,
+    mcap_paths,
+    mcap_redlights,
+    mcap_timeline,
+    mcap_tool,
+    vehicle,
+)
 from sim_client.cli import service_metadata
 from sim_client.recording import Infraction, Recorder, RouteResult
 from sim_client.run import ExpertAgent, Recording, load_suite, make_episode, run_route
@@ -429,3 +439,44 @@ def test_redlights_counts_the_recorded_poses_again_under_the_scorers_rule(tmp_pa
     assert theirs == other and rescored["service"] == [{"x": 1}]
     assert rescored["_checkpoint"]["global_record"]["scores"]["score_composed"] == pytest.approx((33.6 + 100) / 2)
     assert mcap_tool.main(["redlights", str(path), "--out", str(out)]) == 2  # --out without --results
+
+
+def test_the_distance_between_two_boxes_is_from_a_corner_of_one_and_zero_where_they_touch():
+    car = np.array([0.0, 0.0, 0.0, 4.0, 2.0])
+    others = np.array([[5.0, 0.0, 0.0, 4.0, 2.0],  # 1 m ahead, square on
+                       [5.0, 4.0, 0.0, 4.0, 2.0],  # off its front left corner by (1, 2)
+                       [3.0, 0.5, 0.3, 4.0, 2.0],  # over its front
+                       [0.0, 2.0 + math.sqrt(2), math.pi / 4, 2.0, 2.0]])  # a diamond's corner 1 m off its side
+    assert mcap_clearance.box_distance(car, others) == pytest.approx([1.0, math.sqrt(5), 0.0, 1.0])
+
+
+def test_close_passes_are_stretches_under_the_threshold_per_actor():
+    frames = [(0.0, "7", "vehicle", 2.0), (0.0, "9", "static", 0.4), (0.1, "7", "vehicle", 0.3),
+              (0.1, "9", "static", 0.2), (0.2, "7", "vehicle", 0.8), (0.2, "9", "static", 0.0),
+              (0.3, "7", "vehicle", 0.45), (0.3, "9", "static", 0.6)]
+    passes, least = mcap_clearance.close_passes(iter(frames), 0.5)
+    got = [(p.actor, p.start, p.end, p.least, p.at) for p in passes]
+    assert got == [("9", 0.0, 0.2, 0.0, 0.2), ("7", 0.1, 0.1, 0.3, 0.1), ("7", 0.3, 0.3, 0.45, 0.3)]
+    assert least == (0.0, 0.2, "9", "static")
+    with pytest.raises(mcap_tool.RecordingError, match="--below 0"):
+        mcap_clearance.close_passes(iter(frames), 0)
+
+
+def test_clearance_lists_each_actor_near_a_recorded_drive(tmp_path, capsys):
+    path = tmp_path / "expert.mcap"
+    run_route(load_suite("smoke")[0], ExpertAgent(), time_limit_s=0.3, recording=Recording(path))
+    drive = mcap_tool.Drive(path, mcap_clearance.CLEARANCE_TOPICS)
+    first = min(drive.messages["truth/actors"])[1]
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+    ids = {e.id.removeprefix("actor/") for e in SceneUpdate.FromString(first).entities}
+    assert ids, "smoke_0 has actors near its start"
+    assert mcap_tool.main(["clearance", str(path), "--below", "1000"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    listed = {line.split()[0] for line in lines[1:-1]}
+    assert ids <= listed and all(float(line.split()[2]) == 0.0 for line in lines[1:-1] if line.split()[0] in ids)
+    assert lines[-1].startswith(f"{len(lines) - 2} pass(es) under 1000 m; the least distance ")
+    far = float(lines[-1].split("least distance ")[1].split()[0])
+    assert far > 1.0  # nothing near the expert's car in its first 0.3 s
+    assert mcap_tool.main(["clearance", str(path), "--below", "-1"]) == 2
+    assert "--below -1.0: expected a positive distance in m" in capsys.readouterr().err
