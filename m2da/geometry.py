@@ -38,13 +38,25 @@ def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.all(dist <= rad_a + rad_b, axis=2)
 
 
-def point_box_gap(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """How far points (N, 2) lie outside boxes (M, 5), along or across each box, whichever is
-    more -> (M, N) m: at most 0 inside or on the edge."""
+def _outside(points: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """How far points (N, 2) lie outside boxes (M, 5) along and across each box -> two (M, N) m,
+    negative within its extent."""
     d = np.asarray(points, dtype=float).reshape(-1, 2)[None] - boxes[:, None, :2]  # (M, N, 2)
     c, s = np.cos(boxes[:, 2:3]), np.sin(boxes[:, 2:3])
     along, across = d[..., 0] * c + d[..., 1] * s, d[..., 1] * c - d[..., 0] * s
-    return np.maximum(np.abs(along) - boxes[:, 3:4] / 2, np.abs(across) - boxes[:, 4:5] / 2)
+    return np.abs(along) - boxes[:, 3:4] / 2, np.abs(across) - boxes[:, 4:5] / 2
+
+
+def point_box_gap(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """How far points (N, 2) lie outside boxes (M, 5), along or across each box, whichever is
+    more -> (M, N) m: at most 0 inside or on the edge."""
+    return np.maximum(*_outside(points, boxes))
+
+
+def point_box_distance(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """The distance from points (N, 2) to boxes (M, 5) -> (M, N) m: 0 inside or on the edge."""
+    along, across = _outside(points, boxes)
+    return np.hypot(np.maximum(along, 0.0), np.maximum(across, 0.0))
 
 
 def box_corners(boxes: np.ndarray) -> np.ndarray:

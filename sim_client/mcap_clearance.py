@@ -22,7 +22,7 @@ import numpy as np
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from client import foxglove
-from m2da.geometry import box_corners, boxes_overlap
+from m2da.geometry import box_corners, boxes_overlap, point_box_distance
 
 from .mcap_lights import ego_pose, episode_of
 from .mcap_tool import Drive, RecordingError
@@ -35,16 +35,9 @@ def box_distance(box: np.ndarray, others: np.ndarray) -> np.ndarray:
     `others` (N, 5): 0 where they touch. Between two rectangles apart it lies at a corner of one."""
     others = np.asarray(others, dtype=float).reshape(-1, 5)
     box = np.asarray(box, dtype=float).reshape(1, 5)
-
-    def corners_to(boxes: np.ndarray, corners: np.ndarray) -> np.ndarray:  # (N, 4, 2) to boxes (N, 5) -> (N,)
-        d = corners - boxes[:, None, :2]
-        c, s = np.cos(boxes[:, 2:3]), np.sin(boxes[:, 2:3])
-        along = np.maximum(np.abs(d[..., 0] * c + d[..., 1] * s) - boxes[:, 3:4] / 2, 0.0)
-        across = np.maximum(np.abs(d[..., 1] * c - d[..., 0] * s) - boxes[:, 4:5] / 2, 0.0)
-        return np.hypot(along, across).min(axis=1)
-
-    own = np.repeat(box_corners(box), len(others), axis=0)  # (N, 4, 2)
-    apart = np.minimum(corners_to(others, own), corners_to(np.repeat(box, len(others), axis=0), box_corners(others)))
+    own = point_box_distance(box_corners(box)[0], others).min(axis=1)  # its corners to each of them
+    theirs = point_box_distance(box_corners(others).reshape(-1, 2), box)[0].reshape(-1, 4).min(axis=1)
+    apart = np.minimum(own, theirs)
     return np.where(boxes_overlap(box, others)[0], 0.0, apart)
 
 

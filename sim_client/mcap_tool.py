@@ -332,6 +332,12 @@ def check_indexed(path: str | Path) -> int:
 
 # ---- command line ------------------------------------------------------------------------
 
+def _time_window(parser: argparse.ArgumentParser) -> None:
+    """--from and --to: the simulated times (s) a command reads, as args.start and args.end."""
+    parser.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
+    parser.add_argument("--to", dest="end", type=float, default=math.inf, metavar="SECONDS")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="m2da-mcap", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -368,8 +374,7 @@ def main(argv: list[str] | None = None) -> int:
     p_red.add_argument("--out", type=Path, help="where to write the rescored results file (with --results)")
     p_timeline = sub.add_parser("timeline", help="the drive step by step: where the car was, what it did and why")
     p_timeline.add_argument("file")
-    p_timeline.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
-    p_timeline.add_argument("--to", dest="end", type=float, default=math.inf, metavar="SECONDS")
+    _time_window(p_timeline)
     p_timeline.add_argument("--every", type=float, default=0.5, metavar="SECONDS", help="a line every so many s")
     p_control = sub.add_parser("controller", help="step the controller again on the recorded answers and compare")
     p_control.add_argument("file")
@@ -377,14 +382,12 @@ def main(argv: list[str] | None = None) -> int:
                            "runs it with, not the recorded one (which recordings before session 23 lack)")
     p_control.add_argument("--set", nargs="+", default=[], metavar="SECTION.FIELD=VALUE", dest="settings",
                            help="config changes to try, e.g. controller.nudge_after=10")
-    p_control.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
-    p_control.add_argument("--to", dest="end", type=float, default=math.inf, metavar="SECONDS")
+    _time_window(p_control)
     p_control.add_argument("--every", type=float, default=0.5, metavar="SECONDS", help="a line every so many s")
     p_clear = sub.add_parser("clearance", help="close passes: how near the car's body came to each actor's box")
     p_clear.add_argument("file")
     p_clear.add_argument("--below", type=float, default=0.5, metavar="M", help="a pass: an actor under so many m")
-    p_clear.add_argument("--from", dest="start", type=float, default=0.0, metavar="SECONDS")
-    p_clear.add_argument("--to", dest="end", type=float, default=math.inf, metavar="SECONDS")
+    _time_window(p_clear)
     from client.session import ZenohSettings
 
     ZenohSettings.add_arguments(p_replay)
