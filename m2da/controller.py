@@ -258,15 +258,16 @@ def static_free(samples: np.ndarray, static: np.ndarray, cfg: ControllerConfig) 
     return free if free >= samples[-1, 3] else max(0.0, free - cfg.static_gap)
 
 
-def driven(waypoints: np.ndarray, speed: float, cfg: ControllerConfig) -> np.ndarray:
-    """Poses (S, 4) like `path_samples`' (every `sweep_step` m up to `sweep_distance`) of the
-    car following the plan (W, 2), continued straight past its end, as the controller steers
-    it at `speed` m/s: pure pursuit toward the point `max(aim_distance, aim_time * speed)` m
-    on along the plan from the nearest, through a kinematic bicycle (`wheelbase`,
-    `max_steer_angle`). The car lags a plan that turns harder than it can: on `long10` route
-    3 (repetition 3, session 35) a nudge's plan went 3.5 m left within 4 m, its sweep was
-    free, and the car, at full lock for 1 m and less after it, met the corner of the box it
-    was steering round."""
+def driven(waypoints: np.ndarray, speed: float, cfg: ControllerConfig, distance: float | None = None) -> np.ndarray:
+    """Poses (S, 4) like `path_samples`' (every `sweep_step` m up to `distance`, by default
+    `sweep_distance`) of the car following the plan (W, 2), continued straight past its end,
+    as the controller steers it at `speed` m/s: pure pursuit toward the point
+    `max(aim_distance, aim_time * speed)` m on along the plan from the nearest, through a
+    kinematic bicycle (`wheelbase`, `max_steer_angle`). The plan is sampled to `sweep_distance`
+    whatever `distance` is, so that a shorter path is the start of the longer one. The car lags
+    a plan that turns harder than it can: on `long10` route 3 (repetition 3, session 35) a
+    nudge's plan went 3.5 m left within 4 m, its sweep was free, and the car, at full lock for
+    1 m and less after it, met the corner of the box it was steering round."""
     step = cfg.sweep_step
     look = max(cfg.aim_distance, cfg.aim_time * speed)
     path = path_samples(waypoints, step, cfg.sweep_distance + look)[:, :2].tolist()  # floats: ~100 small steps
@@ -275,7 +276,7 @@ def driven(waypoints: np.ndarray, speed: float, cfg: ControllerConfig) -> np.nda
     poses = []
     x = y = heading = 0.0
     nearest = 0
-    for i in range(int(round(cfg.sweep_distance / step)) + 1):
+    for i in range(int(round((cfg.sweep_distance if distance is None else distance) / step)) + 1):
         poses.append((x, y, heading, i * step))
         while nearest + 1 < len(path) and (math.dist(path[nearest + 1], (x, y)) <= math.dist(path[nearest], (x, y))):
             nearest += 1
@@ -392,19 +393,24 @@ class Nudge:
         self.reach = cfg.nudge_max  # m: the most offset of this nudge
         self.start_yaw: float | None = None  # rad: the compass when it began
         self.turning = False  # whether this nudge shifts the learnt plan (in a turn) or drives straight on
+        reach = math.ceil((cfg.nudge_clear + cfg.static_gap) / cfg.sweep_step - 1e-9) * cfg.sweep_step
+        self.clear_reach = min(reach, cfg.sweep_distance)  # m swept to tell whether a plan is clear
         x = np.arange(1.0, cfg.nudge_clear + cfg.aim_distance + 1.0)
         self.ahead = np.column_stack([x, np.zeros_like(x)])  # straight on, 1 m apart
 
-    def free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
-        """`static_free` along the plan (W, 2)."""
-        return static_free(path_samples(waypoints, self.cfg.sweep_step, self.cfg.sweep_distance), static, self.cfg)
+    def clear(self, waypoints: np.ndarray, static: np.ndarray) -> bool:
+        """Whether the plan (W, 2) is free (`static_free`) for `nudge_clear` m. It is swept only
+        as far as that takes (`nudge_clear` + `static_gap`, to the next sample), which decides
+        it as the whole `sweep_distance` would, at half the cost."""
+        samples = path_samples(waypoints, self.cfg.sweep_step, self.clear_reach)
+        return static_free(samples, static, self.cfg) >= self.cfg.nudge_clear
 
-    def driven_free(self, waypoints: np.ndarray, static: np.ndarray) -> float:
-        """`static_free` along the plan (W, 2) and along the path the car drives on it at
-        `nudge_speed` (`driven`), the least of the two."""
-        free = self.free(waypoints, static)
-        return free if free < self.cfg.nudge_clear else min(free, static_free(
-            driven(waypoints, self.cfg.nudge_speed, self.cfg), static, self.cfg))
+    def driven_clear(self, waypoints: np.ndarray, static: np.ndarray) -> bool:
+        """Whether the plan (W, 2) and the path the car drives on it at `nudge_speed`
+        (`driven`) are both `clear`."""
+        cfg = self.cfg
+        return self.clear(waypoints, static) and static_free(
+            driven(waypoints, cfg.nudge_speed, cfg, self.clear_reach), static, cfg) >= cfg.nudge_clear
 
     @property
     def active(self) -> bool:
@@ -417,7 +423,7 @@ class Nudge:
         (the straight metres swept too), or None."""
         for d in np.arange(self.LATE_STEP, self.cfg.late_turn_max + 1e-9, self.LATE_STEP):
             later = np.vstack([[d, 0.0], waypoints + [d, 0.0]])
-            if self.free(later, static) >= self.cfg.nudge_clear:
+            if self.clear(later, static):
                 return float(d)
         return None
 
@@ -439,20 +445,20 @@ class Nudge:
             return waypoints
         x, y = waypoints[-1]
         goes_on = math.hypot(x, y) >= cfg.aim_distance
-        learnt_free = functools.cache(lambda: self.free(waypoints, static))  # swept once a step, if at all
+        learnt_clear = functools.cache(lambda: self.clear(waypoints, static))  # swept once a step, if at all
         if self.late is not None:
             self.late += speed * dt
-            if self.late < cfg.late_turn_max and (self.late < self.late_least or learnt_free() < cfg.nudge_clear):
+            if self.late < cfg.late_turn_max and (self.late < self.late_least or not learnt_clear()):
                 return self._straight_on(yaw)
             self.late = None  # the learnt plan is free from here, or it has gone late_turn_max: it turns
         if self.left is not None:
             self.left -= speed * dt
-            if self.left <= 0 or (goes_on and learnt_free() >= cfg.nudge_clear):
+            if self.left <= 0 or (goes_on and learnt_clear()):
                 self.left = None  # driven its length, or the learnt plan is free again
         if self.left is None:
             blocked = (speed < cfg.brake_speed and goes_on
                        and (cfg.nudge_turns or self.straight(waypoints))
-                       and learnt_free() < cfg.nudge_clear)  # noisy at a stand
+                       and not learnt_clear())  # noisy at a stand
             self.blocked_for = 0.0 if not blocked else self.blocked_for + (0.0 if held else dt)
             least = self.late_turn(waypoints, static) if blocked and self.blocked_for >= cfg.late_turn_after else None
             if least is not None:
@@ -479,8 +485,8 @@ class Nudge:
         for ramp in self.RAMPS * cfg.aim_distance:  # the gentlest first; steeper where the car would lag it
             for k, side in order:
                 offset = side * min(k + self.MARGIN, steps) * self.STEP if k else 0.0
-                if (self.free(shifted(ahead, side * k * self.STEP, ramp), static) >= cfg.nudge_clear
-                        and self.driven_free(shifted(ahead, offset, ramp), static) >= cfg.nudge_clear):
+                if (self.clear(shifted(ahead, side * k * self.STEP, ramp), static)
+                        and self.driven_clear(shifted(ahead, offset, ramp), static)):
                     if self.left is None:
                         self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
                     self.offset = offset

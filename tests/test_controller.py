@@ -833,7 +833,8 @@ def test_a_pass_begun_close_behind_a_broken_down_car_steers_as_hard_as_it_must_a
     assert max(y for _, y, _ in poses) < 4.0  # within the next lane
 
     # as before session 36: the plan swept, not the path the car drives on it, and one ramp
-    monkeypatch.setattr(controller, "driven", lambda w, speed, cfg: path_samples(w, cfg.sweep_step, cfg.sweep_distance))
+    monkeypatch.setattr(controller, "driven", lambda w, speed, cfg, distance=None: path_samples(
+        w, cfg.sweep_step, cfg.sweep_distance if distance is None else distance))
     monkeypatch.setattr(controller.Nudge, "RAMPS", np.array([1.0]))
     _, touched = _drive_past(Controller(cfg), broken_down, 16.0)
     assert touched
@@ -849,3 +850,23 @@ def test_the_driven_path_follows_a_straight_plan_and_lags_one_that_turns_harder_
     radius = CFG.wheelbase / math.tan(math.radians(CFG.max_steer_angle))
     assert np.abs(np.diff(lagged[:, 2])).max() <= CFG.sweep_step / radius + 1e-9  # at most full lock
     assert lagged[-1, 1] == pytest.approx(3.5, abs=0.1)  # and on the shifted line in the end
+
+
+@pytest.mark.parametrize("step", [0.25, 0.3])
+def test_the_nudge_tells_a_clear_plan_from_a_short_sweep_as_the_whole_sweep_would(step):
+    cfg = ControllerConfig(sweep_step=step)
+    nudge = controller.Nudge(cfg)
+    assert nudge.clear_reach < cfg.sweep_distance
+    rng = np.random.default_rng(1)
+    ahead = np.column_stack([np.arange(1.0, 15.0), np.zeros(14)])
+    seen = set()
+    for _ in range(300):
+        plan = shifted(ahead, rng.uniform(-3.0, 3.0), rng.uniform(1.0, 4.0))
+        static = np.column_stack([rng.uniform(0.0, 20.0, 3), rng.uniform(-3.0, 3.0, 3)])
+        whole = controller.static_free(path_samples(plan, step, cfg.sweep_distance), static, cfg) >= cfg.nudge_clear
+        assert nudge.clear(plan, static) == whole
+        path = driven(plan, cfg.nudge_speed, cfg)
+        short = driven(plan, cfg.nudge_speed, cfg, nudge.clear_reach)
+        assert np.array_equal(short, path[:len(short)])
+        seen.add(whole)
+    assert seen == {True, False}
