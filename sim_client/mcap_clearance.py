@@ -55,11 +55,9 @@ class Pass:
 
 def distances(drive: Drive, start: float = 0.0, end: float = math.inf) -> Iterator[tuple[float, str, str, float]]:
     """(t s, actor id, kind, distance m) for each truth actor of each frame in start..end."""
-    poses = drive.messages.get("truth/ego_pose", [])
-    if not poses:
-        raise RecordingError(f"recording {str(drive.path)!r} has no truth/ego_pose")
+    poses = drive.ego_poses()
     size = episode_of(drive).world.ego_params
-    for stamp, data in sorted(poses):
+    for stamp, data in poses:
         t = stamp * 1e-9
         if t < start - 1e-6:
             continue

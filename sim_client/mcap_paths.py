@@ -23,9 +23,7 @@ COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:
 
 def driven_path(drive: Drive) -> tuple[np.ndarray, np.ndarray]:
     """(stamps (T,) ns, positions (T, 2) world m) of the ego, in time order."""
-    messages = sorted(drive.messages.get("truth/ego_pose", []), key=lambda m: m[0])
-    if not messages:
-        raise RecordingError(f"recording {str(drive.path)!r} has no truth/ego_pose: not a simulator drive")
+    messages = drive.ego_poses()
     poses = [FrameTransform.FromString(data).translation for _, data in messages]
     return np.array([t for t, _ in messages]), np.array([[p.x, p.y] for p in poses])
 

@@ -43,9 +43,7 @@ class RedLights:
 
 def red_lights(drive: Drive) -> RedLights:
     episode = episode_of(drive)
-    poses = drive.messages.get("truth/ego_pose", [])
-    if not poses:
-        raise RecordingError(f"recording {str(drive.path)!r} has no truth/ego_pose")
+    poses = drive.ego_poses()
     length, test, now = episode.world.ego_params.length, RedLightTest(), []
     for stamp, data in poses:
         pose = ego_pose(data)

@@ -46,9 +46,7 @@ def timeline(drive: Drive, start: float = 0.0, end: float = math.inf, every: flo
     if every <= 0:
         raise RecordingError(f"--every {every}: expected a positive number of seconds")
     episode = episode_of(drive)
-    poses = drive.messages.get("truth/ego_pose", [])
-    if not poses:
-        raise RecordingError(f"recording {str(drive.path)!r} has no truth/ego_pose")
+    poses = drive.ego_poses()
     town, route = episode.town, episode.route
     s, points = route.s, route.points
     tangent = np.gradient(points, axis=0)
@@ -56,7 +54,7 @@ def timeline(drive: Drive, start: float = 0.0, end: float = math.inf, every: flo
     events = sorted(drive.messages.get("events/infraction", []))
     yield HEADER
     last = -math.inf
-    for stamp, data in sorted(poses):
+    for stamp, data in poses:
         t = stamp * 1e-9
         while events and events[0][0] <= stamp:
             event = json.loads(events.pop(0)[1])

@@ -120,6 +120,14 @@ class Drive:
         i = bisect.bisect_right(self._times[topic], stamp)
         return self.messages[topic][i - 1][1] if i else None
 
+    def ego_poses(self) -> list[tuple[int, bytes]]:
+        """The true ego poses (`truth/ego_pose` FrameTransforms) [(log_time, data)], in time
+        order; RecordingError if the recording has none (not a simulator drive)."""
+        poses = sorted(self.messages.get("truth/ego_pose", []), key=lambda m: m[0])
+        if not poses:
+            raise RecordingError(f"recording {str(self.path)!r} has no truth/ego_pose: not a simulator drive")
+        return poses
+
     def stamps(self) -> list[int]:
         topic = self.topic("state")
         return sorted(t for t, _ in self.messages.get(topic, []))
