@@ -393,24 +393,27 @@ class Nudge:
         self.reach = cfg.nudge_max  # m: the most offset of this nudge
         self.start_yaw: float | None = None  # rad: the compass when it began
         self.turning = False  # whether this nudge shifts the learnt plan (in a turn) or drives straight on
-        reach = math.ceil((cfg.nudge_clear + cfg.static_gap) / cfg.sweep_step - 1e-9) * cfg.sweep_step
-        self.clear_reach = min(reach, cfg.sweep_distance)  # m swept to tell whether a plan is clear
+        to_next_sample = math.ceil((cfg.nudge_clear + cfg.static_gap) / cfg.sweep_step - 1e-9) * cfg.sweep_step
+        self.clear_distance = min(to_next_sample, cfg.sweep_distance)  # m swept to tell whether a plan is clear
         x = np.arange(1.0, cfg.nudge_clear + cfg.aim_distance + 1.0)
         self.ahead = np.column_stack([x, np.zeros_like(x)])  # straight on, 1 m apart
 
     def clear(self, waypoints: np.ndarray, static: np.ndarray) -> bool:
         """Whether the plan (W, 2) is free (`static_free`) for `nudge_clear` m. It is swept only
         as far as that takes (`nudge_clear` + `static_gap`, to the next sample), which decides
-        it as the whole `sweep_distance` would, at half the cost."""
-        samples = path_samples(waypoints, self.cfg.sweep_step, self.clear_reach)
-        return static_free(samples, static, self.cfg) >= self.cfg.nudge_clear
+        it as the whole `sweep_distance` would, with half the samples."""
+        return self._clear_along(path_samples(waypoints, self.cfg.sweep_step, self.clear_distance), static)
 
     def driven_clear(self, waypoints: np.ndarray, static: np.ndarray) -> bool:
         """Whether the plan (W, 2) and the path the car drives on it at `nudge_speed`
         (`driven`) are both `clear`."""
         cfg = self.cfg
-        return self.clear(waypoints, static) and static_free(
-            driven(waypoints, cfg.nudge_speed, cfg, self.clear_reach), static, cfg) >= cfg.nudge_clear
+        return self.clear(waypoints, static) and self._clear_along(
+            driven(waypoints, cfg.nudge_speed, cfg, self.clear_distance), static)
+
+    def _clear_along(self, samples: np.ndarray, static: np.ndarray) -> bool:
+        """Whether poses (S, 4) up to `clear_distance` are free of `static` for `nudge_clear` m."""
+        return static_free(samples, static, self.cfg) >= self.cfg.nudge_clear
 
     @property
     def active(self) -> bool:

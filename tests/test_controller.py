@@ -856,7 +856,7 @@ def test_the_driven_path_follows_a_straight_plan_and_lags_one_that_turns_harder_
 def test_the_nudge_tells_a_clear_plan_from_a_short_sweep_as_the_whole_sweep_would(step):
     cfg = ControllerConfig(sweep_step=step)
     nudge = controller.Nudge(cfg)
-    assert nudge.clear_reach < cfg.sweep_distance
+    assert nudge.clear_distance < cfg.sweep_distance
     rng = np.random.default_rng(1)
     ahead = np.column_stack([np.arange(1.0, 15.0), np.zeros(14)])
     seen = set()
@@ -866,7 +866,7 @@ def test_the_nudge_tells_a_clear_plan_from_a_short_sweep_as_the_whole_sweep_woul
         whole = controller.static_free(path_samples(plan, step, cfg.sweep_distance), static, cfg) >= cfg.nudge_clear
         assert nudge.clear(plan, static) == whole
         path = driven(plan, cfg.nudge_speed, cfg)
-        short = driven(plan, cfg.nudge_speed, cfg, nudge.clear_reach)
+        short = driven(plan, cfg.nudge_speed, cfg, nudge.clear_distance)
         assert np.array_equal(short, path[:len(short)])
         seen.add(whole)
     assert seen == {True, False}
