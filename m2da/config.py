@@ -308,9 +308,23 @@ class LossConfig:
                self.object_probability, f"one of {OBJECT_PROBABILITY_LOSSES}")
 
 
+TRACKER_DETECTIONS = ("object_map", "lidar")
+
+
 @dataclass(frozen=True)
 class TrackerConfig:
-    """Constant-velocity Kalman tracking of decoded agents (world frame)."""
+    """Constant-velocity Kalman tracking of agents (world frame).
+
+    `detections`: what the tracker tracks, 'object_map' (the model's decoded object map) or
+    'lidar' (clusters of the LiDAR's obstacle cells, `m2da.lidar_objects`, for a checkpoint
+    whose object map detects nothing). Cells within `cluster_gap` m join; clusters of fewer
+    than `cluster_min_cells` cells or longer than `cluster_max_size` m are left out: 2 m
+    keeps walkers and bicycles, as a parked car's visible side shifts its centre by up to
+    2 m/s while the ego drives by (`long10` route 8). Of LiDAR tracks, only those moving at
+    `moving_speed` m/s or more are output (a walker walks at 1.4), since what stands is the
+    controller's static cells already. Clusters come every frame (20 Hz): a `gate` of 1 m and a `max_age` of
+    0.3 s keep a track from jumping to another cluster and coasting on at its speed.
+    """
 
     gate: float = 3.0
     max_age: float = 1.0
@@ -318,8 +332,19 @@ class TrackerConfig:
     position_noise: float = 0.3
     acceleration_noise: float = 2.0
     horizons: tuple[float, ...] = (0.5, 1.0)
+    detections: str = "object_map"
+    cluster_gap: float = 0.5
+    cluster_min_cells: int = 2
+    cluster_max_size: float = 2.0
+    moving_speed: float = 0.8
 
     def __post_init__(self):
+        _check(self.detections in TRACKER_DETECTIONS, "tracker.detections", self.detections,
+               f"one of {TRACKER_DETECTIONS}")
+        _check(self.cluster_gap >= 0, "tracker.cluster_gap", self.cluster_gap, ">= 0 metres")
+        _check(self.cluster_min_cells >= 1, "tracker.cluster_min_cells", self.cluster_min_cells, ">= 1")
+        _check(self.cluster_max_size > 0, "tracker.cluster_max_size", self.cluster_max_size, "> 0 metres")
+        _check(self.moving_speed >= 0, "tracker.moving_speed", self.moving_speed, ">= 0 m/s")
         _check(self.gate > 0, "tracker.gate", self.gate, "> 0 metres")
         _check(self.max_age > 0, "tracker.max_age", self.max_age, "> 0 seconds")
         _check(self.min_hits >= 1, "tracker.min_hits", self.min_hits, ">= 1")

@@ -1,7 +1,8 @@
 """The per-vehicle drive pipeline: frame in, plan, control and perception out.
 
 preprocess -> DA (ConvGRU state kept per vehicle) -> LVAFusion + transformer -> object
-decoding -> tracking -> controller, which also brakes for the LiDAR's occupied cells.
+decoding (or the LiDAR's clusters, `tracker.detections`) -> tracking -> controller, which
+also brakes for the LiDAR's occupied cells.
 Frames of several vehicles given together run as one batched forward. The service adds
 only transport and frame assembly around this; tests and bridges run it in-process.
 
@@ -21,6 +22,7 @@ import torch
 from . import objects
 from .checkpoint import load
 from .controller import Control, Controller
+from .lidar_objects import lidar_detections
 from .model import M2DA, for_inference
 from .preprocess import SensorError, center_crop, lidar_bev, signal_band, static_obstacles
 from .tracking import AgentTracker, Tracks
@@ -47,7 +49,8 @@ class Frame:
 class Result:
     """What the pipeline answers for a frame. waypoints (W, 2) m ego frame; traffic
     probabilities by name; attention (f, f) float32 in [0, 1] (None without DA);
-    detections (N, 7) from the object map; tracks after this frame; timings in ms."""
+    detections (N, 7) from the object map or the LiDAR's clusters (`tracker.detections`);
+    tracks after this frame; timings in ms."""
 
     stamp: int
     waypoints: np.ndarray
@@ -83,6 +86,9 @@ class DrivePipeline:
         self.domain = domain
         self.inputs = model.input_names()
         self.sensors = tuple(dict.fromkeys("front" if i == "front_signals" else i for i in self.inputs))
+        if self.cfg.tracker.detections == "lidar" and "lidar" not in self.inputs:
+            raise ValueError(f"tracker.detections='lidar' needs a model that reads the LiDAR; this one reads "
+                             f"{self.inputs}")
         self.vehicles: dict[str, _Vehicle] = {}
 
     @classmethod
@@ -173,7 +179,10 @@ class DrivePipeline:
             if "da_hidden" in out:
                 state.da_hidden = out["da_hidden"][i:i + 1]
             state.stamp = frame.stamp
-            detections = objects.decode(probs[i], self.cfg.objects)
+            if self.cfg.tracker.detections == "lidar":
+                detections = lidar_detections(samples[i]["lidar"], self.cfg.lidar, self.cfg.tracker, min_points)
+            else:
+                detections = objects.decode(probs[i], self.cfg.objects)
             tracks = state.tracker.update(detections, frame.pose, frame.stamp)
             waypoints = out["waypoints"][i].numpy().astype(np.float64)
             static = static_obstacles(samples[i].get("lidar"), self.cfg.lidar, min_points)

@@ -120,7 +120,8 @@ class AgentTracker:
         return self._output(rot, np.array(ego_pose[:2]), ego_pose[2], stamp)
 
     def _output(self, rot: np.ndarray, origin: np.ndarray, ego_yaw: float, stamp: int) -> Tracks:
-        live = [t for t in self.tracks if t.hits >= self.cfg.min_hits]
+        slowest = self.cfg.moving_speed if self.cfg.detections == "lidar" else 0.0
+        live = [t for t in self.tracks if t.hits >= self.cfg.min_hits and np.hypot(*t.kf.x[2:]) >= slowest]
         n, h = len(live), len(self.cfg.horizons)
         if n == 0:
             return Tracks(np.zeros(0, int), np.zeros((0, 5)), np.zeros((0, 2)), np.zeros((0, h, 2)), np.zeros(0))

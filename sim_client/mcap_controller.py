@@ -43,8 +43,9 @@ from client import foxglove
 from client.messages import Control, Plan, State, Traffic
 from m2da.config import CONFIG_KEY, ConfigError, M2DAConfig, config_differences, override
 from m2da.controller import Controller
+from m2da.lidar_objects import lidar_detections
 from m2da.preprocess import lidar_bev, static_obstacles
-from m2da.tracking import Tracks
+from m2da.tracking import AgentTracker, Tracks
 
 from .mcap_tool import DriveStream, RecordingError
 
@@ -122,13 +123,19 @@ def _config_from_json(text: str) -> M2DAConfig:
         raise RecordingError(f"the recording's model config does not read ({exc})") from None
 
 
+def lidar_input(lidar: bytes | None, cfg: M2DAConfig) -> np.ndarray | None:
+    """The BEV (2, rows, cols) that `m2da.pipeline` makes of a recorded LiDAR message, or None
+    where there is none or the model reads no LiDAR."""
+    if lidar is None or "lidar" not in cfg.fusion.views:
+        return None
+    _, points = foxglove.decode_pointcloud(lidar)
+    return lidar_bev(points, cfg.lidar)
+
+
 def obstacle_cells(lidar: bytes, cfg: M2DAConfig) -> np.ndarray | None:
     """The LiDAR's obstacle cells (N, 2) m in the ego frame, as `m2da.pipeline` gives them to
     the controller, or None where the model reads no LiDAR or the controller takes none."""
-    if "lidar" not in cfg.fusion.views:
-        return None  # the model reads no LiDAR: the pipeline makes no BEV
-    _, points = foxglove.decode_pointcloud(lidar)
-    return static_obstacles(lidar_bev(points, cfg.lidar), cfg.lidar, cfg.controller.lidar_obstacle_points)
+    return static_obstacles(lidar_input(lidar, cfg), cfg.lidar, cfg.controller.lidar_obstacle_points)
 
 
 @functools.lru_cache(maxsize=4)
@@ -155,8 +162,13 @@ def checkpoint_config(path: str | Path, digest: str | None) -> M2DAConfig:
 def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.inf) -> Iterator[Step]:
     """Step a fresh controller over every answered frame of `stream` up to `end` s, with the
     inputs `m2da.pipeline` gave it: the recorded plan, traffic outputs, tracks, speed and
-    compass, and the LiDAR's obstacle cells where the model reads the LiDAR."""
+    compass, and the LiDAR's obstacle cells where the model reads the LiDAR. With
+    `tracker.detections` 'lidar' the tracks are those of a fresh tracker on the recorded
+    LiDAR's clusters, as the pipeline makes them (so a drive recorded with the object map's
+    tracks can be asked what LiDAR tracks would have done)."""
     controller = Controller(cfg.controller)
+    tracker = AgentTracker(cfg.tracker) if cfg.tracker.detections == "lidar" else None
+    min_points = cfg.controller.lidar_obstacle_points
     answered = 0
     for stamp in stream.frames():
         if stamp * 1e-9 > end:
@@ -167,9 +179,12 @@ def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.in
             continue  # no answer for this frame (the car braked without one)
         answered += 1
         state, traffic = State.decode(parts["/state"]), Traffic.decode(parts["/traffic"])
-        static = None if parts["/sensor/lidar"] is None else obstacle_cells(parts["/sensor/lidar"], cfg)
+        bev = lidar_input(parts["/sensor/lidar"], cfg)
+        static = static_obstacles(bev, cfg.lidar, min_points)
         tracks = None
-        if parts["/objects"] is not None:
+        if tracker is not None and bev is not None:
+            tracks = tracker.update(lidar_detections(bev, cfg.lidar, cfg.tracker, min_points), tuple(state.pose), stamp)
+        elif parts["/objects"] is not None:
             a = foxglove.decode_objects(parts["/objects"])
             tracks = Tracks(a.track_ids, a.tracks.astype(float), a.velocity.astype(float), a.predicted.astype(float),
                             a.missed.astype(float))

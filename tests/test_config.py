@@ -46,6 +46,7 @@ def test_wrong_type_is_named():
     ("fusion", {"views": ("left", "front")}, "'lidar' and at least one camera view"),
     ("attention", {"weight": 1.5}, "attention.weight=1.5"),
     ("backbone", {"camera": "vgg16"}, "backbone.camera='vgg16'"),
+    ("tracker", {"detections": "radar"}, "tracker.detections='radar': expected one of"),
 ])
 def test_bad_values_are_named(section, change, message):
     with pytest.raises(ConfigError, match=message.replace(".", r"\.").replace("(", r"\(").replace("[", r"\[")):

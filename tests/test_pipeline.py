@@ -142,3 +142,31 @@ def test_the_lidar_stops_the_car_before_an_obstacle_the_object_map_does_not_see(
     blind.cfg = dataclasses.replace(blind.cfg, controller=dataclasses.replace(blind.cfg.controller,
                                                                               lidar_obstacle_points=0))
     assert DrivePipeline(blind).step({"ego": frame})["ego"].control.s1 > 3.5
+
+
+def test_with_lidar_detections_a_walker_the_object_map_does_not_see_is_tracked(tiny_model):
+    model = copy.deepcopy(tiny_model)
+    model.cfg = model.cfg.replace(tracker={"detections": "lidar", "gate": 1.0, "max_age": 0.3})
+    pipeline = DrivePipeline(model)
+    rng = np.random.default_rng(0)
+    ground = np.column_stack([rng.uniform(0, 25, (2000, 2)), np.zeros((2000, 2))])
+    for k in range(20):
+        frame = _frame(k * NS, 1)
+        t = k * NS * 1e-9
+        walker = [(10.0 - frame.pose[0] + dx, -3.0 + 1.5 * t + dy, z, 0.5)
+                  for dx in (-0.2, 0.0, 0.2) for dy in (-0.2, 0.0, 0.2) for z in (0.5, 1.0, 1.5)]
+        frame.lidar = np.vstack([ground, walker]).astype(np.float32)
+        result = pipeline.step({"ego": frame})["ego"]
+    assert len(result.detections) == 1 and result.detections[0, :2] == pytest.approx(
+        (10.0 - frame.pose[0], -3.0 + 1.5 * t), abs=0.2)
+    assert len(result.tracks) == 1 and result.tracks.velocity[0] == pytest.approx((0.0, 1.5), abs=0.3)
+
+
+def test_lidar_detections_need_a_model_that_reads_the_lidar(tiny_cfg):
+    from m2da.ablations import variant
+    from m2da.model import build
+
+    cfg = variant(tiny_cfg, "front").replace(tracker={"detections": "lidar"})
+    with pytest.raises(ValueError, match=r"tracker.detections='lidar' needs a model that reads the LiDAR; "
+                                         r"this one reads \('front', 'front_signals'\)"):
+        DrivePipeline(build(cfg))

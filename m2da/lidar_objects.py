@@ -1,0 +1,56 @@
+"""Agents from the LiDAR alone: clusters of its obstacle cells as boxes for the tracker.
+
+A checkpoint whose object map detects nothing (the shipped `lite`, see its card) leaves the
+tracker without detections, so the safety program sees a walker only as the cells it fills
+now, with no velocity. With `tracker.detections` 'lidar', the pipeline gives the tracker
+these clusters instead: cells with at least `min_points` points above the ground (the
+controller's static cells, `preprocess.bev_obstacles`) joined where they lie within
+`cluster_gap` m, each one box along its cells' principal axis. Clusters of fewer than
+`cluster_min_cells` cells (a flickering edge) or longer than `cluster_max_size` m
+(buildings, walls, hedges) are no agent and are left out. The tracker
+gives the rest a velocity over frames; `AgentTracker` outputs only those that move.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from .config import LidarConfig, TrackerConfig
+from .preprocess import bev_cell_center
+
+
+def lidar_detections(bev: np.ndarray, lidar: LidarConfig, tracker: TrackerConfig, min_points: int) -> np.ndarray:
+    """BEV (2, rows, cols) from `lidar_bev` -> detections (N, 7) [x, y, yaw, length, width,
+    speed, score] in the ego frame (m, rad); speed 0 and score 1, as a cluster has neither."""
+    occupied = bev[1] >= min(max(min_points, 1), lidar.max_count) / lidar.max_count - 1e-6
+    if not occupied.any():
+        return np.zeros((0, 7), np.float32)
+    reach = max(int(np.ceil(tracker.cluster_gap / lidar.resolution)) - 1, 0)  # cells apart that still join
+    joined = ndimage.binary_dilation(occupied, np.ones((2 * reach + 1,) * 2, bool)) if reach else occupied
+    labels, count = ndimage.label(joined, np.ones((3, 3), bool))
+    rows, cols = np.nonzero(occupied)
+    label = labels[rows, cols] - 1
+    x, y = bev_cell_center(rows, cols, lidar)
+    n = np.bincount(label, minlength=count).astype(float)
+    mean_x, mean_y = (np.bincount(label, v, count) / n for v in (x, y))
+    dx, dy = x - mean_x[label], y - mean_y[label]
+    sxx, syy, sxy = (np.bincount(label, v, count) / n for v in (dx * dx, dy * dy, dx * dy))
+    yaw = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # the principal axis of each cluster's cells
+    along = dx * np.cos(yaw[label]) + dy * np.sin(yaw[label])
+    across = -dx * np.sin(yaw[label]) + dy * np.cos(yaw[label])
+    length = _span(along, label, count) + lidar.resolution
+    width = _span(across, label, count) + lidar.resolution
+    keep = (n >= tracker.cluster_min_cells) & (length <= tracker.cluster_max_size)
+    ones = np.ones(int(keep.sum()))
+    return np.column_stack([mean_x[keep], mean_y[keep], yaw[keep], length[keep], width[keep], 0 * ones,
+                            ones]).astype(np.float32)
+
+
+def _span(values: np.ndarray, label: np.ndarray, count: int) -> np.ndarray:
+    """Per label, max - min of `values` (count,)."""
+    high = np.full(count, -np.inf)
+    low = np.full(count, np.inf)
+    np.maximum.at(high, label, values)
+    np.minimum.at(low, label, values)
+    return high - low
