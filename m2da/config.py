@@ -319,11 +319,12 @@ class TrackerConfig:
     'lidar' (clusters of the LiDAR's obstacle cells, `m2da.lidar_objects`, for a checkpoint
     whose object map detects nothing). Cells within `cluster_gap` m join; clusters of fewer
     than `cluster_min_cells` cells or longer than `cluster_max_size` m are left out: 2 m
-    keeps walkers and bicycles, as a parked car's visible side shifts its centre by up to
+    keeps walkers and bicycles, as the centre of a parked car's visible sides moves at up to
     2 m/s while the ego drives by (`long10` route 8). Of LiDAR tracks, only those moving at
-    `moving_speed` m/s or more are output (a walker walks at 1.4), since what stands is the
-    controller's static cells already. Clusters come every frame (20 Hz): a `gate` of 1 m and a `max_age` of
-    0.3 s keep a track from jumping to another cluster and coasting on at its speed.
+    `moving_speed` m/s or more, over the ground and against the ego (`AgentTracker._moves`),
+    are output (a walker walks at 1.4), since what stands is the controller's static cells
+    already. Clusters come every frame (20 Hz): a `gate` of 1 m and a `max_age` of 0.3 s
+    keep a track from jumping to another cluster and coasting on at its speed.
     """
 
     gate: float = 3.0

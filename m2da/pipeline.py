@@ -24,6 +24,7 @@ from .checkpoint import load
 from .controller import Control, Controller
 from .lidar_objects import lidar_detections
 from .model import M2DA, for_inference
+from .odometry import Odometry
 from .preprocess import SensorError, center_crop, lidar_bev, signal_band, static_obstacles
 from .tracking import AgentTracker, Tracks
 
@@ -66,6 +67,7 @@ class _Vehicle:
     def __init__(self, model: M2DA):
         self.da_hidden: torch.Tensor | None = None
         self.tracker = AgentTracker(model.cfg.tracker)
+        self.odometry = Odometry()  # the tracker's ground frame, smoother than GNSS
         self.controller = Controller(model.cfg.controller)
         self.stamp: int | None = None
 
@@ -183,7 +185,8 @@ class DrivePipeline:
                 detections = lidar_detections(samples[i]["lidar"], self.cfg.lidar, self.cfg.tracker, min_points)
             else:
                 detections = objects.decode(probs[i], self.cfg.objects)
-            tracks = state.tracker.update(detections, frame.pose, frame.stamp)
+            ground = state.odometry.step(frame.speed, frame.pose[2], frame.stamp)
+            tracks = state.tracker.update(detections, ground, frame.stamp)
             waypoints = out["waypoints"][i].numpy().astype(np.float64)
             static = static_obstacles(samples[i].get("lidar"), self.cfg.lidar, min_points)
             control = state.controller.step(waypoints, frame.speed, traffic[i], tracks, frame.stamp, static,

@@ -73,6 +73,8 @@ class AgentTracker:
     def reset(self) -> None:
         self.tracks: list[_Track] = []
         self.stamp: int | None = None
+        self.origin: np.ndarray | None = None  # the ego's world position at the last update
+        self.ego_velocity = np.zeros(2)  # m/s over ground, world axes, from the last two poses
         self.next_id = 1
 
     def update(self, detections: np.ndarray, ego_pose: tuple[float, float, float], stamp: int) -> Tracks:
@@ -87,6 +89,9 @@ class AgentTracker:
             self.reset()
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
         self.stamp = stamp
+        origin = np.array(ego_pose[:2], dtype=float)
+        self.ego_velocity = (origin - self.origin) / dt if dt > 0 else np.zeros(2)
+        self.origin = origin
         detections = np.asarray(detections, dtype=float)
         if detections.size == 0:
             detections = np.zeros((0, 6))
@@ -119,9 +124,20 @@ class AgentTracker:
         self.tracks = [t for t in self.tracks if (stamp - t.last_seen) * 1e-9 <= cfg.max_age]
         return self._output(rot, np.array(ego_pose[:2]), ego_pose[2], stamp)
 
+    def _moves(self, velocity: np.ndarray) -> bool:
+        """Whether a track of this over-ground velocity (world axes, m/s) is output: every
+        object map track; a LiDAR track only if it moves, both over the ground and against
+        the ego. What keeps pace with the ego is, in the LiDAR, most often the edge of the
+        blind zone beside the car sliding along a low object (the lowest beam, -25 degrees
+        from 2.2 m up, reaches 1 m only 2.6 m out; `long10` route 8, 92 s); a car beside it
+        at its speed would not cross its path."""
+        if self.cfg.detections != "lidar":
+            return True
+        slowest = self.cfg.moving_speed
+        return np.hypot(*velocity) >= slowest and np.hypot(*(velocity - self.ego_velocity)) >= slowest
+
     def _output(self, rot: np.ndarray, origin: np.ndarray, ego_yaw: float, stamp: int) -> Tracks:
-        slowest = self.cfg.moving_speed if self.cfg.detections == "lidar" else 0.0
-        live = [t for t in self.tracks if t.hits >= self.cfg.min_hits and np.hypot(*t.kf.x[2:]) >= slowest]
+        live = [t for t in self.tracks if t.hits >= self.cfg.min_hits and self._moves(t.kf.x[2:])]
         n, h = len(live), len(self.cfg.horizons)
         if n == 0:
             return Tracks(np.zeros(0, int), np.zeros((0, 5)), np.zeros((0, 2)), np.zeros((0, h, 2)), np.zeros(0))

@@ -44,6 +44,7 @@ from client.messages import Control, Plan, State, Traffic
 from m2da.config import CONFIG_KEY, ConfigError, M2DAConfig, config_differences, override
 from m2da.controller import Controller
 from m2da.lidar_objects import lidar_detections
+from m2da.odometry import Odometry
 from m2da.preprocess import lidar_bev, static_obstacles
 from m2da.tracking import AgentTracker, Tracks
 
@@ -168,6 +169,7 @@ def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.in
     tracks can be asked what LiDAR tracks would have done)."""
     controller = Controller(cfg.controller)
     tracker = AgentTracker(cfg.tracker) if cfg.tracker.detections == "lidar" else None
+    odometry = Odometry()
     min_points = cfg.controller.lidar_obstacle_points
     answered = 0
     for stamp in stream.frames():
@@ -183,7 +185,8 @@ def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.in
         static = static_obstacles(bev, cfg.lidar, min_points)
         tracks = None
         if tracker is not None and bev is not None:
-            tracks = tracker.update(lidar_detections(bev, cfg.lidar, cfg.tracker, min_points), tuple(state.pose), stamp)
+            ground = odometry.step(state.speed, state.pose[2], stamp)
+            tracks = tracker.update(lidar_detections(bev, cfg.lidar, cfg.tracker, min_points), ground, stamp)
         elif parts["/objects"] is not None:
             a = foxglove.decode_objects(parts["/objects"])
             tracks = Tracks(a.track_ids, a.tracks.astype(float), a.velocity.astype(float), a.predicted.astype(float),

@@ -68,3 +68,18 @@ def test_the_object_map_s_tracks_are_output_standing_too():
     for k in range(3):
         tracks = tracker.update(parked, (0.0, 0.0, 0.0), k * DT_NS)
     assert len(tracks) == 1
+
+
+def test_what_keeps_pace_with_the_ego_is_not_output_and_a_walker_is_once_the_ego_stands():
+    """The edge of the LiDAR's blind zone slides along a low object beside the car at the
+    car's own speed; a walker going along beside it at that speed is dropped too."""
+    tracker = AgentTracker(LIDAR_TRACKER)
+    for k in range(20):
+        ego_x = 1.5 * k * DT_NS * 1e-9
+        tracks = tracker.update(_detections(_box_points(2.2, -1.5, 0.0, 0.6, 0.4)), (ego_x, 0.0, 0.0), k * DT_NS)
+    assert len(tracks) == 0
+    for k in range(20, 40):  # the ego stands; the thing goes on at 1.5 m/s
+        t = (k - 20) * DT_NS * 1e-9
+        tracks = tracker.update(_detections(_box_points(2.2 + 1.5 * t, -1.5, 0.0, 0.6, 0.4)), (ego_x, 0.0, 0.0),
+                                k * DT_NS)
+    assert len(tracks) == 1 and tracks.velocity[0] == pytest.approx((1.5, 0.0), abs=0.3)

@@ -80,3 +80,15 @@ def test_stamp_going_back_resets():
 def test_bad_detections_are_rejected():
     with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
         AgentTracker(TrackerConfig()).update(np.zeros((2, 3)), (0, 0, 0), 0)
+
+
+def test_odometry_follows_a_circle_from_speed_and_compass_and_starts_over_when_time_goes_back():
+    from m2da.odometry import Odometry
+
+    odometry, radius, speed = Odometry(), 10.0, 5.0  # a quarter circle left in pi s
+    for k in range(int(np.pi * radius / 2 / speed / 0.05) + 1):
+        t = k * 0.05
+        pose = odometry.step(speed, speed * t / radius, k * DT_NS)
+    true = (radius * np.sin(speed * t / radius), radius * (1 - np.cos(speed * t / radius)))
+    assert pose[:2] == pytest.approx(true, abs=0.02) and pose[2] == pytest.approx(speed * t / radius)
+    assert odometry.step(speed, 0.3, 0) == (0.0, 0.0, 0.3)
