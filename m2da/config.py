@@ -313,7 +313,7 @@ TRACKER_DETECTIONS = ("object_map", "lidar")
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    """Constant-velocity Kalman tracking of agents (world frame).
+    """Constant-velocity Kalman tracking of agents in a ground frame (`m2da.odometry`).
 
     `detections`: what the tracker tracks, 'object_map' (the model's decoded object map) or
     'lidar' (clusters of the LiDAR's obstacle cells, `m2da.lidar_objects`, for a checkpoint

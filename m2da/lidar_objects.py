@@ -3,12 +3,12 @@
 A checkpoint whose object map detects nothing (the shipped `lite`, see its card) leaves the
 tracker without detections, so the safety program sees a walker only as the cells it fills
 now, with no velocity. With `tracker.detections` 'lidar', the pipeline gives the tracker
-these clusters instead: cells with at least `min_points` points above the ground (the
-controller's static cells, `preprocess.bev_obstacles`) joined where they lie within
-`cluster_gap` m, each one box along its cells' principal axis. Clusters of fewer than
-`cluster_min_cells` cells (a flickering edge) or longer than `cluster_max_size` m
-(buildings, walls, hedges) are no agent and are left out. The tracker
-gives the rest a velocity over frames; `AgentTracker` outputs only those that move.
+these clusters instead: the cells with at least `min_points` (and at least one) points
+above the ground, the controller's static cells (`preprocess.obstacle_mask`), joined where
+they lie within `cluster_gap` m, each one box along its cells' principal axis. Clusters of
+fewer than `cluster_min_cells` cells (a flickering edge) or longer than `cluster_max_size`
+m (buildings, walls, hedges, parked cars) are left out. The tracker gives the rest a
+velocity over frames; `AgentTracker` outputs only those that move.
 """
 
 from __future__ import annotations
@@ -17,13 +17,13 @@ import numpy as np
 from scipy import ndimage
 
 from .config import LidarConfig, TrackerConfig
-from .preprocess import bev_cell_center
+from .preprocess import bev_cell_center, obstacle_mask
 
 
 def lidar_detections(bev: np.ndarray, lidar: LidarConfig, tracker: TrackerConfig, min_points: int) -> np.ndarray:
     """BEV (2, rows, cols) from `lidar_bev` -> detections (N, 7) [x, y, yaw, length, width,
     speed, score] in the ego frame (m, rad); speed 0 and score 1, as a cluster has neither."""
-    occupied = bev[1] >= min(max(min_points, 1), lidar.max_count) / lidar.max_count - 1e-6
+    occupied = obstacle_mask(bev, lidar, max(min_points, 1))
     if not occupied.any():
         return np.zeros((0, 7), np.float32)
     reach = max(int(np.ceil(tracker.cluster_gap / lidar.resolution)) - 1, 0)  # cells apart that still join
@@ -42,9 +42,9 @@ def lidar_detections(bev: np.ndarray, lidar: LidarConfig, tracker: TrackerConfig
     length = _span(along, label, count) + lidar.resolution
     width = _span(across, label, count) + lidar.resolution
     keep = (n >= tracker.cluster_min_cells) & (length <= tracker.cluster_max_size)
-    ones = np.ones(int(keep.sum()))
-    return np.column_stack([mean_x[keep], mean_y[keep], yaw[keep], length[keep], width[keep], 0 * ones,
-                            ones]).astype(np.float32)
+    speed, score = np.zeros(int(keep.sum())), np.ones(int(keep.sum()))
+    return np.column_stack([mean_x[keep], mean_y[keep], yaw[keep], length[keep], width[keep], speed,
+                            score]).astype(np.float32)
 
 
 def _span(values: np.ndarray, label: np.ndarray, count: int) -> np.ndarray:

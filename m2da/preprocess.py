@@ -103,10 +103,15 @@ def bev_cell_center(row: float, col: float, cfg: LidarConfig) -> tuple[float, fl
     return cfg.x_max - (row + 0.5) * cfg.resolution, cfg.y_max - (col + 0.5) * cfg.resolution
 
 
+def obstacle_mask(bev: np.ndarray, cfg: LidarConfig, min_points: int) -> np.ndarray:
+    """(rows, cols) bool: the cells of a BEV (2, rows, cols) from `lidar_bev` with at least
+    `min_points` points above the ground (channel 1)."""
+    return bev[1] >= min(min_points, cfg.max_count) / cfg.max_count - 1e-6
+
+
 def bev_obstacles(bev: np.ndarray, cfg: LidarConfig, min_points: int) -> np.ndarray:
-    """The centres (N, 2) m in the ego frame of the cells of a BEV (2, rows, cols) from
-    `lidar_bev` with at least `min_points` points above the ground (channel 1)."""
-    rows, cols = np.nonzero(bev[1] >= min(min_points, cfg.max_count) / cfg.max_count - 1e-6)
+    """The centres (N, 2) m in the ego frame of the `obstacle_mask` cells of a BEV."""
+    rows, cols = np.nonzero(obstacle_mask(bev, cfg, min_points))
     return np.column_stack(bev_cell_center(rows, cols, cfg))
 
 

@@ -1,7 +1,9 @@
-"""Agent tracking with filterpy: constant-velocity Kalman filters in the world frame.
+"""Agent tracking with filterpy: constant-velocity Kalman filters in a ground frame.
 
-Detections arrive in the ego frame (`m2da.objects.decode`); the tracker moves them into
-the world with the ego pose, so a parked car stays still while the ego drives by. Tracks
+Detections arrive in the ego frame (`m2da.objects.decode`, `m2da.lidar_objects`); the
+tracker moves them into a frame fixed to the ground with the ego pose it is given (the
+pipeline's dead reckoning, `m2da.odometry`), so a parked car stays still while the ego
+drives by. Tracks
 are matched by gated assignment (scipy's Hungarian solver), born from unmatched
 detections, confirmed after `min_hits`, and dropped after `max_age` seconds unseen.
 Output is in the current ego frame, with positions predicted `horizons` seconds ahead.

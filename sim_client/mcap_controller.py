@@ -13,6 +13,8 @@ the drive's start, without the model or a service, in about a tenth of the drive
 - With `--set controller.FIELD=VALUE`, it says what the changed controller would have done.
   That is open loop: from the first frame whose control differs, the car would have moved
   otherwise, and the recorded inputs after it are those of the drive that happened.
+- With `--set tracker.detections=lidar`, the tracks are not the recorded ones: a tracker
+  runs on the recorded LiDAR's clusters as the pipeline would (`m2da.lidar_objects`).
 
 The config: the one the service drove with, which recordings keep since session 23
 (metadata `drive.model_config`); with `--checkpoint` (which older ones need), the one this
