@@ -309,6 +309,9 @@ class LossConfig:
 
 
 TRACKER_DETECTIONS = ("object_map", "lidar")
+# the tracker settings for the LiDAR's clusters (`TrackerConfig`), which `m2da-ship` stores in a
+# checkpoint whose object map learnt nothing: `m2da-retune --set tracker.detections=lidar ...` the same
+LIDAR_TRACKING = {"detections": "lidar", "gate": 1.0, "max_age": 0.3, "min_hits": 5}
 
 
 @dataclass(frozen=True)

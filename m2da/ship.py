@@ -9,7 +9,8 @@ all (`m2da.probe`), the red light / stop sign thresholds chosen on validation fr
 into the shipped controller config, today's `ControllerConfig` otherwise: it is not trained,
 and the run's copy is the one of its training day), what the red light output reads while the
 car stands at red, at green after a red stand and elsewhere, the object map's detection
-threshold chosen the same way and how well it then finds the labelled agents, and what
+threshold chosen the same way and how well it then finds the labelled agents (an object map
+that finds none leaves the tracker the LiDAR's clusters, `config.LIDAR_TRACKING`), and what
 storing int8 and running bf16 cost against the fp32 weights on validation frames (waypoints
 in m, traffic and occupancy probabilities, attention CC), so the accuracy of what ships is
 stated next to its size.
@@ -30,7 +31,7 @@ import torch
 
 from . import checkpoint, saliency
 from .ablations import variant
-from .config import ControllerConfig, M2DAConfig, preset
+from .config import LIDAR_TRACKING, ControllerConfig, M2DAConfig, preset
 from .controller import STANDING
 from .model import for_inference
 from .objects import decode
@@ -208,7 +209,9 @@ def object_map_section(c: dict) -> list[str]:
             f"({THRESHOLDS[0]:g} to {THRESHOLDS[-1]:g}) among those with a precision of at least "
             f"{MIN_PRECISION:g}, and stored in the shipped config"
             f"{'' if c['learnt'] else '; no threshold reached that, so the default stays (not learnt)'}. "
-            "The tracker and the safety program see only these detections.", "",
+            + ("The tracker tracks the LiDAR's clusters instead (`tracker.detections` 'lidar', `m2da.lidar_objects`), "
+               "so that the safety program knows where a walker goes." if c.get("tracker") == "lidar" else
+               "The tracker and the safety program see only these detections."), "",
             "| threshold | detections | precision | recall |", "|---|---|---|---|",
             f"| {a['threshold']:.2f} (chosen) | {a['detections']} | {a['precision']:.2f} | {a['recall']:.2f} |",
             f"| {b['threshold']:.2f} (default) | {b['detections']} | {b['precision']:.2f} | {b['recall']:.2f} |", "",
@@ -474,8 +477,11 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     outputs = validation_outputs(model, episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE))
     calibration, objects = calibrate_stops(outputs, model.cfg), calibrate_objects(outputs, model.cfg)
     thresholds = {f"{name}_threshold": c["chosen"]["threshold"] for name, c in calibration.items()}
+    lidar = not objects["learnt"] and "lidar" in model.cfg.fusion.views  # track the LiDAR's clusters instead
+    objects["tracker"] = "lidar" if lidar else "object_map"
     model.cfg = model.cfg.replace(controller=dataclasses.replace(ControllerConfig(), **thresholds),
-                                  objects={"threshold": objects["chosen"]["threshold"]})
+                                  objects={"threshold": objects["chosen"]["threshold"]},
+                                  tracker=LIDAR_TRACKING if lidar else {})
     stands = red_light_by_stand(outputs, held, thresholds["red_light_threshold"])
     meta["stop_calibration"], meta["object_map"] = json.dumps(calibration), json.dumps(objects)
     meta["red_light_by_stand"] = json.dumps(stands)

@@ -16,7 +16,7 @@ import torch
 from zenoh_helpers import free_port
 
 from m2da import checkpoint
-from m2da.config import ConfigError, ControllerConfig, ObjectMapConfig, override, preset
+from m2da.config import LIDAR_TRACKING, ConfigError, ControllerConfig, ObjectMapConfig, override, preset
 from m2da.model import build
 from m2da.objects import encode
 from m2da.ship import (
@@ -149,7 +149,12 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     objects = json.loads(meta["object_map"])
     assert objects["chosen"]["frames"] > 0 and "## Object map" in text
     assert shipped_cfg.objects.threshold == objects["chosen"]["threshold"]
-    assert shipped_cfg.replace(controller=after.cfg.controller, objects=after.cfg.objects) == after.cfg  # all else
+    # an object map that learnt nothing leaves the tracker the LiDAR's clusters
+    assert shipped_cfg.tracker == (dataclasses.replace(after.cfg.tracker, **LIDAR_TRACKING) if not objects["learnt"]
+                                   else after.cfg.tracker)
+    assert ("tracks the LiDAR's clusters instead" in text) == (not objects["learnt"])
+    assert shipped_cfg.replace(controller=after.cfg.controller, objects=after.cfg.objects,
+                               tracker=after.cfg.tracker) == after.cfg  # all else
 
 
 def test_the_card_names_the_checkpoint_its_first_stage_imported(tmp_path):
