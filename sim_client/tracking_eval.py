@@ -4,7 +4,10 @@ Each frame, the truth is every vehicle and pedestrian inside the object map's ar
 ahead, 10 m either side, ego frame). Tracks and truth are matched one to one by centre
 distance (Hungarian, gated at GATE_M). Reported: mean and p90 position error (m), mean
 velocity error (m/s), identity switches (a true actor matched to another track id than at
-its previous match), and the counts of matches, missed actors and unmatched tracks.
+its previous match), and the counts of matches, missed actors and unmatched tracks: those
+inside the area that match no actor (one outside it may still match an actor inside by the
+gate, but no actor outside it is truth, so an unmatched one there says nothing; LiDAR tracks
+reach 28 m ahead and 16 m to either side).
 """
 
 from __future__ import annotations
@@ -48,7 +51,9 @@ class TrackingEval:
                 self.switches += 1
             self.last_track[actor] = track
         self.missed += len(true_xy) - len(rows)
-        self.false_tracks += len(tracks) - len(cols)
+        inside_tracks = (tracks[:, 0] >= x0) & (tracks[:, 0] <= x1) & (tracks[:, 1] >= y0) & (tracks[:, 1] <= y1)
+        inside_tracks[cols] = False
+        self.false_tracks += int(inside_tracks.sum())
 
     def summary(self) -> dict:
         pos, vel = np.array(self.position_errors), np.array(self.velocity_errors)

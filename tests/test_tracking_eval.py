@@ -25,7 +25,8 @@ def test_errors_switches_misses_and_false_tracks():
     world = truth([7, 8, 9], [[10, 0], [5, 3], [50, 0]], [[2, 0], [0, 0], [0, 0]], ["vehicle", "pedestrian", "vehicle"])
     ev.update(agents([1, 2], [[10.5, 0], [5, 3]], [[1.5, 0], [0, 0]]), world)   # 9 is outside the area
     ev.update(agents([1, 3], [[10, 0.3], [5, 3]], [[2, 0], [0, 0]]), world)     # 8 is now track 3: a switch
-    ev.update(agents([1, 4], [[10, 0], [15, -8]], [[2, 0], [0, 0]]), world)     # 8 missed, track 4 is nothing
+    ev.update(agents([1, 4, 5], [[10, 0], [15, -8], [25, 12]], [[2, 0], [0, 0], [1, 0]]), world)
+    # 8 missed, track 4 is nothing; track 5 is outside the area, where no actor is truth
     s = ev.summary()
     assert s["frames"] == 3 and s["matches"] == 5
     assert s["identity_switches"] == 1 and s["missed_actors"] == 1 and s["unmatched_tracks"] == 1
