@@ -81,7 +81,8 @@ class AgentTracker:
 
     def update(self, detections: np.ndarray, ego_pose: tuple[float, float, float], stamp: int) -> Tracks:
         """detections (N, >=6) [x, y, yaw, length, width, speed, ...] in the ego frame;
-        ego_pose (x, y, yaw) in the world; stamp in integer nanoseconds.
+        ego_pose (x, y, yaw) in a frame fixed to the ground (the pipeline gives its dead
+        reckoning, `m2da.odometry`); stamp in integer nanoseconds.
 
         A stamp that does not advance (a replay restarting, a vehicle reappearing) resets
         the tracker, since no velocity can be carried across it.
