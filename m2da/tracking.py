@@ -102,7 +102,7 @@ class AgentTracker:
             raise ValueError(f"detections of shape {detections.shape}: expected (N, 6) or (N, 7)")
         c, s = np.cos(ego_pose[2]), np.sin(ego_pose[2])
         rot = np.array([[c, -s], [s, c]])
-        world_xy = detections[:, :2] @ rot.T + np.array(ego_pose[:2])
+        world_xy = detections[:, :2] @ rot.T + origin
         world_vel = np.stack([np.cos(detections[:, 2]), np.sin(detections[:, 2])], 1) * detections[:, 5:6] @ rot.T
         shapes = np.column_stack([detections[:, 2] + ego_pose[2], detections[:, 3], detections[:, 4]])
 
@@ -125,7 +125,7 @@ class AgentTracker:
                 self.tracks.append(_Track(self.next_id, world_xy[di], world_vel[di], shapes[di], stamp, cfg))
                 self.next_id += 1
         self.tracks = [t for t in self.tracks if (stamp - t.last_seen) * 1e-9 <= cfg.max_age]
-        return self._output(rot, np.array(ego_pose[:2]), ego_pose[2], stamp)
+        return self._output(rot, origin, ego_pose[2], stamp)
 
     def _moves(self, velocity: np.ndarray) -> bool:
         """Whether a track of this over-ground velocity (world axes, m/s) is output: every

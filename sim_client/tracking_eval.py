@@ -19,6 +19,12 @@ GATE_M = 3.0
 AREA = ((0.0, 20.0), (-10.0, 10.0))  # x, y ranges (m) of the object map
 
 
+def in_area(boxes: np.ndarray) -> np.ndarray:
+    """(N,) bool: whether each box's (N, >=2) centre lies in AREA (ego frame)."""
+    (x0, x1), (y0, y1) = AREA
+    return (boxes[:, 0] >= x0) & (boxes[:, 0] <= x1) & (boxes[:, 1] >= y0) & (boxes[:, 1] <= y1)
+
+
 class TrackingEval:
     def __init__(self):
         self.position_errors: list[float] = []
@@ -28,11 +34,10 @@ class TrackingEval:
 
     def update(self, agents, truth: dict) -> None:
         """agents: the frame's decoded `objects` (client.foxglove.Agents); truth: sensors.truth()."""
-        (x0, x1), (y0, y1) = AREA
         boxes, kinds = truth["boxes"], truth["kinds"]
         inside = np.array([k in ("vehicle", "pedestrian") for k in kinds], bool) if len(kinds) else np.zeros(0, bool)
         if len(boxes):
-            inside &= (boxes[:, 0] >= x0) & (boxes[:, 0] <= x1) & (boxes[:, 1] >= y0) & (boxes[:, 1] <= y1)
+            inside &= in_area(boxes)
         true_xy, true_v, true_ids = boxes[inside, :2], truth["velocity"][inside], np.asarray(truth["ids"])[inside]
         tracks = np.asarray(agents.tracks, float).reshape(-1, 5)
         self.frames += 1
@@ -51,7 +56,7 @@ class TrackingEval:
                 self.switches += 1
             self.last_track[actor] = track
         self.missed += len(true_xy) - len(rows)
-        inside_tracks = (tracks[:, 0] >= x0) & (tracks[:, 0] <= x1) & (tracks[:, 1] >= y0) & (tracks[:, 1] <= y1)
+        inside_tracks = in_area(tracks)
         inside_tracks[cols] = False
         self.false_tracks += int(inside_tracks.sum())
 
