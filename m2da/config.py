@@ -310,8 +310,10 @@ class LossConfig:
 
 TRACKER_DETECTIONS = ("object_map", "lidar")
 # the tracker settings for the LiDAR's clusters (`TrackerConfig`), which `m2da-ship` stores in a
-# checkpoint whose object map learnt nothing: `m2da-retune --set tracker.detections=lidar ...` the same
-LIDAR_TRACKING = {"detections": "lidar", "gate": 1.0, "max_age": 0.3, "min_hits": 5}
+# checkpoint whose object map learnt nothing: `m2da-retune --set tracker.detections=lidar ...` the same.
+# Clusters up to 6 m (cars) since session 39, when free-space evidence came to tell them from parked ones
+LIDAR_TRACKING = {"detections": "lidar", "gate": 1.0, "max_age": 0.3, "min_hits": 5, "cluster_max_size": 6.0,
+                  "evidence_hits": 3}
 
 
 @dataclass(frozen=True)
@@ -321,13 +323,19 @@ class TrackerConfig:
     `detections`: what the tracker tracks, 'object_map' (the model's decoded object map) or
     'lidar' (clusters of the LiDAR's obstacle cells, `m2da.lidar_objects`, for a checkpoint
     whose object map detects nothing). Cells within `cluster_gap` m join; clusters of fewer
-    than `cluster_min_cells` cells or longer than `cluster_max_size` m are left out: 2 m
-    keeps walkers and bicycles, as the centre of a parked car's visible sides moves at up to
-    2 m/s while the ego drives by (`long10` route 8). Of LiDAR tracks, only those moving at
-    `moving_speed` m/s or more, over the ground and against the ego (`AgentTracker._moves`),
-    are output (a walker walks at 1.4), since what stands is the controller's static cells
-    already. Clusters come every frame (20 Hz): a `gate` of 1 m and a `max_age` of 0.3 s
-    keep a track from jumping to another cluster and coasting on at its speed.
+    than `cluster_min_cells` cells or longer than `cluster_max_size` m are left out. Of
+    LiDAR tracks, only those moving at `moving_speed` m/s or more, over the ground and
+    against the ego (`AgentTracker._shown`), are output (a walker walks at 1.4), since what
+    stands is the controller's static cells already. Clusters come every frame (20 Hz): a
+    `gate` of 1 m and a `max_age` of 0.3 s keep a track from jumping to another cluster and
+    coasting on at its speed.
+    A cluster's score is the fraction of its cells that the LiDAR saw free within
+    `free_memory` s (`m2da.free_space`); a LiDAR track is output only while `evidence_hits`
+    of its clusters in the last `free_memory` s scored `free_fraction` or more. What moves
+    fills cells seen free; a parked car whose side comes into view does not, though its
+    cluster's centre slides by at up to 2 m/s as the ego drives past (`long10` route 8).
+    Without that evidence (0) clusters had to stay under 2 m, walkers and bicycles; with it
+    (`LIDAR_TRACKING`) 6 m takes cars.
     """
 
     gate: float = 3.0
@@ -341,6 +349,9 @@ class TrackerConfig:
     cluster_min_cells: int = 2
     cluster_max_size: float = 2.0
     moving_speed: float = 0.8
+    free_memory: float = 1.0
+    free_fraction: float = 0.25
+    evidence_hits: int = 0
 
     def __post_init__(self):
         _check(self.detections in TRACKER_DETECTIONS, "tracker.detections", self.detections,
@@ -348,6 +359,9 @@ class TrackerConfig:
         _check(self.cluster_gap >= 0, "tracker.cluster_gap", self.cluster_gap, ">= 0 metres")
         _check(self.cluster_min_cells >= 1, "tracker.cluster_min_cells", self.cluster_min_cells, ">= 1")
         _check(self.cluster_max_size > 0, "tracker.cluster_max_size", self.cluster_max_size, "> 0 metres")
+        _check(self.free_memory > 0, "tracker.free_memory", self.free_memory, "> 0 seconds")
+        _check(0 <= self.free_fraction <= 1, "tracker.free_fraction", self.free_fraction, "in [0, 1]")
+        _check(self.evidence_hits >= 0, "tracker.evidence_hits", self.evidence_hits, ">= 0")
         _check(self.moving_speed >= 0, "tracker.moving_speed", self.moving_speed, ">= 0 m/s")
         _check(self.gate > 0, "tracker.gate", self.gate, "> 0 metres")
         _check(self.max_age > 0, "tracker.max_age", self.max_age, "> 0 seconds")

@@ -7,8 +7,11 @@ these clusters instead: the cells with at least `min_points` (and at least one) 
 above the ground, the controller's static cells (`preprocess.obstacle_mask`), joined where
 they lie within `cluster_gap` m, each one box along its cells' principal axis. Clusters of
 fewer than `cluster_min_cells` cells (a flickering edge) or longer than `cluster_max_size`
-m (buildings, walls, hedges, parked cars) are left out. The tracker gives the rest a
-velocity over frames; `AgentTracker` outputs only those that move.
+m (buildings, walls, hedges, rows of parked cars) are left out, and so are those the BEV's
+border cuts: what the ego passes slides out over its rear edge, so that the part still in
+it seems to move on at half the ego's speed (`long10` route 9, 229 s). Each cluster's score is the
+share of its cells seen free lately (`m2da.free_space`). The tracker gives the clusters a
+velocity over frames; `AgentTracker` outputs only those that move and moved in.
 """
 
 from __future__ import annotations
@@ -20,9 +23,11 @@ from .config import LidarConfig, TrackerConfig
 from .preprocess import bev_cell_center, obstacle_mask
 
 
-def lidar_detections(bev: np.ndarray, lidar: LidarConfig, tracker: TrackerConfig, min_points: int) -> np.ndarray:
-    """BEV (2, rows, cols) from `lidar_bev` -> detections (N, 7) [x, y, yaw, length, width,
-    speed, score] in the ego frame (m, rad); speed 0 and score 1, as a cluster has neither."""
+def lidar_detections(bev: np.ndarray, lidar: LidarConfig, tracker: TrackerConfig, min_points: int,
+                     free_age: np.ndarray) -> np.ndarray:
+    """BEV (2, rows, cols) from `lidar_bev` and free_age (rows, cols) s from `FreeSpace.update`
+    -> detections (N, 7) [x, y, yaw, length, width, speed, score] in the ego frame (m, rad):
+    speed 0, as a cluster has none; score the fraction of its cells seen free lately."""
     occupied = obstacle_mask(bev, lidar, max(min_points, 1))
     if not occupied.any():
         return np.zeros((0, 7), np.float32)
@@ -41,10 +46,13 @@ def lidar_detections(bev: np.ndarray, lidar: LidarConfig, tracker: TrackerConfig
     across = -dx * np.sin(yaw[label]) + dy * np.cos(yaw[label])
     length = _span(along, label, count) + lidar.resolution
     width = _span(across, label, count) + lidar.resolution
-    keep = (n >= tracker.cluster_min_cells) & (length <= tracker.cluster_max_size)
-    speed, score = np.zeros(int(keep.sum())), np.ones(int(keep.sum()))
+    edge = np.zeros(count, bool)  # cut by the BEV's border: its centre slides as the border crosses it
+    edge[label[(rows == 0) | (rows == occupied.shape[0] - 1) | (cols == 0) | (cols == occupied.shape[1] - 1)]] = True
+    keep = (n >= tracker.cluster_min_cells) & (length <= tracker.cluster_max_size) & ~edge
+    seen_free = np.bincount(label, np.isfinite(free_age[rows, cols]), count) / n
+    speed = np.zeros(int(keep.sum()))
     return np.column_stack([mean_x[keep], mean_y[keep], yaw[keep], length[keep], width[keep], speed,
-                            score]).astype(np.float32)
+                            seen_free[keep]]).astype(np.float32)
 
 
 def _span(values: np.ndarray, label: np.ndarray, count: int) -> np.ndarray:

@@ -20,13 +20,12 @@ import numpy as np
 import torch
 
 from . import objects
+from .agents import Agents
 from .checkpoint import load
 from .controller import Control, Controller
-from .lidar_objects import lidar_detections
 from .model import M2DA, for_inference
-from .odometry import Odometry
 from .preprocess import SensorError, center_crop, lidar_bev, signal_band, static_obstacles
-from .tracking import AgentTracker, Tracks
+from .tracking import Tracks
 
 
 @dataclass
@@ -66,8 +65,7 @@ class Result:
 class _Vehicle:
     def __init__(self, model: M2DA):
         self.da_hidden: torch.Tensor | None = None
-        self.tracker = AgentTracker(model.cfg.tracker)
-        self.odometry = Odometry()  # the tracker's ground frame, smoother than GNSS
+        self.agents = Agents(model.cfg)
         self.controller = Controller(model.cfg.controller)
         self.stamp: int | None = None
 
@@ -182,11 +180,11 @@ class DrivePipeline:
                 state.da_hidden = out["da_hidden"][i:i + 1]
             state.stamp = frame.stamp
             if self.cfg.tracker.detections == "lidar":
-                detections = lidar_detections(samples[i]["lidar"], self.cfg.lidar, self.cfg.tracker, min_points)
+                detections, tracks = state.agents.track_lidar(samples[i]["lidar"], frame.lidar, frame.speed,
+                                                              frame.pose[2], frame.stamp)
             else:
                 detections = objects.decode(probs[i], self.cfg.objects)
-            ground = state.odometry.step(frame.speed, frame.pose[2], frame.stamp)
-            tracks = state.tracker.update(detections, ground, frame.stamp)
+                tracks = state.agents.track(detections, frame.speed, frame.pose[2], frame.stamp)
             waypoints = out["waypoints"][i].numpy().astype(np.float64)
             static = static_obstacles(samples[i].get("lidar"), self.cfg.lidar, min_points)
             control = state.controller.step(waypoints, frame.speed, traffic[i], tracks, frame.stamp, static,

@@ -49,14 +49,16 @@ class Tracks:
 
 
 class _Track:
-    def __init__(self, tid: int, xy: np.ndarray, velocity: np.ndarray, shape: np.ndarray, stamp: int,
-                 cfg: TrackerConfig):
+    def __init__(self, tid: int, xy: np.ndarray, velocity: np.ndarray, shape: np.ndarray, moved_in: bool,
+                 stamp: int, cfg: TrackerConfig):
         kf = KalmanFilter(dim_x=4, dim_z=2)
         kf.x = np.array([xy[0], xy[1], velocity[0], velocity[1]], dtype=float)
         kf.H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
         kf.R = np.eye(2) * cfg.position_noise ** 2
         kf.P = np.diag([cfg.position_noise ** 2] * 2 + [4.0, 4.0])
         self.kf, self.id, self.shape, self.hits, self.last_seen = kf, tid, shape, 1, stamp
+        self.evidence = [stamp] if moved_in else []  # stamps (ns) of hits whose LiDAR cluster filled
+        # cells seen free lately (`m2da.free_space`), the last `free_memory` s of them
 
     def predict(self, dt: float, cfg: TrackerConfig) -> None:
         self.kf.F = np.array([[1.0, 0, dt, 0], [0, 1.0, 0, dt], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
@@ -105,6 +107,7 @@ class AgentTracker:
         world_xy = detections[:, :2] @ rot.T + origin
         world_vel = np.stack([np.cos(detections[:, 2]), np.sin(detections[:, 2])], 1) * detections[:, 5:6] @ rot.T
         shapes = np.column_stack([detections[:, 2] + ego_pose[2], detections[:, 3], detections[:, 4]])
+        moved_in = detections[:, 6] >= cfg.free_fraction if detections.shape[1] > 6 else np.ones(len(detections), bool)
 
         if dt > 0:
             for track in self.tracks:
@@ -119,28 +122,36 @@ class AgentTracker:
                     track.kf.update(world_xy[di])
                     track.shape, track.last_seen = shapes[di], stamp
                     track.hits += 1
+                    if moved_in[di]:
+                        track.evidence.append(stamp)
                     matched.add(di)
         for di in range(len(detections)):
             if di not in matched:
-                self.tracks.append(_Track(self.next_id, world_xy[di], world_vel[di], shapes[di], stamp, cfg))
+                self.tracks.append(_Track(self.next_id, world_xy[di], world_vel[di], shapes[di], moved_in[di],
+                                          stamp, cfg))
                 self.next_id += 1
         self.tracks = [t for t in self.tracks if (stamp - t.last_seen) * 1e-9 <= cfg.max_age]
+        for track in self.tracks:
+            track.evidence = [e for e in track.evidence if (stamp - e) * 1e-9 <= cfg.free_memory]
         return self._output(rot, origin, ego_pose[2], stamp)
 
-    def _moves(self, velocity: np.ndarray) -> bool:
-        """Whether a track of this over-ground velocity (world axes, m/s) is output: every
-        object map track; a LiDAR track only if it moves, both over the ground and against
-        the ego. What keeps pace with the ego is, in the LiDAR, most often the edge of the
-        blind zone beside the car sliding along a low object (the lowest beam, -25 degrees
-        from 2.2 m up, reaches 1 m only 2.6 m out; `long10` route 8, 92 s); a car beside it
-        at its speed would not cross its path."""
-        if self.cfg.detections != "lidar":
+    def _shown(self, track: _Track) -> bool:
+        """Whether a confirmed track is output: every object map track; a LiDAR track only if
+        its clusters filled cells seen free in `evidence_hits` frames of the last `free_memory`
+        seconds (`m2da.free_space`: a parked car's side coming into view does not) and it
+        moves, both over the ground and against the ego. What keeps pace with the ego is, in
+        the LiDAR, most often the edge of the blind zone beside the car sliding along a low
+        object (the lowest beam, -25 degrees from 2.2 m up, reaches 1 m only 2.6 m out;
+        `long10` route 8, 92 s); a car beside it at its speed would not cross its path."""
+        cfg = self.cfg
+        if cfg.detections != "lidar":
             return True
-        slowest = self.cfg.moving_speed
-        return np.hypot(*velocity) >= slowest and np.hypot(*(velocity - self.ego_velocity)) >= slowest
+        velocity = track.kf.x[2:]
+        return (len(track.evidence) >= cfg.evidence_hits and np.hypot(*velocity) >= cfg.moving_speed
+                and np.hypot(*(velocity - self.ego_velocity)) >= cfg.moving_speed)
 
     def _output(self, rot: np.ndarray, origin: np.ndarray, ego_yaw: float, stamp: int) -> Tracks:
-        live = [t for t in self.tracks if t.hits >= self.cfg.min_hits and self._moves(t.kf.x[2:])]
+        live = [t for t in self.tracks if t.hits >= self.cfg.min_hits and self._shown(t)]
         n, h = len(live), len(self.cfg.horizons)
         if n == 0:
             return Tracks(np.zeros(0, int), np.zeros((0, 5)), np.zeros((0, 2)), np.zeros((0, h, 2)), np.zeros(0))

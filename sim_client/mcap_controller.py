@@ -43,12 +43,11 @@ import numpy as np
 
 from client import foxglove
 from client.messages import Control, Plan, State, Traffic
+from m2da.agents import Agents
 from m2da.config import CONFIG_KEY, ConfigError, M2DAConfig, config_differences, override
 from m2da.controller import Controller
-from m2da.lidar_objects import lidar_detections
-from m2da.odometry import Odometry
 from m2da.preprocess import lidar_bev, static_obstacles
-from m2da.tracking import AgentTracker, Tracks
+from m2da.tracking import Tracks
 
 from .mcap_tool import DriveStream, RecordingError
 
@@ -126,13 +125,19 @@ def _config_from_json(text: str) -> M2DAConfig:
         raise RecordingError(f"the recording's model config does not read ({exc})") from None
 
 
+def lidar_points(lidar: bytes | None, cfg: M2DAConfig) -> np.ndarray | None:
+    """The points (N, 4) of a recorded LiDAR message, or None where there is none or the
+    model reads no LiDAR."""
+    if lidar is None or "lidar" not in cfg.fusion.views:
+        return None
+    return foxglove.decode_pointcloud(lidar)[1]
+
+
 def lidar_input(lidar: bytes | None, cfg: M2DAConfig) -> np.ndarray | None:
     """The BEV (2, rows, cols) that `m2da.pipeline` makes of a recorded LiDAR message, or None
     where there is none or the model reads no LiDAR."""
-    if lidar is None or "lidar" not in cfg.fusion.views:
-        return None
-    _, points = foxglove.decode_pointcloud(lidar)
-    return lidar_bev(points, cfg.lidar)
+    points = lidar_points(lidar, cfg)
+    return None if points is None else lidar_bev(points, cfg.lidar)
 
 
 def obstacle_cells(lidar: bytes, cfg: M2DAConfig) -> np.ndarray | None:
@@ -170,8 +175,7 @@ def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.in
     LiDAR's clusters, as the pipeline makes them (so a drive recorded with the object map's
     tracks can be asked what LiDAR tracks would have done)."""
     controller = Controller(cfg.controller)
-    tracker = AgentTracker(cfg.tracker) if cfg.tracker.detections == "lidar" else None
-    odometry = Odometry()
+    agents = Agents(cfg) if cfg.tracker.detections == "lidar" else None
     min_points = cfg.controller.lidar_obstacle_points
     answered = 0
     for stamp in stream.frames():
@@ -183,12 +187,12 @@ def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.in
             continue  # no answer for this frame (the car braked without one)
         answered += 1
         state, traffic = State.decode(parts["/state"]), Traffic.decode(parts["/traffic"])
-        bev = lidar_input(parts["/sensor/lidar"], cfg)
+        points = lidar_points(parts["/sensor/lidar"], cfg)
+        bev = None if points is None else lidar_bev(points, cfg.lidar)
         static = static_obstacles(bev, cfg.lidar, min_points)
         tracks = None
-        if tracker is not None and bev is not None:
-            ground = odometry.step(state.speed, state.pose[2], stamp)
-            tracks = tracker.update(lidar_detections(bev, cfg.lidar, cfg.tracker, min_points), ground, stamp)
+        if agents is not None and bev is not None:
+            _, tracks = agents.track_lidar(bev, points, state.speed, state.pose[2], stamp)
         elif parts["/objects"] is not None:
             a = foxglove.decode_objects(parts["/objects"])
             tracks = Tracks(a.track_ids, a.tracks.astype(float), a.velocity.astype(float), a.predicted.astype(float),

@@ -25,7 +25,9 @@ def _box_points(x, y, yaw, length, width, step=0.1):
 
 
 def _detections(*point_sets, cfg=LIDAR_TRACKER):
-    return lidar_detections(lidar_bev(np.vstack(point_sets).astype(np.float32), LIDAR), LIDAR, cfg, 2)
+    """Clusters with every cell seen free a moment ago (score 1)."""
+    return lidar_detections(lidar_bev(np.vstack(point_sets).astype(np.float32), LIDAR), LIDAR, cfg, 2,
+                            np.zeros(LIDAR.grid))
 
 
 def test_clusters_of_obstacle_cells_become_boxes_and_walls_and_specks_are_left_out():
@@ -41,7 +43,7 @@ def test_clusters_of_obstacle_cells_become_boxes_and_walls_and_specks_are_left_o
     assert car_box[:2] == pytest.approx((14.0, -5.0), abs=0.3)
     assert 4.3 < car_box[3] < 5.3 and 1.5 < car_box[4] < 2.6  # its cells, 0.25 m squares, stick out aslant
     assert np.degrees(car_box[2]) % 180 == pytest.approx(30, abs=5)  # along its longer side
-    assert np.all(det[:, 5] == 0) and np.all(det[:, 6] == 1)  # no speed of its own; certain
+    assert np.all(det[:, 5] == 0) and np.all(det[:, 6] == 1)  # no speed of its own; all seen free
     small = dataclasses.replace(LIDAR_TRACKER, cluster_max_size=2.0)  # walkers and bicycles alone
     assert len(_detections(walker, car, cfg=small)) == 1
     assert _detections(ground).shape == (0, 7)
