@@ -330,8 +330,8 @@ class TrackerConfig:
     `gate` of 1 m and a `max_age` of 0.3 s keep a track from jumping to another cluster and
     coasting on at its speed.
     A cluster's score is the fraction of its cells that the LiDAR saw free within
-    `free_memory` s (`m2da.free_space`); a LiDAR track is output only while `evidence_hits`
-    of its clusters in the last `free_memory` s scored `free_fraction` or more. What moves
+    `free_memory` s (`m2da.free_space`); a LiDAR track is output only once `evidence_hits`
+    of its clusters within `free_memory` s scored `free_fraction` or more. What moves
     fills cells seen free; a parked car whose side comes into view does not, though its
     cluster's centre slides by at up to 2 m/s as the ego drives past (`long10` route 8).
     Without that evidence (0) clusters had to stay under 2 m, walkers and bicycles; with it

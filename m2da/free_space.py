@@ -11,8 +11,11 @@ A scan is seen free per azimuth sector (`SECTORS`): from the sector's nearest gr
 out to whichever comes first, its farthest ground return or its nearest obstacle return
 (z from `lidar.split_height` to `lidar.max_height`), less `RANGE_MARGIN`. A cell is free only
 where its neighbour sectors say so too (`SECTOR_MARGIN` each way), since the compass's
-0.01 rad of noise turns the scan by about a sector a frame. Memory is a grid fixed to the
-ground that scrolls with the ego, so what was seen free stays where it was.
+0.01 rad of noise turns the scan by about a sector a frame. A surface seen aslant (a parked
+car's side from behind it) ends a sector's free range only where the sector meets it, so
+the cells just beside it are free in one scan and hold its points in the next, as the grid
+turns and shifts: a free cell must lie `CLEARANCE` m from every cell not free. Memory is a
+grid fixed to the ground that scrolls with the ego, so what was seen free stays where it was.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from .preprocess import bev_cell_center
 SECTORS = 720  # 0.5 degrees each
 SECTOR_MARGIN = 3  # sectors each side that must also be free: 1.5 degrees, 3 sigma of the compass
 RANGE_MARGIN = 0.5  # m short of the nearest obstacle return: range noise and a frame's drift
+CLEARANCE = 0.3  # m that a free cell keeps from every cell not free: a surface seen aslant (below)
 
 
 def scan_free(points: np.ndarray, ranges: np.ndarray, sectors: np.ndarray, lidar: LidarConfig) -> np.ndarray:
@@ -69,6 +73,8 @@ class FreeSpace:
         self.cell_x, self.cell_y = x, y
         self.cell_range, self.cell_sector = np.hypot(x, y), _sector(x, y)
         reach = max(float(self.cell_range.max()), 1.0)
+        r = math.ceil(CLEARANCE / lidar.resolution)
+        self.clearance = np.hypot(*np.mgrid[-r:r + 1, -r:r + 1]) * lidar.resolution <= CLEARANCE  # a disc of cells
         self.recentre = reach / 2  # m the ego may drive from the grid's centre before it scrolls
         self.size = int(math.ceil(2 * (reach + self.recentre) / lidar.resolution)) + 2
         self.reset()
@@ -96,7 +102,8 @@ class FreeSpace:
         seen = self.seen.reshape(-1)
         age = now - seen[flat]
         age[age > self.memory] = np.inf
-        free = scan_free(points, self.cell_range, self.cell_sector, self.lidar)
+        free = scan_free(points, self.cell_range, self.cell_sector, self.lidar).reshape(self.lidar.grid)
+        free = ndimage.binary_erosion(free, self.clearance, border_value=1).reshape(-1)
         seen[flat[free]] = now
         return age.reshape(self.lidar.grid)
 

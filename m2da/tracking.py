@@ -59,6 +59,7 @@ class _Track:
         self.kf, self.id, self.shape, self.hits, self.last_seen = kf, tid, shape, 1, stamp
         self.evidence = [stamp] if moved_in else []  # stamps (ns) of hits whose LiDAR cluster filled
         # cells seen free lately (`m2da.free_space`), the last `free_memory` s of them
+        self.moved_in = False  # whether `evidence_hits` of them came within `free_memory` s once
 
     def predict(self, dt: float, cfg: TrackerConfig) -> None:
         self.kf.F = np.array([[1.0, 0, dt, 0], [0, 1.0, 0, dt], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
@@ -133,21 +134,24 @@ class AgentTracker:
         self.tracks = [t for t in self.tracks if (stamp - t.last_seen) * 1e-9 <= cfg.max_age]
         for track in self.tracks:
             track.evidence = [e for e in track.evidence if (stamp - e) * 1e-9 <= cfg.free_memory]
+            track.moved_in |= len(track.evidence) >= cfg.evidence_hits
         return self._output(rot, origin, ego_pose[2], stamp)
 
     def _shown(self, track: _Track) -> bool:
         """Whether a confirmed track is output: every object map track; a LiDAR track only if
-        its clusters filled cells seen free in `evidence_hits` frames of the last `free_memory`
+        its clusters once filled cells seen free in `evidence_hits` frames within `free_memory`
         seconds (`m2da.free_space`: a parked car's side coming into view does not) and it
-        moves, both over the ground and against the ego. What keeps pace with the ego is, in
-        the LiDAR, most often the edge of the blind zone beside the car sliding along a low
-        object (the lowest beam, -25 degrees from 2.2 m up, reaches 1 m only 2.6 m out;
-        `long10` route 8, 92 s); a car beside it at its speed would not cross its path."""
+        moves, both over the ground and against the ego. Once is enough: a walker crossing
+        close before a standing car fills cells nearer than the LiDAR's nearest ground return
+        (4.7 m), which it never sees free. What keeps pace with the ego is, in the LiDAR,
+        most often the edge of the blind zone beside the car sliding along a low object (the
+        lowest beam, -25 degrees from 2.2 m up, reaches 1 m only 2.6 m out; `long10` route 8,
+        92 s); a car beside it at its speed would not cross its path."""
         cfg = self.cfg
         if cfg.detections != "lidar":
             return True
         velocity = track.kf.x[2:]
-        return (len(track.evidence) >= cfg.evidence_hits and np.hypot(*velocity) >= cfg.moving_speed
+        return (track.moved_in and np.hypot(*velocity) >= cfg.moving_speed
                 and np.hypot(*(velocity - self.ego_velocity)) >= cfg.moving_speed)
 
     def _output(self, rot: np.ndarray, origin: np.ndarray, ego_yaw: float, stamp: int) -> Tracks:

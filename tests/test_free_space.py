@@ -43,14 +43,15 @@ def test_what_was_seen_free_stays_where_it_was_on_the_ground_as_the_grid_scrolls
     assert np.isinf(age[row, col])  # seen 4 s ago: forgotten
 
 
-def _drive(cfg, ego_speed, car_at, seconds=3.0):
-    """The ego drives along x at ego_speed past a car at car_at(t) -> (x, y, yaw); the tracks each frame."""
+def _drive(cfg, ego_speed, agent_at, seconds=3.0, size=(4.5, 1.8, 1.5)):
+    """The ego drives along x at ego_speed past an agent at agent_at(t) -> (x, y, yaw) of size
+    (length, width, height) m; the tracks each frame."""
     agents = Agents(cfg)
     out = []
     for k in range(round(seconds / (DT_NS * 1e-9))):
         t = k * DT_NS * 1e-9
         ego = (ego_speed * t, 0.0, 0.0)
-        car = (*car_at(t), 4.5, 1.8, 1.5)
+        car = (*agent_at(t), *size)
         points = _scan(ego, car)
         _, tracks = agents.track_lidar(lidar_bev(points, cfg.lidar), points, ego_speed, 0.0, (k + 1) * DT_NS)
         out.append(tracks)
@@ -77,3 +78,13 @@ def test_a_car_crossing_ahead_is_output_with_its_velocity(car_tracking):
     tracks = _drive(cfg, 1.0, lambda t: (16.0, -10.0 + 5.0 * t, np.pi / 2))[-1]
     assert len(tracks) == 1
     assert tracks.velocity[0] == pytest.approx((0.0, 5.0), abs=1.0)
+
+
+def test_a_walker_stays_output_as_it_crosses_close_before_a_standing_car(car_tracking):
+    """3.5 m ahead is nearer than the LiDAR's nearest ground return (4.7 m): the walker fills
+    cells never seen free there, but it was seen moving in while farther off."""
+    cfg, _ = car_tracking
+    frames = _drive(cfg, 0.0, lambda t: (3.5, -8.0 + 1.4 * t, np.pi / 2), seconds=6.0, size=(0.5, 0.5, 1.8))
+    ahead = frames[round(8.0 / 1.4 / (DT_NS * 1e-9))]  # the walker straight ahead
+    assert len(ahead) == 1 and ahead.boxes[0, :2] == pytest.approx((3.5, 0.0), abs=0.4)
+    assert ahead.velocity[0] == pytest.approx((0.0, 1.4), abs=0.3)

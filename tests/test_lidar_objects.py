@@ -30,13 +30,14 @@ def _detections(*point_sets, cfg=LIDAR_TRACKER):
                             np.zeros(LIDAR.grid))
 
 
-def test_clusters_of_obstacle_cells_become_boxes_and_walls_and_specks_are_left_out():
+def test_clusters_of_obstacle_cells_become_boxes_and_walls_specks_and_cut_ones_are_left_out():
     walker = _box_points(8.0, 2.0, 0.0, 0.5, 0.5)
     car = _box_points(14.0, -5.0, np.radians(30), 4.5, 1.8)
     wall = _box_points(10.0, 12.0, 0.0, 12.0, 0.3)  # longer than cluster_max_size
     speck = np.array([[20.1, -10.1, 1.0, 0.0]] * 5)  # one cell: a flickering edge
+    passed = _box_points(-3.9, 5.0, 0.0, 1.0, 0.5)  # cut by the BEV's rear border
     ground = np.column_stack([np.random.default_rng(0).uniform(0, 25, (500, 2)), np.zeros((500, 2))])
-    det = _detections(walker, car, wall, speck, ground)
+    det = _detections(walker, car, wall, speck, passed, ground)
     assert det.shape == (2, 7)
     walker_box, car_box = sorted(det, key=lambda d: d[0])
     assert walker_box[:2] == pytest.approx((8.0, 2.0), abs=0.2) and walker_box[3] < 1.0
