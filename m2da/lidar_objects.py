@@ -5,7 +5,7 @@ tracker without detections, so the safety program sees a walker only as the cell
 now, with no velocity. With `tracker.detections` 'lidar', the pipeline gives the tracker
 these clusters instead: the cells with at least `min_points` (and at least one) points
 above the ground, the controller's static cells (`preprocess.obstacle_mask`), joined where
-they lie within `cluster_gap` m, each one box along its cells' principal axis. Clusters of
+they lie within `cluster_gap` m, each the least-area rectangle round its cells. Clusters of
 fewer than `cluster_min_cells` cells (a flickering edge) or longer than `cluster_max_size`
 m (buildings, walls, hedges, rows of parked cars) are left out, and so are those the BEV's
 border cuts: what the ego passes slides out over its rear edge, so that the part still in
@@ -16,6 +16,9 @@ velocity over frames; `AgentTracker` outputs only those that move and moved in.
 
 from __future__ import annotations
 
+import math
+
+import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -38,27 +41,24 @@ def lidar_detections(bev: np.ndarray, lidar: LidarConfig, tracker: TrackerConfig
     label = labels[rows, cols] - 1
     x, y = bev_cell_center(rows, cols, lidar)
     n = np.bincount(label, minlength=count).astype(float)
-    mean_x, mean_y = (np.bincount(label, v, count) / n for v in (x, y))
-    dx, dy = x - mean_x[label], y - mean_y[label]
-    sxx, syy, sxy = (np.bincount(label, v, count) / n for v in (dx * dx, dy * dy, dx * dy))
-    yaw = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # the principal axis of each cluster's cells
-    along = dx * np.cos(yaw[label]) + dy * np.sin(yaw[label])
-    across = -dx * np.sin(yaw[label]) + dy * np.cos(yaw[label])
-    length = _span(along, label, count) + lidar.resolution
-    width = _span(across, label, count) + lidar.resolution
+    boxes = _rectangles(np.column_stack([x, y]).astype(np.float32), label, count)
+    boxes[:, 3:] += lidar.resolution  # from cell centres to the cells' outer edges
     edge = np.zeros(count, bool)  # cut by the BEV's border: its centre slides as the border crosses it
     edge[label[(rows == 0) | (rows == occupied.shape[0] - 1) | (cols == 0) | (cols == occupied.shape[1] - 1)]] = True
-    keep = (n >= tracker.cluster_min_cells) & (length <= tracker.cluster_max_size) & ~edge
+    keep = (n >= tracker.cluster_min_cells) & (boxes[:, 3] <= tracker.cluster_max_size) & ~edge
     seen_free = np.bincount(label, np.isfinite(free_age[rows, cols]), count) / n
-    speed = np.zeros(int(keep.sum()))
-    return np.column_stack([mean_x[keep], mean_y[keep], yaw[keep], length[keep], width[keep], speed,
-                            seen_free[keep]]).astype(np.float32)
+    return np.column_stack([boxes[keep], np.zeros(int(keep.sum())), seen_free[keep]]).astype(np.float32)
 
 
-def _span(values: np.ndarray, label: np.ndarray, count: int) -> np.ndarray:
-    """Per label, max - min of `values` (count,)."""
-    high = np.full(count, -np.inf)
-    low = np.full(count, np.inf)
-    np.maximum.at(high, label, values)
-    np.minimum.at(low, label, values)
-    return high - low
+def _rectangles(xy: np.ndarray, label: np.ndarray, count: int) -> np.ndarray:
+    """Cell centres (N, 2) m with their cluster labels -> per cluster the least-area rectangle
+    round them (count, 5) [x, y, yaw, length, width], yaw along the longer side. A car seen
+    at a corner fills an L of cells, whose principal axis would run aslant between its sides."""
+    order = np.argsort(label, kind="stable")
+    ends = np.cumsum(np.bincount(label, minlength=count))
+    boxes = np.zeros((count, 5))
+    for k, cells in enumerate(np.split(xy[order], ends[:-1])):
+        (cx, cy), (a, b), angle = cv2.minAreaRect(cells)
+        yaw = np.radians(angle) + (np.pi / 2 if b > a else 0.0)
+        boxes[k] = cx, cy, math.remainder(yaw, math.pi), max(a, b), min(a, b)
+    return boxes

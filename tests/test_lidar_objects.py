@@ -1,4 +1,5 @@
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -48,6 +49,20 @@ def test_clusters_of_obstacle_cells_become_boxes_and_walls_specks_and_cut_ones_a
     small = dataclasses.replace(LIDAR_TRACKER, cluster_max_size=2.0)  # walkers and bicycles alone
     assert len(_detections(walker, car, cfg=small)) == 1
     assert _detections(ground).shape == (0, 7)
+
+
+def test_a_car_seen_at_its_corner_gets_a_box_along_its_sides():
+    """An L of cells, the rear face and the near side: the principal axis would run aslant."""
+    side = np.arange(0.0, 4.5, 0.05)
+    rear = np.arange(0.0, 1.8, 0.05)
+    outline = np.vstack([np.column_stack([10.0 + side, np.full_like(side, 3.0)]),
+                         np.column_stack([np.full_like(rear, 10.0), 3.0 + rear])])
+    points = np.vstack([np.column_stack([outline, np.full(len(outline), z), np.zeros(len(outline))])
+                        for z in (0.5, 1.0)])
+    (box,) = _detections(points)
+    assert math.remainder(box[2], math.pi) == pytest.approx(0.0, abs=0.05)
+    assert box[3] == pytest.approx(4.5, abs=0.3) and box[4] == pytest.approx(1.8, abs=0.3)
+    assert box[:2] == pytest.approx((12.25, 3.9), abs=0.2)
 
 
 def test_a_walker_crossing_ahead_is_tracked_with_its_velocity_and_a_post_is_not_output():
