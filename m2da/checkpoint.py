@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import struct
 from pathlib import Path
 
 import torch
@@ -58,10 +59,25 @@ def save(path: str | Path, model: M2DA, extra: dict[str, str] | None = None, wei
                for k, v in model.state_dict().items()}
     if weights == "int8":
         tensors = quantize(tensors)
+    _write(tensors, path, meta)
+    return path
+
+
+def _write(tensors: dict[str, torch.Tensor], path: Path, meta: dict[str, str]) -> None:
+    """save_file through a temporary file, then its JSON header rewritten with sorted keys:
+    safetensors writes the header in hash order, which changes from process to process, and
+    the file's digest names the weights and settings a service runs (`digest`)."""
     tmp = path.with_suffix(path.suffix + ".tmp")
     save_file(tensors, str(tmp), metadata=meta)
+    with open(tmp, "r+b") as f:
+        (size,) = struct.unpack("<Q", f.read(8))
+        header = json.loads(f.read(size))
+        canonical = json.dumps(header, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+        if len(canonical) > size:
+            raise CheckpointError(f"{str(path)!r}: the sorted header is {len(canonical)} bytes, the written {size}")
+        f.seek(8)
+        f.write(canonical.ljust(size, b" "))  # safetensors pads its header with spaces too
     tmp.replace(path)
-    return path
 
 
 def quantize(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -185,10 +201,8 @@ def reconfigure(path: str | Path, out: str | Path, *settings: str) -> Path:
     except (SafetensorError, OSError, ValueError) as exc:
         raise CheckpointError(f"checkpoint {str(path)!r}: unreadable weights ({exc})") from exc
     out = Path(out)
-    tmp = out.with_suffix(out.suffix + ".tmp")
     try:
-        save_file(tensors, str(tmp), metadata=meta)
-        tmp.replace(out)
+        _write(tensors, out, meta)
     except (SafetensorError, OSError) as exc:
         raise CheckpointError(f"cannot write {str(out)!r}: {exc}") from exc
     return out

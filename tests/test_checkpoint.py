@@ -1,4 +1,6 @@
 import json
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -100,6 +102,17 @@ def test_reconfigure_changes_only_the_named_runtime_settings_and_keeps_the_weigh
     assert json.loads(read_metadata(out)[RECONFIGURED_KEY]) == [
         {"from": digest(path), "settings": ["controller.light_stop_distance=6.5"]},
         {"from": tuned, "settings": ["tracker.max_age=3"]}]
+
+
+def test_the_same_change_of_the_same_file_gives_the_same_digest(tiny_model, tmp_path):
+    """safetensors orders its header by hash, which changes from process to process."""
+    path = save(tmp_path / "a.safetensors", tiny_model, extra={f"key{i}": str(i) for i in range(20)})
+    code = ("import sys; from m2da.checkpoint import digest, reconfigure; "
+            "print(digest(reconfigure(sys.argv[1], sys.argv[2], 'tracker.max_age=0.5')))")
+    digests = {subprocess.run([sys.executable, "-c", code, str(path), str(tmp_path / f"{i}.safetensors")],
+                              capture_output=True, text=True, check=True).stdout for i in range(3)}
+    assert len(digests) == 1
+    assert load(tmp_path / "0.safetensors")[1].tracker.max_age == 0.5
 
 
 @pytest.mark.parametrize("setting, message", [
