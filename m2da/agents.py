@@ -31,12 +31,13 @@ class Agents:
         (compass); stamp ns."""
         return self.tracker.update(detections, self.odometry.step(speed, yaw, stamp), stamp)
 
-    def track_lidar(self, bev: np.ndarray, points: np.ndarray, speed: float, yaw: float,
+    def track_lidar(self, bev: np.ndarray, free: np.ndarray, speed: float, yaw: float,
                     stamp: int) -> tuple[np.ndarray, Tracks]:
-        """BEV (2, rows, cols) from `lidar_bev` and its points (N, >=3) in the ego frame ->
-        the clusters (N, 7) (`m2da.lidar_objects`) and the tracks."""
+        """BEV (2, rows, cols) from `lidar_bev` and the cells (rows, cols) the same scan saw
+        free (`m2da.free_space.scan_free`) -> the clusters (N, 7) (`m2da.lidar_objects`) and
+        the tracks."""
         ground = self.odometry.step(speed, yaw, stamp)
-        free_age = self.free_space.update(points, ground, stamp)
+        free_age = self.free_space.update(free, ground, stamp)
         detections = lidar_detections(bev, self.cfg.lidar, self.cfg.tracker,
                                       self.cfg.controller.lidar_obstacle_points, free_age)
         return detections, self.tracker.update(detections, ground, stamp)

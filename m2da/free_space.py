@@ -20,13 +20,14 @@ grid fixed to the ground that scrolls with the ego, so what was seen free stays 
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 from scipy import ndimage
 
 from .config import LidarConfig
-from .preprocess import bev_cell_center
+from .preprocess import SensorError, bev_cell_center
 
 SECTORS = 720  # 0.5 degrees each
 SECTOR_MARGIN = 3  # sectors each side that must also be free: 1.5 degrees, 3 sigma of the compass
@@ -34,10 +35,22 @@ RANGE_MARGIN = 0.5  # m short of the nearest obstacle return: range noise and a 
 CLEARANCE = 0.3  # m that a free cell keeps from every cell not free: a surface seen aslant (below)
 
 
-def scan_free(points: np.ndarray, ranges: np.ndarray, sectors: np.ndarray, lidar: LidarConfig) -> np.ndarray:
-    """Points (N, >=3) [x, y, z] in the ego frame (the LiDAR above the origin) -> bool like
-    `ranges`: which places at `ranges` (m from the origin) in `sectors` (ints in [0, SECTORS))
-    the scan saw free."""
+@functools.lru_cache(maxsize=4)
+def _cells(lidar: LidarConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per BEV cell, flattened: x and y (m, ego frame, float32), range (m), sector; and the
+    disc of cells (bool) that `CLEARANCE` spans."""
+    rows, cols = lidar.grid
+    x, y = (v.ravel().astype(np.float32) for v in bev_cell_center(*np.mgrid[0:rows, 0:cols], lidar))
+    r = math.ceil(CLEARANCE / lidar.resolution)
+    disc = np.hypot(*np.mgrid[-r:r + 1, -r:r + 1]) * lidar.resolution <= CLEARANCE
+    return x, y, np.hypot(x, y), _sector(x, y), disc
+
+
+def scan_free(points: np.ndarray, lidar: LidarConfig) -> np.ndarray:
+    """Points (N, >=3) [x, y, z] in the ego frame (the LiDAR above the origin) -> the BEV
+    cells (rows, cols) bool that this scan saw free, `CLEARANCE` m from every other cell."""
+    if not isinstance(points, np.ndarray) or points.ndim != 2 or points.shape[1] < 3:
+        raise SensorError(f"lidar points of shape {getattr(points, 'shape', None)}: expected (N, 3) or (N, 4)")
     x, y, z = (points[:, i].astype(np.float32, copy=False) for i in range(3))
     keep = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & (z >= lidar.min_height)
     x, y, z = x[keep], y[keep], z[keep]
@@ -55,7 +68,9 @@ def scan_free(points: np.ndarray, ranges: np.ndarray, sectors: np.ndarray, lidar
     span = 2 * SECTOR_MARGIN + 1
     limit = ndimage.minimum_filter1d(limit, span, mode="wrap")
     nearest = ndimage.maximum_filter1d(nearest, span, mode="wrap")
-    return (ranges >= nearest[sectors]) & (ranges < limit[sectors])
+    _, _, ranges, sectors, disc = _cells(lidar)
+    free = ((ranges >= nearest[sectors]) & (ranges < limit[sectors])).reshape(lidar.grid)
+    return ndimage.binary_erosion(free, disc, border_value=1)
 
 
 def _sector(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -63,18 +78,14 @@ def _sector(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 class FreeSpace:
-    """update(points, ground_pose, stamp) -> seconds (rows, cols) since each BEV cell was last
-    seen free before this scan (inf where not within `memory`); then remembers this scan."""
+    """update(free, ground_pose, stamp) -> seconds (rows, cols) since each BEV cell was last
+    seen free before this scan (inf where not within `memory`); then remembers this scan's
+    free cells (`scan_free`)."""
 
     def __init__(self, lidar: LidarConfig, memory: float):
         self.lidar, self.memory = lidar, memory
-        rows, cols = lidar.grid
-        x, y = (v.ravel().astype(np.float32) for v in bev_cell_center(*np.mgrid[0:rows, 0:cols], lidar))
-        self.cell_x, self.cell_y = x, y
-        self.cell_range, self.cell_sector = np.hypot(x, y), _sector(x, y)
-        reach = max(float(self.cell_range.max()), 1.0)
-        r = math.ceil(CLEARANCE / lidar.resolution)
-        self.clearance = np.hypot(*np.mgrid[-r:r + 1, -r:r + 1]) * lidar.resolution <= CLEARANCE  # a disc of cells
+        self.cell_x, self.cell_y, ranges, _, _ = _cells(lidar)
+        reach = max(float(ranges.max()), 1.0)
         self.recentre = reach / 2  # m the ego may drive from the grid's centre before it scrolls
         self.size = int(math.ceil(2 * (reach + self.recentre) / lidar.resolution)) + 2
         self.reset()
@@ -84,9 +95,10 @@ class FreeSpace:
         self.centre: np.ndarray | None = None  # ground position (m) of the grid's centre cell
         self.stamp: int | None = None
 
-    def update(self, points: np.ndarray, ground_pose: tuple[float, float, float], stamp: int) -> np.ndarray:
-        """points (N, >=3) in the ego frame; ground_pose (x, y, yaw) from `m2da.odometry`;
-        stamp in integer ns. A stamp that does not advance starts afresh, as the tracker does."""
+    def update(self, free: np.ndarray, ground_pose: tuple[float, float, float], stamp: int) -> np.ndarray:
+        """free (rows, cols) bool from `scan_free`; ground_pose (x, y, yaw) from
+        `m2da.odometry`; stamp in integer ns. A stamp that does not advance starts afresh, as
+        the tracker does."""
         if self.stamp is not None and stamp <= self.stamp:
             self.reset()
         self.stamp = stamp
@@ -102,9 +114,7 @@ class FreeSpace:
         seen = self.seen.reshape(-1)
         age = now - seen[flat]
         age[age > self.memory] = np.inf
-        free = scan_free(points, self.cell_range, self.cell_sector, self.lidar).reshape(self.lidar.grid)
-        free = ndimage.binary_erosion(free, self.clearance, border_value=1).reshape(-1)
-        seen[flat[free]] = now
+        seen[flat[free.reshape(-1)]] = now
         return age.reshape(self.lidar.grid)
 
     def _scroll(self, position: np.ndarray) -> None:

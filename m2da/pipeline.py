@@ -23,9 +23,12 @@ from . import objects
 from .agents import Agents
 from .checkpoint import load
 from .controller import Control, Controller
+from .free_space import scan_free
 from .model import M2DA, for_inference
 from .preprocess import SensorError, center_crop, lidar_bev, signal_band, static_obstacles
 from .tracking import Tracks
+
+FREE_CELLS = "lidar_free"  # a sample's key for the cells its LiDAR scan saw free (`sensor_inputs`)
 
 
 @dataclass
@@ -115,10 +118,15 @@ class DrivePipeline:
         return lidar_bev(points, self.cfg.lidar)
 
     def sensor_inputs(self, name: str, value) -> dict[str, np.ndarray]:
-        """One sensor's model inputs by input name: 'lidar' points -> its BEV, a camera's
-        image -> its crop, and the front camera's also its signal band when the model reads it."""
+        """One sensor's model inputs by input name: 'lidar' points -> its BEV (and, with
+        `tracker.detections` 'lidar', the cells the scan saw free, FREE_CELLS, which the
+        tracker takes and the model does not), a camera's image -> its crop, and the front
+        camera's also its signal band when the model reads it."""
         if name == "lidar":
-            return {"lidar": self.lidar_input(value)}
+            inputs = {"lidar": self.lidar_input(value)}
+            if self.cfg.tracker.detections == "lidar":
+                inputs[FREE_CELLS] = scan_free(value, self.cfg.lidar)
+            return inputs
         inputs = {name: self.camera_input(name, value)}
         if name == "front" and "front_signals" in self.inputs:
             inputs["front_signals"] = signal_band(value, self.cfg.camera)
@@ -157,6 +165,7 @@ class DrivePipeline:
                                  and not 0 < frames[v].stamp - state.stamp <= self.forget_after_ns):
                 state = self.vehicles[v] = _Vehicle(self.model)  # new, time went back, or it was away
             states.append(state)
+        free = [s.pop(FREE_CELLS, None) for s in samples]
         inputs = {}
         for key in samples[0]:
             batch = torch.from_numpy(np.stack([s[key] for s in samples])).to(self.device)
@@ -180,7 +189,7 @@ class DrivePipeline:
                 state.da_hidden = out["da_hidden"][i:i + 1]
             state.stamp = frame.stamp
             if self.cfg.tracker.detections == "lidar":
-                detections, tracks = state.agents.track_lidar(samples[i]["lidar"], frame.lidar, frame.speed,
+                detections, tracks = state.agents.track_lidar(samples[i]["lidar"], free[i], frame.speed,
                                                               frame.pose[2], frame.stamp)
             else:
                 detections = objects.decode(probs[i], self.cfg.objects)

@@ -46,6 +46,7 @@ from client.messages import Control, Plan, State, Traffic
 from m2da.agents import Agents
 from m2da.config import CONFIG_KEY, ConfigError, M2DAConfig, config_differences, override
 from m2da.controller import Controller
+from m2da.free_space import scan_free
 from m2da.preprocess import lidar_bev, static_obstacles
 from m2da.tracking import Tracks
 
@@ -192,7 +193,7 @@ def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.in
         static = static_obstacles(bev, cfg.lidar, min_points)
         tracks = None
         if agents is not None and bev is not None:
-            _, tracks = agents.track_lidar(bev, points, state.speed, state.pose[2], stamp)
+            _, tracks = agents.track_lidar(bev, scan_free(points, cfg.lidar), state.speed, state.pose[2], stamp)
         elif parts["/objects"] is not None:
             a = foxglove.decode_objects(parts["/objects"])
             tracks = Tracks(a.track_ids, a.tracks.astype(float), a.velocity.astype(float), a.predicted.astype(float),

@@ -5,7 +5,7 @@ from m2da.agents import Agents
 from m2da.config import LIDAR_TRACKING, LidarConfig, override, preset
 from m2da.free_space import FreeSpace, scan_free
 from m2da.geometry import box_corners
-from m2da.preprocess import lidar_bev
+from m2da.preprocess import SensorError, lidar_bev
 from sim_client.lidar import Lidar, LidarSpec
 from sim_client.scene import Prism
 
@@ -20,27 +20,31 @@ def _scan(ego, *boxes):
     return LIDAR.scan(ego, prisms, 0.0, 0.0, np.random.default_rng(0))
 
 
+def _cell(cfg, x, y):
+    """The BEV (row, col) holding ego-frame point (x, y) m."""
+    return int((cfg.x_max - x) // cfg.resolution), int((cfg.y_max - y) // cfg.resolution)
+
+
 def test_a_scan_is_free_from_its_nearest_ground_return_to_the_first_obstacle():
-    points = _scan((0.0, 0.0, 0.0), (12.0, 0.0, 0.0, 1.0, 4.0, 2.0))
-    places = np.array([[8.0, 0.0], [14.0, 0.0], [8.0, 8.0], [1.0, 0.0], [60.0, 0.0]])
-    sectors = ((np.arctan2(places[:, 1], places[:, 0]) + np.pi) * (720 / (2 * np.pi))).astype(int)
-    free = scan_free(points, np.hypot(*places.T), sectors, LidarConfig())
-    # before the box; behind it; beside; inside the blind zone under the LiDAR; past the last ground ring
-    assert free.tolist() == [True, False, True, False, False]
+    cfg = LidarConfig()
+    free = scan_free(_scan((0.0, 0.0, 0.0), (12.0, 0.0, 0.0, 1.0, 4.0, 2.0)), cfg)
+    # before the box; behind it; just before its face (clearance); beside; in the blind zone under the LiDAR
+    places = [(8.0, 0.0), (14.0, 0.0), (11.4, 0.0), (8.0, 8.0), (1.0, 0.0)]
+    assert [bool(free[_cell(cfg, x, y)]) for x, y in places] == [True, False, False, True, False]
+    with pytest.raises(SensorError, match=r"lidar points of shape \(5,\)"):
+        scan_free(np.zeros(5, np.float32), cfg)
 
 
 def test_what_was_seen_free_stays_where_it_was_on_the_ground_as_the_grid_scrolls():
     cfg = LidarConfig()
     space = FreeSpace(cfg, memory=3.0)
-    space.update(_scan((0.0, 0.0, 0.0)), (0.0, 0.0, 0.0), DT_NS)
-    blind = np.zeros((0, 4), np.float32)  # a scan that sees nothing free, after the ego drove 20 m
+    space.update(scan_free(_scan((0.0, 0.0, 0.0)), cfg), (0.0, 0.0, 0.0), DT_NS)
+    blind = np.zeros(cfg.grid, bool)  # a scan that sees nothing free, after the ego drove 20 m
     age = space.update(blind, (20.0, 0.0, 0.0), DT_NS + 2_000_000_000)
-    row, col = round((cfg.x_max - 0.0) / cfg.resolution), round((cfg.y_max - 5.0) / cfg.resolution)
-    assert age[row, col] == pytest.approx(2.0)  # ground (20, 5), 20 m off the grid's first centre
-    far = round((cfg.x_max - 12.0) / cfg.resolution)
-    assert np.isinf(age[far, col])  # ground (32, 5): 32 m ahead at first, beyond the first scan's rings
+    assert age[_cell(cfg, 0.1, 5.1)] == pytest.approx(2.0)  # ground (20, 5), 20 m off the grid's first centre
+    assert np.isinf(age[_cell(cfg, 12.1, 5.1)])  # ground (32, 5): 32 m ahead at first, past the first scan's rings
     age = space.update(blind, (20.0, 0.0, 0.0), DT_NS + 4_000_000_000)
-    assert np.isinf(age[row, col])  # seen 4 s ago: forgotten
+    assert np.isinf(age[_cell(cfg, 0.1, 5.1)])  # seen 4 s ago: forgotten
 
 
 def _drive(cfg, ego_speed, agent_at, seconds=3.0, size=(4.5, 1.8, 1.5)):
@@ -53,7 +57,8 @@ def _drive(cfg, ego_speed, agent_at, seconds=3.0, size=(4.5, 1.8, 1.5)):
         ego = (ego_speed * t, 0.0, 0.0)
         car = (*agent_at(t), *size)
         points = _scan(ego, car)
-        _, tracks = agents.track_lidar(lidar_bev(points, cfg.lidar), points, ego_speed, 0.0, (k + 1) * DT_NS)
+        _, tracks = agents.track_lidar(lidar_bev(points, cfg.lidar), scan_free(points, cfg.lidar), ego_speed, 0.0,
+                                       (k + 1) * DT_NS)
         out.append(tracks)
     return out
 

@@ -145,6 +145,7 @@ def test_the_lidar_stops_the_car_before_an_obstacle_the_object_map_does_not_see(
 
 
 def test_with_lidar_detections_a_walker_the_object_map_does_not_see_is_tracked(tiny_model):
+    """From the frame's points and from the inputs the service makes of them alike."""
     model = copy.deepcopy(tiny_model)
     model.cfg = model.cfg.replace(tracker={"detections": "lidar", "gate": 1.0, "max_age": 0.3})
     pipeline = DrivePipeline(model)
@@ -155,8 +156,12 @@ def test_with_lidar_detections_a_walker_the_object_map_does_not_see_is_tracked(t
         t = k * NS * 1e-9
         walker = [(10.0 - frame.pose[0] + dx, -3.0 + 1.5 * t + dy, z, 0.5)
                   for dx in (-0.2, 0.0, 0.2) for dy in (-0.2, 0.0, 0.2) for z in (0.5, 1.0, 1.5)]
-        frame.lidar = np.vstack([ground, walker]).astype(np.float32)
-        result = pipeline.step({"ego": frame})["ego"]
+        points = np.vstack([ground, walker]).astype(np.float32)
+        if k % 2:  # as the service gives it: the scan's inputs made as it arrived, no points in the frame
+            frame.lidar, parts = None, {"ego": {"lidar": pipeline.sensor_inputs("lidar", points)}}
+        else:
+            frame.lidar, parts = points, None
+        result = pipeline.step({"ego": frame}, parts)["ego"]
     assert len(result.detections) == 1 and result.detections[0, :2] == pytest.approx(
         (10.0 - frame.pose[0], -3.0 + 1.5 * t), abs=0.2)
     assert len(result.tracks) == 1 and result.tracks.velocity[0] == pytest.approx((0.0, 1.5), abs=0.3)
