@@ -17,7 +17,7 @@ from .tracking import AgentTracker, Tracks
 
 
 class Agents:
-    """track(detections, ...) or track_lidar(bev, points, ...) each frame -> Tracks."""
+    """track(detections, ...) or track_lidar(bev, free, ...) each frame -> Tracks."""
 
     def __init__(self, cfg: M2DAConfig):
         self.cfg = cfg
