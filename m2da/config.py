@@ -328,7 +328,8 @@ class TrackerConfig:
     against the ego (`AgentTracker._shown`), are output (a walker walks at 1.4), since what
     stands is the controller's static cells already. Clusters come every frame (20 Hz): a
     `gate` of 1 m and a `max_age` of 0.3 s keep a track from jumping to another cluster and
-    coasting on at its speed.
+    coasting on at its speed. A new track starts at its detection's speed (a LiDAR cluster
+    has none: at rest), within `velocity_noise` m/s (one standard deviation).
     A cluster's score is the fraction of its cells that the LiDAR saw free within
     `free_memory` s (`m2da.free_space`); a LiDAR track is output only once `evidence_hits`
     of its clusters within `free_memory` s scored `free_fraction` or more. What moves
@@ -343,6 +344,7 @@ class TrackerConfig:
     min_hits: int = 2
     position_noise: float = 0.3
     acceleration_noise: float = 2.0
+    velocity_noise: float = 2.0
     horizons: tuple[float, ...] = (0.5, 1.0)
     detections: str = "object_map"
     cluster_gap: float = 0.5
@@ -363,6 +365,7 @@ class TrackerConfig:
         _check(0 <= self.free_fraction <= 1, "tracker.free_fraction", self.free_fraction, "in [0, 1]")
         _check(self.evidence_hits >= 0, "tracker.evidence_hits", self.evidence_hits, ">= 0")
         _check(self.moving_speed >= 0, "tracker.moving_speed", self.moving_speed, ">= 0 m/s")
+        _check(self.velocity_noise > 0, "tracker.velocity_noise", self.velocity_noise, "> 0 m/s")
         _check(self.gate > 0, "tracker.gate", self.gate, "> 0 metres")
         _check(self.max_age > 0, "tracker.max_age", self.max_age, "> 0 seconds")
         _check(self.min_hits >= 1, "tracker.min_hits", self.min_hits, ">= 1")

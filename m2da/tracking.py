@@ -55,7 +55,7 @@ class _Track:
         kf.x = np.array([xy[0], xy[1], velocity[0], velocity[1]], dtype=float)
         kf.H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
         kf.R = np.eye(2) * cfg.position_noise ** 2
-        kf.P = np.diag([cfg.position_noise ** 2] * 2 + [4.0, 4.0])
+        kf.P = np.diag([cfg.position_noise ** 2] * 2 + [cfg.velocity_noise ** 2] * 2)
         self.kf, self.id, self.shape, self.hits, self.last_seen = kf, tid, shape, 1, stamp
         self.evidence = [stamp] if moved_in else []  # stamps (ns) of hits whose LiDAR cluster filled
         # cells seen free lately (`m2da.free_space`), the last `free_memory` s of them

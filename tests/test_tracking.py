@@ -92,3 +92,19 @@ def test_odometry_follows_a_circle_from_speed_and_compass_and_starts_over_when_t
     true = (radius * np.sin(speed * t / radius), radius * (1 - np.cos(speed * t / radius)))
     assert pose[:2] == pytest.approx(true, abs=0.02) and pose[2] == pytest.approx(speed * t / radius)
     assert odometry.step(speed, 0.3, 0) == (0.0, 0.0, 0.3)
+
+
+def test_a_wider_velocity_prior_catches_up_sooner_with_a_car_from_clusters_without_speed():
+    """LiDAR clusters carry no speed, so a new track starts at rest: the tracked speed of a car
+    at 7 m/s after the 5 clusters a LiDAR track needs to be output (`LIDAR_TRACKING`'s
+    min_hits) is near it with `velocity_noise` 8 m/s, and half of it with the default 2."""
+    rng = np.random.default_rng(1)
+    centres = [[8.0 + 7.0 * k * DT_NS * 1e-9 + rng.normal(0, 0.1), 3.0 + rng.normal(0, 0.1)] for k in range(5)]
+    speeds = {}
+    for noise in (2.0, 8.0):
+        tracker = AgentTracker(TrackerConfig(min_hits=1, gate=1.0, velocity_noise=noise))
+        for k, xy in enumerate(centres):
+            tracks = tracker.update(np.array([[*xy, 0.0, 4.5, 1.9, 0.0]]), (0.0, 0.0, 0.0), k * DT_NS)
+        speeds[noise] = float(np.hypot(*tracks.velocity[0]))
+    assert speeds[8.0] == pytest.approx(7.0, abs=1.0)
+    assert speeds[2.0] < 4.0
