@@ -330,6 +330,10 @@ class TrackerConfig:
     `gate` of 1 m and a `max_age` of 0.3 s keep a track from jumping to another cluster and
     coasting on at its speed. A new track starts at its detection's speed (a LiDAR cluster
     has none: at rest), within `velocity_noise` m/s (one standard deviation).
+    With `car_length` m set (0: off), a moving LiDAR track that was once longer than a car is
+    wide (`tracking.CAR_CLUSTER`) is a car: its clusters grow, along its velocity and across,
+    to at least `car_length` x `car_width` m away from the sensor (`m2da.car_box`), since the
+    LiDAR sees a far car's near faces only and its cluster's centre slides as more comes into view.
     A cluster's score is the fraction of its cells that the LiDAR saw free within
     `free_memory` s (`m2da.free_space`); a LiDAR track is output only once `evidence_hits`
     of its clusters within `free_memory` s scored `free_fraction` or more. What moves
@@ -354,6 +358,8 @@ class TrackerConfig:
     free_memory: float = 1.0
     free_fraction: float = 0.25
     evidence_hits: int = 0
+    car_length: float = 0.0
+    car_width: float = 1.9
 
     def __post_init__(self):
         _check(self.detections in TRACKER_DETECTIONS, "tracker.detections", self.detections,
@@ -365,6 +371,8 @@ class TrackerConfig:
         _check(0 <= self.free_fraction <= 1, "tracker.free_fraction", self.free_fraction, "in [0, 1]")
         _check(self.evidence_hits >= 0, "tracker.evidence_hits", self.evidence_hits, ">= 0")
         _check(self.moving_speed >= 0, "tracker.moving_speed", self.moving_speed, ">= 0 m/s")
+        _check(self.car_length >= 0, "tracker.car_length", self.car_length, ">= 0 metres")
+        _check(self.car_width > 0, "tracker.car_width", self.car_width, "> 0 metres")
         _check(self.velocity_noise > 0, "tracker.velocity_noise", self.velocity_noise, "> 0 m/s")
         _check(self.gate > 0, "tracker.gate", self.gate, "> 0 metres")
         _check(self.max_age > 0, "tracker.max_age", self.max_age, "> 0 seconds")

@@ -19,6 +19,7 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
 
+from .car_box import car_box
 from .config import TrackerConfig
 from .geometry import wrap_angle
 
@@ -60,12 +61,18 @@ class _Track:
         self.evidence = [stamp] if moved_in else []  # stamps (ns) of hits whose LiDAR cluster filled
         # cells seen free lately (`m2da.free_space`), the last `free_memory` s of them
         self.moved_in = False  # whether `evidence_hits` of them came within `free_memory` s once
+        self.car = False  # whether a cluster longer than a car is wide came (`CAR_CLUSTER`)
+        self.whole = False  # whether its clusters are taken for a whole car's box (`m2da.car_box`)
+        self.offset = np.zeros(2)  # m, world: then that box's centre less the cluster's
 
     def predict(self, dt: float, cfg: TrackerConfig) -> None:
         self.kf.F = np.array([[1.0, 0, dt, 0], [0, 1.0, 0, dt], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
         self.kf.Q = Q_discrete_white_noise(dim=2, dt=dt, var=cfg.acceleration_noise ** 2, block_size=2,
                                            order_by_dim=False)
         self.kf.predict()
+
+
+CAR_CLUSTER = 2.5  # m: a LiDAR cluster longer than this (and any car is wide) is part of a car
 
 
 class AgentTracker:
@@ -115,13 +122,14 @@ class AgentTracker:
                 track.predict(dt, cfg)
         matched = set()
         if self.tracks and len(detections):
-            predicted = np.array([t.kf.x[:2] for t in self.tracks])
+            predicted = np.array([t.kf.x[:2] - t.offset for t in self.tracks])  # where its cluster's centre goes
             cost = np.linalg.norm(predicted[:, None] - world_xy[None], axis=2)
             for ti, di in zip(*linear_sum_assignment(cost)):
                 if cost[ti, di] <= cfg.gate:
                     track = self.tracks[ti]
-                    track.kf.update(world_xy[di])
-                    track.shape, track.last_seen = shapes[di], stamp
+                    track.shape = shapes[di]
+                    track.kf.update(world_xy[di] + self._whole_car(track, world_xy[di], origin))
+                    track.last_seen = stamp
                     track.hits += 1
                     if moved_in[di]:
                         track.evidence.append(stamp)
@@ -136,6 +144,26 @@ class AgentTracker:
             track.evidence = [e for e in track.evidence if (stamp - e) * 1e-9 <= cfg.free_memory]
             track.moved_in |= len(track.evidence) >= cfg.evidence_hits
         return self._output(rot, origin, ego_pose[2], stamp)
+
+    def _whole_car(self, track: _Track, centre: np.ndarray, sensor: np.ndarray) -> np.ndarray:
+        """The offset (2,) m from a matched cluster's centre (world) to its car's, with
+        `car_length` set and the track a moving car (`m2da.car_box`); the track's shape
+        becomes the car's box. Where that starts or stops, the filter's position moves by the
+        change, so that its velocity does not take the step."""
+        cfg = self.cfg
+        track.car |= cfg.car_length > 0 and track.shape[1] > CAR_CLUSTER
+        velocity = track.kf.x[2:]
+        whole = track.car and np.hypot(*velocity) >= cfg.moving_speed
+        offset = np.zeros(2)
+        if whole:
+            heading = float(np.arctan2(velocity[1], velocity[0]))
+            box = car_box(np.array([*centre, *track.shape]), heading, sensor, cfg.car_length, cfg.car_width)
+            offset, track.shape = box[:2] - centre, box[2:]
+        if whole != track.whole:
+            track.kf.x[:2] += offset - track.offset
+            track.whole = whole
+        track.offset = offset
+        return offset
 
     def _shown(self, track: _Track) -> bool:
         """Whether a confirmed track is output: every object map track; a LiDAR track only if

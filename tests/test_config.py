@@ -50,6 +50,7 @@ def test_wrong_type_is_named():
     ("tracker", {"free_fraction": 1.5}, "tracker.free_fraction=1.5: expected in [0, 1]"),
     ("tracker", {"evidence_hits": -1}, "tracker.evidence_hits=-1: expected >= 0"),
     ("tracker", {"velocity_noise": 0.0}, "tracker.velocity_noise=0.0: expected > 0 m/s"),
+    ("tracker", {"car_length": -1.0}, "tracker.car_length=-1.0: expected >= 0 metres"),
 ])
 def test_bad_values_are_named(section, change, message):
     with pytest.raises(ConfigError, match=message.replace(".", r"\.").replace("(", r"\(").replace("[", r"\[")):
