@@ -151,7 +151,7 @@ class AgentTracker:
         becomes the car's box. Where that starts or stops, the filter's position moves by the
         change, so that its velocity does not take the step."""
         cfg = self.cfg
-        track.car |= cfg.car_length > 0 and track.shape[1] > CAR_CLUSTER
+        track.car |= cfg.detections == "lidar" and cfg.car_length > 0 and track.shape[1] > CAR_CLUSTER
         velocity = track.kf.x[2:]
         whole = track.car and np.hypot(*velocity) >= cfg.moving_speed
         offset = np.zeros(2)

@@ -32,7 +32,7 @@ def test_tracking_whole_cars_takes_the_speed_of_one_coming_up_from_behind():
     m/s. Tracked as a whole car (`car_length`), its speed is the car's."""
     speeds = {}
     for length in (0.0, 4.5):
-        tracker = AgentTracker(TrackerConfig(min_hits=1, gate=1.0, moving_speed=0.8, car_length=length,
+        tracker = AgentTracker(TrackerConfig(detections="lidar", min_hits=1, gate=1.0, car_length=length,
                                              velocity_noise=8.0))
         for k in range(20):  # up to 0.95 s, while more of it comes into view
             t = k * DT_NS * 1e-9
