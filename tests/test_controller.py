@@ -6,7 +6,16 @@ from scipy.optimize import linprog
 
 from m2da import controller
 from m2da.config import ConfigError, ControllerConfig
-from m2da.controller import Controller, driven, free_distance, path_samples, pure_pursuit, safe_speed, shifted
+from m2da.controller import (
+    Controller,
+    driven,
+    free_distance,
+    meets_standing,
+    path_samples,
+    pure_pursuit,
+    safe_speed,
+    shifted,
+)
 from m2da.geometry import box_corners, boxes_overlap, point_box_gap, to_frame
 from m2da.tracking import Tracks
 
@@ -488,6 +497,18 @@ def test_obstacle_caps_speed_and_close_one_brakes_hard():
     # a pedestrian about to cross into the path blocks it in the prediction
     crossing = _tracks([[7.0, 4.0, -np.pi / 2, 0.6, 0.6]], velocity=[[0.0, -6.0]])
     assert Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), crossing, 0).s2 < 6.0
+
+
+def test_a_mover_that_would_meet_the_car_where_it_stands_is_not_braked_for():
+    """Cars crossing from the left at 6 m/s: one to reach where the car stands in 1 s, which
+    braking cannot avoid (`meets_standing`), one to cross 9 m ahead, which it can."""
+    at_car = _tracks([[2.0, 6.0, -np.pi / 2, 4.5, 2.0]], velocity=[[0.0, -6.0]])
+    assert meets_standing(at_car, CFG).tolist() == [True]
+    drive_on = Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), at_car, 0)
+    assert drive_on.reason == "cruise" and drive_on.s2 == pytest.approx(25.0)
+    ahead = _tracks([[9.0, 6.0, -np.pi / 2, 4.5, 2.0]], velocity=[[0.0, -6.0]])
+    assert meets_standing(ahead, CFG).tolist() == [False]
+    assert Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), ahead, 0).s2 < 6.0
 
 
 def test_static_obstacles_in_the_path_cap_the_speed_and_those_beside_it_do_not():
