@@ -241,26 +241,16 @@ def _free_until(samples: np.ndarray, hit: np.ndarray) -> float:
     return float(samples[first - 1, 3]) if first > 0 else 0.0
 
 
-def braking_meets(tracks: Tracks, samples: np.ndarray, speed: float, cfg: ControllerConfig) -> np.ndarray:
-    """(N,) bool: the tracks that would meet the car if it stood where it is and not if it
-    drove on: at some horizon a track's predicted box overlaps the car's `collision_buffer`
-    box where it stands now, and at none the box where it would be at its present speed along
-    `samples` (`path_samples`). Braking for where such a mover goes only stops the car in its
-    way: on `long10` route 4 (repetition 3, `b03898fc`), mid-turn at 539.75 s, an emergency
-    stop for a crossing car's prediction, and that car ran into it at 541.2 s, where the drive
-    without tracks had passed 0.65 m ahead of it. For them only where they are counts, as
-    before the LiDAR tracks. An oncoming car meets the car driving on too: braked for."""
-    horizons = np.asarray(tracks.horizons, dtype=float)
+def meets_standing(tracks: Tracks, cfg: ControllerConfig) -> np.ndarray:
+    """(N,) bool: the tracks whose predicted boxes, at any horizon, overlap the car's
+    `collision_buffer` box where it stands now. Braking for where such a mover goes stops the
+    car in its way: on `long10` route 4 (repetition 3, `b03898fc`), mid-turn at 539.75 s, an
+    emergency stop for a crossing car's prediction, and the car ran into it at 541.2 s, where
+    the drive without tracks had passed 0.65 m ahead of it. For them only where they are
+    counts, as before the LiDAR tracks."""
     here = np.array([[0.0, 0.0, 0.0, *cfg.collision_buffer]])
-    at = np.minimum(np.searchsorted(samples[:, 3], speed * horizons), len(samples) - 1)
-    going = np.column_stack([samples[at, :3], np.tile(cfg.collision_buffer, (len(at), 1))])  # (H, 5)
-    stand = np.zeros(len(tracks), bool)
-    drive = np.zeros(len(tracks), bool)
-    for k in range(len(horizons)):
-        boxes = tracks.predicted_boxes(k)
-        stand |= boxes_overlap(here, boxes)[0]
-        drive |= boxes_overlap(going[k:k + 1], boxes)[0]
-    return stand & ~drive
+    ahead = [boxes_overlap(here, tracks.predicted_boxes(k))[0] for k in range(tracks.predicted.shape[1])]
+    return np.any(ahead, axis=0)
 
 
 def static_free(samples: np.ndarray, static: np.ndarray, cfg: ControllerConfig) -> float:
@@ -618,7 +608,7 @@ class Controller:
             s1 = s2 = min(s1, static_free(samples, fixed, cfg))
         if tracks is not None and len(tracks):
             now = tracks.boxes
-            later = [boxes[~braking_meets(tracks, samples, speed, cfg)] for boxes in
+            later = [boxes[~meets_standing(tracks, cfg)] for boxes in
                      (tracks.predicted_boxes(k) for k in range(tracks.predicted.shape[1]))]
             s1 = min(s1, free_distance(samples, np.vstack([now, later[0]]), cfg.collision_buffer))
             s2 = min(s2, free_distance(samples, np.vstack([now, *later]), cfg.collision_buffer))

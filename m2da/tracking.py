@@ -30,7 +30,7 @@ class Tracks:
 
     ids (N,) int; boxes (N, 5) [x, y, yaw, length, width]; velocity (N, 2) m/s over ground,
     in ego axes; predicted (N, H, 2) centre positions at each horizon; missed (N,) seconds
-    since last detected (0 when detected in this frame); horizons (H,) s ahead.
+    since last detected (0 when detected in this frame).
     """
 
     ids: np.ndarray
@@ -38,7 +38,6 @@ class Tracks:
     velocity: np.ndarray
     predicted: np.ndarray
     missed: np.ndarray
-    horizons: np.ndarray
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -186,18 +185,17 @@ class AgentTracker:
     def _output(self, rot: np.ndarray, origin: np.ndarray, ego_yaw: float, stamp: int) -> Tracks:
         live = [t for t in self.tracks if t.hits >= self.cfg.min_hits and self._shown(t)]
         n, h = len(live), len(self.cfg.horizons)
-        horizons = np.array(self.cfg.horizons)
         if n == 0:
-            return Tracks(np.zeros(0, int), np.zeros((0, 5)), np.zeros((0, 2)), np.zeros((0, h, 2)), np.zeros(0),
-                          horizons)
+            return Tracks(np.zeros(0, int), np.zeros((0, 5)), np.zeros((0, 2)), np.zeros((0, h, 2)), np.zeros(0))
         state = np.array([t.kf.x for t in live])
         shape = np.array([t.shape for t in live])
         to_ego = lambda xy: (xy - origin) @ rot  # noqa: E731  world -> ego, row vectors
         xy = to_ego(state[:, :2])
         vel = state[:, 2:] @ rot
+        horizons = np.array(self.cfg.horizons)
         future = to_ego((state[:, None, :2] + horizons[None, :, None] * state[:, None, 2:]).reshape(-1, 2))
         yaw = wrap_angle(shape[:, 0] - ego_yaw)
         return Tracks(ids=np.array([t.id for t in live]),
                       boxes=np.column_stack([xy, yaw, shape[:, 1], shape[:, 2]]),
                       velocity=vel, predicted=future.reshape(n, h, 2),
-                      missed=np.array([(stamp - t.last_seen) * 1e-9 for t in live]), horizons=horizons)
+                      missed=np.array([(stamp - t.last_seen) * 1e-9 for t in live]))

@@ -197,7 +197,7 @@ def replay_controller(stream: DriveStream, cfg: M2DAConfig, end: float = math.in
         elif parts["/objects"] is not None:
             a = foxglove.decode_objects(parts["/objects"])
             tracks = Tracks(a.track_ids, a.tracks.astype(float), a.velocity.astype(float), a.predicted.astype(float),
-                            a.missed.astype(float), np.array(cfg.tracker.horizons))
+                            a.missed.astype(float))
         replayed = controller.step(np.array(Plan.decode(parts["/plan"]).waypoints), state.speed,
                                    np.array([traffic.red_light, traffic.stop_sign, traffic.junction]), tracks, stamp,
                                    static, state.pose[2])

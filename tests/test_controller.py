@@ -8,9 +8,9 @@ from m2da import controller
 from m2da.config import ConfigError, ControllerConfig
 from m2da.controller import (
     Controller,
-    braking_meets,
     driven,
     free_distance,
+    meets_standing,
     path_samples,
     pure_pursuit,
     safe_speed,
@@ -67,7 +67,7 @@ def _tracks(boxes, velocity=None):
     boxes = np.asarray(boxes, float)
     velocity = np.zeros((len(boxes), 2)) if velocity is None else np.asarray(velocity, float)
     predicted = boxes[:, None, :2] + np.array([0.5, 1.0])[None, :, None] * velocity[:, None]
-    return Tracks(np.arange(len(boxes)), boxes, velocity, predicted, np.zeros(len(boxes)), np.array([0.5, 1.0]))
+    return Tracks(np.arange(len(boxes)), boxes, velocity, predicted, np.zeros(len(boxes)))
 
 
 def test_cruise_and_steer_sign():
@@ -501,19 +501,14 @@ def test_obstacle_caps_speed_and_close_one_brakes_hard():
 
 def test_a_mover_that_would_meet_the_car_where_it_stands_is_not_braked_for():
     """Cars crossing from the left at 6 m/s: one to reach where the car stands in 1 s, which
-    braking cannot avoid (`braking_meets`), one to cross 9 m ahead, which it can."""
-    at_car = _tracks([[-2.0, 7.0, -np.pi / 2, 4.5, 2.0]], velocity=[[0.0, -6.0]])  # to cross its rear half
-    samples = path_samples(STRAIGHT, CFG.sweep_step, CFG.sweep_distance)
-    assert braking_meets(at_car, samples, 4.0, CFG).tolist() == [True]
+    braking cannot avoid (`meets_standing`), one to cross 9 m ahead, which it can."""
+    at_car = _tracks([[2.0, 6.0, -np.pi / 2, 4.5, 2.0]], velocity=[[0.0, -6.0]])
+    assert meets_standing(at_car, CFG).tolist() == [True]
     drive_on = Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), at_car, 0)
     assert drive_on.reason == "cruise" and drive_on.s2 == pytest.approx(25.0)
     ahead = _tracks([[9.0, 6.0, -np.pi / 2, 4.5, 2.0]], velocity=[[0.0, -6.0]])
-    assert braking_meets(ahead, samples, 4.0, CFG).tolist() == [False]
+    assert meets_standing(ahead, CFG).tolist() == [False]
     assert Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), ahead, 0).s2 < 6.0
-    # an oncoming car half in the lane meets the car driving on too: braked for
-    oncoming = _tracks([[9.0, 1.8, np.pi, 4.5, 2.0]], velocity=[[-6.0, 0.0]])
-    assert braking_meets(oncoming, samples, 4.0, CFG).tolist() == [False]
-    assert Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), oncoming, 0).s2 < 6.0
 
 
 def test_static_obstacles_in_the_path_cap_the_speed_and_those_beside_it_do_not():
