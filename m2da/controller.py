@@ -608,8 +608,8 @@ class Controller:
             s1 = s2 = min(s1, static_free(samples, fixed, cfg))
         if tracks is not None and len(tracks):
             now = tracks.boxes
-            later = [boxes[~meets_standing(tracks, cfg)] for boxes in
-                     (tracks.predicted_boxes(k) for k in range(tracks.predicted.shape[1]))]
+            moving_on = ~meets_standing(tracks, cfg)
+            later = [tracks.predicted_boxes(k)[moving_on] for k in range(tracks.predicted.shape[1])]
             s1 = min(s1, free_distance(samples, np.vstack([now, later[0]]), cfg.collision_buffer))
             s2 = min(s2, free_distance(samples, np.vstack([now, *later]), cfg.collision_buffer))
         v_safe = safe_speed(speed, s1, s2, cfg)
