@@ -241,16 +241,15 @@ def _free_until(samples: np.ndarray, hit: np.ndarray) -> float:
     return float(samples[first - 1, 3]) if first > 0 else 0.0
 
 
-def meets_standing(tracks: Tracks, cfg: ControllerConfig) -> np.ndarray:
-    """(N,) bool: the tracks whose predicted boxes, at any horizon, overlap the car's
+def meets_standing(predicted: np.ndarray, cfg: ControllerConfig) -> np.ndarray:
+    """(N,) bool: the tracks whose predicted boxes (H, N, 5), at any horizon, overlap the car's
     `collision_buffer` box where it stands now. Braking for where such a mover goes stops the
     car in its way: on `long10` route 4 (repetition 3, `b03898fc`), mid-turn at 539.75 s, an
     emergency stop for a crossing car's prediction, and the car ran into it at 541.2 s, where
     the drive without tracks had passed 0.65 m ahead of it. For them only where they are
     counts, as before the LiDAR tracks."""
     here = np.array([[0.0, 0.0, 0.0, *cfg.collision_buffer]])
-    ahead = [boxes_overlap(here, tracks.predicted_boxes(k))[0] for k in range(tracks.predicted.shape[1])]
-    return np.any(ahead, axis=0)
+    return np.any([boxes_overlap(here, boxes)[0] for boxes in predicted], axis=0)
 
 
 def static_free(samples: np.ndarray, static: np.ndarray, cfg: ControllerConfig) -> float:
@@ -608,8 +607,8 @@ class Controller:
             s1 = s2 = min(s1, static_free(samples, fixed, cfg))
         if tracks is not None and len(tracks):
             now = tracks.boxes
-            moving_on = ~meets_standing(tracks, cfg)
-            later = [tracks.predicted_boxes(k)[moving_on] for k in range(tracks.predicted.shape[1])]
+            later = tracks.predicted_boxes()
+            later = later[:, ~meets_standing(later, cfg)]
             s1 = min(s1, free_distance(samples, np.vstack([now, later[0]]), cfg.collision_buffer))
             s2 = min(s2, free_distance(samples, np.vstack([now, *later]), cfg.collision_buffer))
         v_safe = safe_speed(speed, s1, s2, cfg)

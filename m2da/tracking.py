@@ -42,10 +42,10 @@ class Tracks:
     def __len__(self) -> int:
         return len(self.ids)
 
-    def predicted_boxes(self, k: int) -> np.ndarray:
-        """Boxes (N, 5) moved to their position at horizon index k, same yaw and size."""
-        boxes = self.boxes.copy()
-        boxes[:, :2] = self.predicted[:, k]
+    def predicted_boxes(self) -> np.ndarray:
+        """Boxes (H, N, 5) moved to their position at each horizon, same yaw and size."""
+        boxes = np.repeat(self.boxes[None], self.predicted.shape[1], axis=0)
+        boxes[:, :, :2] = self.predicted.transpose(1, 0, 2)
         return boxes
 
 

@@ -503,11 +503,11 @@ def test_a_mover_that_would_meet_the_car_where_it_stands_is_not_braked_for():
     """Cars crossing from the left at 6 m/s: one to reach where the car stands in 1 s, which
     braking cannot avoid (`meets_standing`), one to cross 9 m ahead, which it can."""
     at_car = _tracks([[2.0, 6.0, -np.pi / 2, 4.5, 2.0]], velocity=[[0.0, -6.0]])
-    assert meets_standing(at_car, CFG).tolist() == [True]
+    assert meets_standing(at_car.predicted_boxes(), CFG).tolist() == [True]
     drive_on = Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), at_car, 0)
     assert drive_on.reason == "cruise" and drive_on.s2 == pytest.approx(25.0)
     ahead = _tracks([[9.0, 6.0, -np.pi / 2, 4.5, 2.0]], velocity=[[0.0, -6.0]])
-    assert meets_standing(ahead, CFG).tolist() == [False]
+    assert meets_standing(ahead.predicted_boxes(), CFG).tolist() == [False]
     assert Controller(CFG).step(STRAIGHT, 4.0, np.zeros(3), ahead, 0).s2 < 6.0
 
 
