@@ -629,7 +629,7 @@ class Controller:
             if speed < cfg.brake_speed and s1 < cfg.start_gap and target >= cfg.brake_speed:
                 target, reason = 0.0, "obstacle"  # no pulses at the gap's edge
         sign_seen = self.stop_sign.step(traffic[1], stamp)
-        stop = "stop_sign" if self._stop_sign(sign_seen, speed, stamp, reason in ("obstacle", "emergency")) else None
+        stop = "stop_sign" if self._stop_sign(sign_seen, speed, stamp) else None
         if red_light:
             stop = "red_light"
         if stop:
@@ -800,23 +800,18 @@ class Controller:
             return None
         return "gone_on" if self.moved_off >= cfg.commit_after else None
 
-    def _stop_sign(self, seen: bool, speed: float, stamp: int, blocked: bool) -> bool:
+    def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: from when it is first seen
         (held, `Held`) until the car has stood (< STANDING m/s) for `stop_sign_hold` s, seen
-        or not meanwhile, not short of the line (`_short_of_sign`) and not `blocked` (the
-        safety program standing it for an obstacle); then that sign is cleared until it is out
-        of view (not seen). On `long10` route 4 (repetition 3, session 41, the whole-car
-        tracker) the car stood for a car crossing ahead with its centre 7.1 m before the line,
-        outside the zone where a stop counts; the head had fired about 3 m sooner than the
-        expert begins to stop, so the stand was not short of where the ramp reckoned it, it
-        counted, and the car crept on through the zone and ran the sign."""
+        or not meanwhile, not short of the line (`_short_of_sign`); then that sign is cleared
+        until it is out of view (not seen)."""
         if not seen:
             self.stop_sign_cleared = False
         elif not self.stop_sign_cleared:
             self.stop_sign_pending = True
         if not self.stop_sign_pending:
             return False
-        if speed >= STANDING or blocked or self._short_of_sign():
+        if speed >= STANDING or self._short_of_sign():
             self.stopped_since = None
             return True
         self.stopped_since = stamp if self.stopped_since is None else self.stopped_since

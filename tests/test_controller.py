@@ -683,22 +683,6 @@ def test_a_stand_short_of_a_stop_sign_s_line_does_not_count_as_its_stop():
         ControllerConfig(stop_sign_slack=-1.0)
 
 
-def test_a_stand_for_an_obstacle_does_not_count_as_a_stop_sign_s_stop():
-    """Fired at 2 m/s (the expert's stop 3.1 m on), 3 m on a box 4 m ahead stands the car for
-    2 s: the sign still stops it once the box has gone, and clears after stop_sign_hold s more
-    standing."""
-    ctrl, sign, s = Controller(CFG), np.array([0.0, 0.9, 0.0]), 1_000_000_000
-    box = np.array([[4.0, 0.0], [4.0, 0.5], [4.0, -0.5]])
-    ctrl.step(STRAIGHT, 2.0, sign, None, 0)
-    ctrl.step(STRAIGHT, 2.0, sign, None, 3 * s // 2)  # 3 m on
-    held = [ctrl.step(STRAIGHT, 0.0, sign, None, 3 * s // 2 + k * s // 2, box) for k in range(1, 5)]
-    assert {c.reason for c in held} == {"stop_sign"} and all(c.target_speed == 0.0 for c in held)
-    assert ctrl.stop_sign_pending
-    assert ctrl.step(STRAIGHT, 0.0, sign, None, 4 * s).reason == "stop_sign"  # the box gone
-    assert ctrl.step(STRAIGHT, 0.0, sign, None, 5 * s + s // 10).reason == "cruise"  # stood 1.1 s
-    assert not ctrl.stop_sign_pending
-
-
 def test_a_seen_stop_sign_stops_the_car_though_its_output_drops():
     ctrl, sign, gone = Controller(CFG), np.array([0.0, 0.9, 0.0]), np.zeros(3)
     ctrl.step(STRAIGHT, 3.0, sign, None, 0)
