@@ -407,9 +407,10 @@ class ControllerConfig:
     COMFORT_DECEL 2 m/s^2 to 1 m before the line, falls below its speed plus its STOPPING_MARGIN
     of 1.5 m/s: 8.6 m before the line at 4 m/s, 5.0 m at 2.5 m/s; the red light head, from 10 m
     before a light that says stop (LIGHT_LABEL_M), or that. A stop sign's stop counts only
-    in the last 6 m before the line (the car's centre), so a stand more than `stop_sign_slack`
-    m short of where that expert's stop would end (and of the distance still to go) does not
-    count: the car goes on when its plan does and stops again. Those outputs count as on until
+    in the last 6 m before the line (the car's centre), so a stand with more than
+    `stop_sign_slack` m of the stop's distance still to go does not count (the head fires
+    7-9 m before the line whatever the speed): the car goes on when its plan does and stops
+    again. Those outputs count as on until
     they have been below their thresholds for `signal_hold` s; the red light's also once it
     falls under `signal_drop` times
     (after the car has stood for it `red_light_patience` s, longer than a light's 18 s from

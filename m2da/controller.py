@@ -49,8 +49,8 @@ car creep 0.5 m more, until it stood past the line where the light left the band
 on at red. Half the threshold was too little for the next weights: standing 2.7 m back at
 `smoke_0`'s light, `4c2ae314` read 0.35-0.38 at red and 0.21 at green, over half its 0.35, and
 the car stood through two green phases.
-A stop sign, once seen, stops the car whatever its output does next, and a stand short of
-where the expert would have stood does not count as its stop (`Controller._short_of_sign`). Near the line the sign
+A stop sign, once seen, stops the car whatever its output does next, and a stand with more
+than `stop_sign_slack` m of its stop still to go does not count (`Controller._short_of_sign`). Near the line the sign
 or light leaves the signal band's view, and the outputs dropped there for a frame or two:
 each drop ended the stop and the next firing began a fresh `stop_distance`, so the car ran
 stop signs and a red light (`make demo`, `smoke_0`, 89e68105). Our heads learnt the
@@ -565,7 +565,6 @@ class Controller:
         self.stop_sign_pending = False  # seen and not yet stood for
         self.stop_sign_cleared = False
         self.stop_left: float | None = None  # metres still to go while a light or sign stops the car
-        self.expert_left: float | None = None  # metres to where the expert's stop would stand the car
         self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
         self.red_stand_since: int | None = None  # stamp (ns) from which the car has stood for a red light
         self.patience_since: int | None = None  # stamp (ns) of the stand that red_light_patience counts from
@@ -638,7 +637,7 @@ class Controller:
                 first = speed ** 2 / (2 * cfg.stop_decel) if after_stand == "creep" else cfg.light_stop_distance
             target, reason = min(target, self._stop_ramp(speed, dt, stamp, first, stop == "stop_sign")), stop
         else:
-            self.stop_left = self.expert_left = None
+            self.stop_left = None
         self.stamp = stamp
 
         # standing with a stop plan, the plan's direction is noise (its points lie within
@@ -676,33 +675,37 @@ class Controller:
         expert's stop from this speed takes (see the module docstring), less what the car has
         driven since, and none once the car stands (< STANDING m/s): a car its plan stopped at
         the line, with metres of the distance left, rolled over the line at a red light
-        (`long10` route 3). For a stop `sign` a stand more than `stop_sign_slack` m short of
-        the expert's stop (`_short_of_sign`) keeps the distance left."""
+        (`long10` route 3). For a stop `sign` a stand with more than `stop_sign_slack` m
+        still to go (`_short_of_sign`) keeps the distance left."""
         cfg = self.cfg
         if self.stop_left is None:
             since = math.inf if self.stood_stopping is None else (stamp - self.stood_stopping) * 1e-9
             creep = since <= cfg.creep_window
             expert = (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel)
             self.stop_left = min(first, expert) if creep else first
-            self.expert_left = min(first, expert)
         else:
             self.stop_left = max(0.0, self.stop_left - speed * dt)
-            self.expert_left = max(0.0, self.expert_left - speed * dt)
         if speed < STANDING and not (sign and self._short_of_sign()):
             self.stop_left = 0.0
             self.stood_stopping = stamp
         return math.sqrt(2 * cfg.stop_decel * self.stop_left)
 
     def _short_of_sign(self) -> bool:
-        """Whether the car stands short of a stop sign's line: more than `stop_sign_slack` m
-        before where the expert's stop, from the speed the car had when the output fired,
-        would stand it, and with more than that of the stop still to go. The stop sign head
-        learnt where the expert begins to stop (8.6 m before the line at 4 m/s, 2.6 m at
-        1 m/s); on `long10` route 5 (session 18) the learnt plan stood the car 5.6 m before the
-        line, outside the stop zone, the stand counted, and the car crept on through the
-        junction with the output at 0.72-0.99."""
-        slack = self.cfg.stop_sign_slack
-        return self.expert_left is not None and min(self.expert_left, self.stop_left) > slack
+        """Whether the car stands short of a stop sign's line: with more than `stop_sign_slack` m
+        of the stop still to go. The stop sign head fires where the sign looks near, not where
+        the expert's stop from the car's speed would begin: at the 58 firings for stop signs in
+        13 recorded `long10` drives (sessions 37-41), the car's front was 7.0-9.2 m before the
+        line (median 7.7) at 1.5-3.2 m/s, and 55 stands at the end of the ramp's
+        `stop_distance` (8 m) were from 1.1 m before the line to 0.9 m past it. The stop zone
+        ends 3.7 m before the line for the front (6 m for the centre), and for those firings a
+        stand counts only within 1.0-3.2 m of the line. Reckoned from the expert's stop at the
+        car's speed ((v + stop_margin)^2 / (2 stop_decel), 3.6 m at 2.3 m/s), a stand for a
+        crossing car 2.6 m after a firing 7.4 m out counted, and the car crept on through the
+        zone and ran the sign (`long10` route 4, repetition 3, session 41, the whole-car
+        retune). On route 5 (session 18) the learnt plan stood the car 5.6 m before the line,
+        the stand counted, and the car crept on through the junction with the output at
+        0.72-0.99."""
+        return self.stop_left is not None and self.stop_left > self.cfg.stop_sign_slack
 
     def _red_light(self, p: float, speed: float, stamp: int, reach: float) -> bool:
         """Whether the red light output `p` stops the car (`Held`); `reach`: how far ahead the

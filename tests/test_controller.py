@@ -672,13 +672,20 @@ def test_a_stand_short_of_a_stop_sign_s_line_does_not_count_as_its_stop():
     assert on[-1].target_speed == 0.0 and ctrl.stop_left == 0.0
     assert ctrl.step(STRAIGHT * 0.25, 0.0, sign, None, 11 * s).reason == "stop_sign"
     assert ctrl.step(STRAIGHT * 0.25, 0.0, sign, None, 12 * s + s // 10).reason == "cruise"  # stood 1.1 s there
-    # a late firing at 1 m/s (the expert's stop 1.6 m on): a stand 1.5 m on counts
-    late = Controller(CFG)
-    late.step(STRAIGHT, 1.0, sign, None, 0)
-    late.step(STRAIGHT * 0.05, 1.0, sign, None, 3 * s // 2)
-    assert late.step(STRAIGHT * 0.05, 0.0, sign, None, 2 * s).reason == "stop_sign"
-    assert late.step(STRAIGHT * 0.05, 0.0, sign, None, 3 * s + s // 10).reason == "plan_stop"
-    assert not late.stop_sign_pending
+    # `long10` route 4 (session 41): fired at 2.3 m/s, where the expert's stop from that speed
+    # is 3.6 m on, and stood for a crossing car 2.6 m on; the line is about 8 m on whatever the
+    # speed, so that stand does not count either, and one 6.5 m on does
+    slow = Controller(CFG)
+    slow.step(STRAIGHT, 2.3, sign, None, 0)
+    slow.step(STRAIGHT, 2.3, sign, None, 1_130_000_000)  # 2.6 m
+    assert slow.step(STRAIGHT, 0.0, sign, None, 2 * s).reason == "stop_sign"
+    assert slow.step(STRAIGHT, 0.0, sign, None, 3 * s + s // 10).reason == "stop_sign"
+    assert slow.stop_sign_pending and slow.stop_left == pytest.approx(5.4, abs=0.01)
+    slow.step(STRAIGHT, 1.0, sign, None, 4 * s)
+    slow.step(STRAIGHT, 1.0, sign, None, 7 * s + s // 2)  # 3.5 m more: 1.9 m still to go
+    assert slow.step(STRAIGHT, 0.0, sign, None, 8 * s).reason == "stop_sign" and slow.stop_left == 0.0
+    assert slow.step(STRAIGHT, 0.0, sign, None, 9 * s + s // 10).reason == "cruise"
+    assert not slow.stop_sign_pending
     with pytest.raises(ConfigError, match="controller.stop_sign_slack"):
         ControllerConfig(stop_sign_slack=-1.0)
 
