@@ -674,7 +674,7 @@ def test_a_stand_short_of_a_stop_sign_s_line_does_not_count_as_its_stop():
     assert ctrl.step(STRAIGHT * 0.25, 0.0, sign, None, 12 * s + s // 10).reason == "cruise"  # stood 1.1 s there
     # `long10` route 4 (session 41): fired at 2.3 m/s, where the expert's stop from that speed
     # is 3.6 m on, and stood for a crossing car 2.6 m on; the line is about 8 m on whatever the
-    # speed, so that stand does not count either, and one 6.5 m on does
+    # speed, so that stand does not count either, and one 6.1 m on (1.9 m left) does
     slow = Controller(CFG)
     slow.step(STRAIGHT, 2.3, sign, None, 0)
     slow.step(STRAIGHT, 2.3, sign, None, 1_130_000_000)  # 2.6 m
