@@ -29,6 +29,7 @@ from .messages import Control, Plan, State, Traffic
 from .session import open_session
 
 KEEP_PENDING = 64  # stamps whose partial answers are kept
+MATCH_POLL_S = 0.01  # how often wait_for_service looks for the service's subscriptions
 
 
 @dataclass
@@ -240,6 +241,10 @@ class M2DAClient:
             return set(self._services)
 
     def wait_for_service(self, timeout: float) -> bool:
+        """True once a service is up and its subscriptions have reached every sensor publisher
+        of this client: a frame sent before that can lose a part on the way (no subscriber is
+        known yet, so Zenoh sends it nowhere) and be answered with a `stale_input` brake.
+        False if that has not happened within `timeout` seconds."""
         deadline = time.monotonic() + timeout
         with self._lock:
             while not self._services:
@@ -247,7 +252,11 @@ class M2DAClient:
                 if left <= 0:
                     return False
                 self._lock.wait(left)
-            return True
+        while not all(pub.matching_status.matching for pub in self._pubs.values()):
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(MATCH_POLL_S)
+        return True
 
     def info(self, timeout: float = 2.0) -> list[dict]:
         """Every reachable service's `info` (model, checkpoint digest, counters, latencies)."""

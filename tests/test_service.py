@@ -153,3 +153,24 @@ def test_lockstep_clients_block_on_a_full_queue_instead_of_dropping_sensor_messa
     for block, wanted in ((False, zenoh.CongestionControl.DROP), (True, zenoh.CongestionControl.BLOCK)):
         with M2DAClient("car-3", zenoh_config(listen=[endpoint(free_port())]), block=block) as c:
             assert all(p.congestion_control == wanted for p in c._pubs.values())
+
+
+def test_a_client_waits_for_the_services_sensor_subscriptions_not_only_its_token():
+    """A service whose token has reached the client but whose subscriptions have not: a frame
+    sent then would be lost, so wait_for_service must not return until they have."""
+    from client.keys import SENSOR_TOPICS, Keys
+
+    keys, port = Keys(), free_port()
+    with zenoh.open(zenoh_config(listen=[endpoint(port)])) as service_side:
+        token = service_side.liveliness().declare_token(keys.service("half-up"))
+        config = zenoh_config(listen=[endpoint(free_port())], connect=[endpoint(port)])
+        with M2DAClient("car-4", config) as c:
+            assert not c.wait_for_service(1.0)
+            assert c.services == {"m2da/@service/half-up"}
+            subs = [service_side.declare_subscriber(keys.all_vehicles(t), lambda s: None) for t in SENSOR_TOPICS[:-1]]
+            assert not c.wait_for_service(1.0)  # the state subscription is still missing
+            subs.append(service_side.declare_subscriber(keys.all_vehicles(SENSOR_TOPICS[-1]), lambda s: None))
+            assert c.wait_for_service(10)
+        for sub in subs:
+            sub.undeclare()
+        token.undeclare()
