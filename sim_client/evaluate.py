@@ -58,6 +58,7 @@ from .run import SUITES, ExpertAgent, Recording, failed_routes, run_suite, suite
 from .service_agent import ANSWER_TIMEOUT_S, ServiceAgent
 
 SOURCE = ("m2da", "sim_client", "service", "client")  # the packages whose code a drive runs
+PRECISIONS = ("auto", "fp32", "bf16")  # m2da-service --precision (sim_client does not import service)
 
 
 class PartsFailed(RuntimeError):
@@ -69,20 +70,28 @@ class Serving:
     """How checkpoints are served. connect: the endpoint of a service already running (one
     checkpoint; e.g. on a GPU host), instead of one started on loopback for each checkpoint
     on `device`; vehicle: the id this process drives as; workers: route parts driven at once
-    (with by_route), each by a child process as its own vehicle."""
+    (with by_route), each by a child process as its own vehicle. precision: the services'
+    (`m2da-service --precision`); other than 'auto', it is part of the results' setup, and a
+    service at `connect` must run it: fp32 and bf16 round differently, and drives part."""
 
     connect: str | None = None
     vehicle: str = "ego"
     workers: int = 1
     device: str = "cpu"
+    precision: str = "auto"
 
     def service_args(self) -> tuple[str, ...]:
-        return ("--device", self.device)
+        return ("--device", self.device, "--precision", self.precision)
+
+    def setup(self) -> dict:
+        """What of the serving makes other results: the precision, where one is asked for."""
+        return {} if self.precision == "auto" else {"precision": self.precision}
 
     def service(self, checkpoint: str):
         """A context manager yielding (client, info) of the service that serves `checkpoint`."""
         if self.connect:
-            return running_service(self.connect, checkpoint, self.vehicle)
+            wanted = None if self.precision == "auto" else self.precision
+            return running_service(self.connect, checkpoint, self.vehicle, precision=wanted)
         return local_service(checkpoint, extra_args=self.service_args(), vehicle=self.vehicle)
 
 
@@ -129,7 +138,8 @@ def evaluate(checkpoints: list[str], suite: str, repetitions: int, out_dir: Path
         write(paths[0], run_suite(routes, ExpertAgent, driven, time_limit_s=time_limit_s), setup)
     for ckpt in checkpoints:
         path = out_dir / f"{Path(ckpt).stem}_{name}{suffix}.json"
-        of_this = {**setup, "checkpoint_digest": checkpoint_digest(ckpt)}  # other weights at that path: run again
+        of_this = {**setup, "checkpoint_digest": checkpoint_digest(ckpt),  # other weights at that path: run again
+                   **serving.setup()}
         if not done(path, of_this):
             with serving.service(ckpt) as (client, info):
                 if not info["checkpoint"].get("trained"):
@@ -167,6 +177,7 @@ def drive_parts(checkpoints: list[str], suite: str, repetitions: int, out_dir: P
                        str(answer_timeout_s), "--connect", endpoint, "--vehicle", f"ego{i}",
                        *(["--time-limit", str(time_limit_s)] if time_limit_s is not None else []),
                        *(["--repetition", str(repetition)] if repetition is not None else []),
+                       *(["--precision", serving.precision] if serving.precision != "auto" else []),
                        *(["--record"] if record else [])]
                 jobs.append((cmd, part / f"{Path(ckpt).stem}.log"))
             failed = run_children(jobs, serving.workers, f"{Path(ckpt).stem} on {suite}")
@@ -276,6 +287,10 @@ def main(argv: list[str] | None = None) -> int:
                              "its weights) instead of starting one on loopback")
     parser.add_argument("--vehicle", default="ego", help="the vehicle id to drive as")
     parser.add_argument("--device", default="cpu", help="where the services started here run the model (cuda, ...)")
+    parser.add_argument("--precision", choices=PRECISIONS, default="auto",
+                        help="the services' precision (auto: bf16 where the CPU runs it natively); with --connect, "
+                             "the one the service there must run. Results of one CPU compare with another's only "
+                             "in the same precision")
     args = parser.parse_args(argv)
     missing = [c for c in args.checkpoints if not Path(c).is_file()]
     if missing:
@@ -297,7 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         paths = evaluate(args.checkpoints, args.suite, args.repetitions, args.out_dir, args.time_limit, args.only,
                          args.answer_timeout, args.record, args.by_route,
-                         Serving(args.connect, args.vehicle, args.workers, args.device), args.repetition)
+                         Serving(args.connect, args.vehicle, args.workers, args.device, args.precision),
+                         args.repetition)
         text = table(paths)
     except (ServiceExited, ResultsError, PartsFailed) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)

@@ -187,6 +187,22 @@ def test_a_service_with_other_weights_fails_each_part_by_name(tiny_checkpoint, t
     assert f"serves weights of digest {digest(tiny_checkpoint)[:12]}, not {other}" in log
 
 
+def test_a_precision_asked_for_is_served_kept_in_the_setup_and_required_of_a_connected_service(tiny_checkpoint,
+                                                                                                 tmp_path):
+    from sim_client.local_service import ServiceExited, free_port, local_service, running_service
+
+    args = [str(tiny_checkpoint), "--suite", "smoke", "--only", "0", "--repetitions", "1", "--time-limit", "0.5",
+            "--answer-timeout", "60", "--out-dir", str(tmp_path), "--precision", "fp32"]
+    assert main(args) == 0
+    served = json.loads((tmp_path / "tiny_smoke.json").read_text())
+    assert served["evaluation"]["precision"] == "fp32" and served["service"][0]["precision"] == "fp32"
+    port = free_port()
+    with local_service(str(tiny_checkpoint), extra_args=("--precision", "fp32"), port=port):
+        with pytest.raises(ServiceExited, match=r"runs precision 'fp32', not 'bf16'"):
+            with running_service(f"tcp/127.0.0.1:{port}", str(tiny_checkpoint), vehicle="car-p", precision="bf16"):
+                pass
+
+
 def test_workers_need_by_route_and_connect_an_endpoint(tiny_checkpoint, capsys):
     with pytest.raises(SystemExit):
         main([str(tiny_checkpoint), "--workers", "2"])
