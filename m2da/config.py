@@ -410,7 +410,10 @@ class ControllerConfig:
     in the last 6 m before the line (the car's centre), so a stand with more than
     `stop_sign_slack` m of the stop's distance still to go does not count (the head fires
     7-9 m before the line whatever the speed): the car goes on when its plan does and stops
-    again. Those outputs count as on until
+    again. A stop sign firing whose output falls under `stop_sign_threshold` before it has
+    once read `stop_sign_confirm` is a glimpse, and its stop is dropped once the output has
+    been under the threshold for `stop_sign_glimpse` s (confirm 0: none is). Those
+    outputs count as on until
     they have been below their thresholds for `signal_hold` s; the red light's also once it
     falls under `signal_drop` times
     (after the car has stood for it `red_light_patience` s, longer than a light's 18 s from
@@ -475,6 +478,8 @@ class ControllerConfig:
     stop_sign_threshold: float = 0.5
     stop_sign_hold: float = 1.0
     stop_sign_slack: float = 2.0
+    stop_sign_confirm: float = 0.75
+    stop_sign_glimpse: float = 0.25
     stop_decel: float = 2.0
     stop_distance: float = 8.0
     light_stop_distance: float = 8.0
@@ -520,6 +525,9 @@ class ControllerConfig:
         _check(self.safety_dt > 0 and self.max_accel > 0 and self.max_speed > 0, "controller.safety",
                (self.safety_dt, self.max_accel, self.max_speed), "positive t, a_max and v_max")
         _check(self.stop_sign_slack >= 0, "controller.stop_sign_slack", self.stop_sign_slack, ">= 0 m")
+        _check(0 <= self.stop_sign_confirm <= 1, "controller.stop_sign_confirm", self.stop_sign_confirm,
+               "in [0, 1] (0: every firing stops the car)")
+        _check(self.stop_sign_glimpse >= 0, "controller.stop_sign_glimpse", self.stop_sign_glimpse, ">= 0 s")
         _check(self.stop_decel > 0, "controller.stop_decel", self.stop_decel, "> 0 m/s^2")
         _check(self.stop_distance >= 0, "controller.stop_distance", self.stop_distance, ">= 0 m")
         _check(self.light_stop_distance >= 0, "controller.light_stop_distance", self.light_stop_distance, ">= 0 m")

@@ -49,8 +49,10 @@ car creep 0.5 m more, until it stood past the line where the light left the band
 on at red. Half the threshold was too little for the next weights: standing 2.7 m back at
 `smoke_0`'s light, `4c2ae314` read 0.35-0.38 at red and 0.21 at green, over half its 0.35, and
 the car stood through two green phases.
-A stop sign, once seen, stops the car whatever its output does next, and a stand with more
-than `stop_sign_slack` m of its stop still to go does not count (`Controller._short_of_sign`). Near the line the sign
+A stop sign, once seen and confirmed (its output has read `stop_sign_confirm`; a glimpse
+under it that falls away for `stop_sign_glimpse` s stops nothing), stops the car whatever its output does next, and a
+stand with more than `stop_sign_slack` m of its stop still to go does not count
+(`Controller._short_of_sign`). Near the line the sign
 or light leaves the signal band's view, and the outputs dropped there for a frame or two:
 each drop ended the stop and the next firing began a fresh `stop_distance`, so the car ran
 stop signs and a red light (`make demo`, `smoke_0`, 89e68105). Our heads learnt the
@@ -564,6 +566,9 @@ class Controller:
         self.stopped_since: int | None = None
         self.stop_sign_pending = False  # seen and not yet stood for
         self.stop_sign_cleared = False
+        self.stop_sign_peak = 0.0  # the highest stop sign output since the pending stop began
+        self.stop_sign_glimpse = False  # a pending stop dropped as a glimpse: wait for the output to fire again
+        self.stop_sign_under: int | None = None  # stamp (ns) from which an unconfirmed stop's output is under it
         self.stop_left: float | None = None  # metres still to go while a light or sign stops the car
         self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
         self.red_stand_since: int | None = None  # stamp (ns) from which the car has stood for a red light
@@ -628,7 +633,7 @@ class Controller:
             if speed < cfg.brake_speed and s1 < cfg.start_gap and target >= cfg.brake_speed:
                 target, reason = 0.0, "obstacle"  # no pulses at the gap's edge
         sign_seen = self.stop_sign.step(traffic[1], stamp)
-        stop = "stop_sign" if self._stop_sign(sign_seen, speed, stamp) else None
+        stop = "stop_sign" if self._stop_sign(sign_seen, float(traffic[1]), speed, stamp) else None
         if red_light:
             stop = "red_light"
         if stop:
@@ -803,17 +808,37 @@ class Controller:
             return None
         return "gone_on" if self.moved_off >= cfg.commit_after else None
 
-    def _stop_sign(self, seen: bool, speed: float, stamp: int) -> bool:
+    def _stop_sign(self, seen: bool, p: float, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: from when it is first seen
         (held, `Held`) until the car has stood (< STANDING m/s) for `stop_sign_hold` s, seen
         or not meanwhile, not short of the line (`_short_of_sign`); then that sign is cleared
-        until it is out of view (not seen)."""
+        until it is out of view (not seen). A glimpse is not a sign: a stop whose output `p`
+        falls under its threshold before it has once reached `stop_sign_confirm` is dropped,
+        until the output fires again; one that falls for less than `stop_sign_glimpse` s is
+        the same firing (a frame at 0.24 amid 0.28 and 0.52 at route 2's sign at 154.45 s). In
+        session 43's drives of `long10` routes 1 and 2
+        (repetition 3, `b03898fc`), each of the 9 firings 7.3-7.9 m before a stop sign's line
+        read 0.99-1.00 within its run; the 4 before junctions with no sign or at green read
+        0.29-0.58 for at most 0.8 s, and each stood the car 1.5 s with its front 3.3-3.5 m
+        inside the junction (route 1 at 39.8 and 213.5 s, route 2 at 249.6 and 405.4 s)."""
+        cfg = self.cfg
         if not seen:
-            self.stop_sign_cleared = False
-        elif not self.stop_sign_cleared:
-            self.stop_sign_pending = True
+            self.stop_sign_cleared = self.stop_sign_glimpse = False
+        elif not self.stop_sign_cleared and not (self.stop_sign_glimpse and p < cfg.stop_sign_threshold):
+            if not self.stop_sign_pending:
+                self.stop_sign_peak, self.stop_sign_under = 0.0, None
+            self.stop_sign_pending, self.stop_sign_glimpse = True, False
         if not self.stop_sign_pending:
             return False
+        self.stop_sign_peak = max(self.stop_sign_peak, p)
+        if self.stop_sign_peak < cfg.stop_sign_confirm:
+            if p >= cfg.stop_sign_threshold:
+                self.stop_sign_under = None
+            elif self.stop_sign_under is None:
+                self.stop_sign_under = stamp
+            if self.stop_sign_under is not None and (stamp - self.stop_sign_under) * 1e-9 >= cfg.stop_sign_glimpse:
+                self.stop_sign_pending, self.stop_sign_glimpse, self.stopped_since = False, True, None
+                return False
         if speed >= STANDING or self._short_of_sign():
             self.stopped_since = None
             return True

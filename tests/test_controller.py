@@ -700,6 +700,32 @@ def test_a_seen_stop_sign_stops_the_car_though_its_output_drops():
     assert ctrl.step(STRAIGHT, 0.0, gone, None, 3_600_000_000).reason == "cruise"  # stood 1.1 s
 
 
+def test_a_stop_sign_glimpse_under_stop_sign_confirm_stops_nothing_once_it_falls():
+    # `long10` route 1 (session 43): 0.25-0.47 for a frame or two before a junction with no
+    # sign stood the car 3.3 m inside it; a stop sign's firing reads 0.99-1.00 within its run
+    ctrl, s = Controller(CFG), 50_000_000  # a frame
+    glimpse, weak, gone = np.array([0.0, 0.6, 0.0]), np.array([0.0, 0.4, 0.0]), np.array([0.0, 0.1, 0.0])
+    assert ctrl.step(STRAIGHT, 3.0, glimpse, None, 0).reason == "stop_sign"
+    for k in range(1, 6):  # under the threshold for 0.2 s, less than stop_sign_glimpse: the same firing
+        assert ctrl.step(STRAIGHT, 3.0, gone, None, k * s).reason == "stop_sign"
+    assert ctrl.step(STRAIGHT, 3.0, gone, None, 6 * s).reason == "cruise" and ctrl.stop_left is None
+    # still held as seen, but under the threshold: no stop until it fires again
+    assert ctrl.step(STRAIGHT, 3.0, weak, None, 7 * s).reason == "cruise"
+    assert ctrl.step(STRAIGHT, 3.0, glimpse, None, 8 * s).reason == "stop_sign"
+    assert ctrl.stop_left == pytest.approx(CFG.stop_distance)  # a stop of its own, from here
+    # a sign: it reaches stop_sign_confirm, and then stops the car whatever the output does
+    assert ctrl.step(STRAIGHT, 3.0, np.array([0.0, 0.95, 0.0]), None, 9 * s).reason == "stop_sign"
+    assert all(ctrl.step(STRAIGHT, 3.0, gone, None, k * s).reason == "stop_sign" for k in range(10, 40))
+    for confirm, glimpse_s in ((0.0, 0.25), (0.75, 10.0)):  # off: every firing stops the car
+        off = Controller(ControllerConfig(stop_sign_confirm=confirm, stop_sign_glimpse=glimpse_s))
+        off.step(STRAIGHT, 3.0, glimpse, None, 0)
+        assert all(off.step(STRAIGHT, 3.0, gone, None, k * s).reason == "stop_sign" for k in range(1, 40))
+    with pytest.raises(ConfigError, match="controller.stop_sign_confirm"):
+        ControllerConfig(stop_sign_confirm=1.5)
+    with pytest.raises(ConfigError, match="controller.stop_sign_glimpse"):
+        ControllerConfig(stop_sign_glimpse=-0.1)
+
+
 def test_bad_plan_is_rejected():
     with pytest.raises(ValueError, match=r"shape \(10,\)"):
         Controller(CFG).step(np.zeros(10), 0.0, np.zeros(3), None, 0)
