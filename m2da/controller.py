@@ -816,11 +816,12 @@ class Controller:
         falls under its threshold before it has once reached `stop_sign_confirm` is dropped,
         until the output fires again; one that falls for less than `stop_sign_glimpse` s is
         the same firing (a frame at 0.24 amid 0.28 and 0.52 at route 2's sign at 154.45 s). In
-        session 43's drives of `long10` routes 1 and 2
-        (repetition 3, `b03898fc`), each of the 9 firings 7.3-7.9 m before a stop sign's line
-        read 0.99-1.00 within its run; the 4 before junctions with no sign or at green read
-        0.29-0.58 for at most 0.8 s, and each stood the car 1.5 s with its front 3.3-3.5 m
-        inside the junction (route 1 at 39.8 and 213.5 s, route 2 at 249.6 and 405.4 s)."""
+        session 43's drives of `long10` routes 1, 2, 5 and 6 (repetition 3, `b03898fc`), each
+        of the 29 firings 7.0-8.1 m before a stop sign's line read 0.99-1.00 within its run
+        (two came a frame after a first one at 0.25-0.28); the 13 at six junctions with no
+        sign or at green read 0.25-0.58 for at most 0.8 s, and five of them stood the car
+        1.5 s with its front 2.9-6.0 m inside the junction (route 1 at 39.8 and 213.5 s,
+        route 2 at 249.6 and 405.4 s, route 5 at 357.4 s)."""
         cfg = self.cfg
         if not seen:
             self.stop_sign_cleared = self.stop_sign_glimpse = False
