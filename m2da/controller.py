@@ -50,9 +50,9 @@ on at red. Half the threshold was too little for the next weights: standing 2.7 
 `smoke_0`'s light, `4c2ae314` read 0.35-0.38 at red and 0.21 at green, over half its 0.35, and
 the car stood through two green phases.
 A stop sign, once seen and confirmed (its output has read `stop_sign_confirm`; a glimpse
-under it that falls away for `stop_sign_glimpse` s stops nothing), stops the car whatever its output does next, and a
-stand with more than `stop_sign_slack` m of its stop still to go does not count
-(`Controller._short_of_sign`). Near the line the sign
+under that which falls away for `stop_sign_glimpse` s stops nothing), stops the car whatever
+its output does next, and a stand with more than `stop_sign_slack` m of its stop still to go
+does not count (`Controller._short_of_sign`). Near the line the sign
 or light leaves the signal band's view, and the outputs dropped there for a frame or two:
 each drop ended the stop and the next firing began a fresh `stop_distance`, so the car ran
 stop signs and a red light (`make demo`, `smoke_0`, 89e68105). Our heads learnt the
