@@ -567,7 +567,6 @@ class Controller:
         self.stop_sign_pending = False  # seen and not yet stood for
         self.stop_sign_cleared = False
         self.stop_sign_peak = 0.0  # the highest stop sign output since the pending stop began
-        self.stop_sign_glimpse = False  # a pending stop dropped as a glimpse: wait for the output to fire again
         self.stop_sign_under: int | None = None  # stamp (ns) from which an unconfirmed stop's output is under it
         self.stop_left: float | None = None  # metres still to go while a light or sign stops the car
         self.stood_stopping: int | None = None  # stamp (ns) at which the car last stood for one
@@ -824,11 +823,9 @@ class Controller:
         route 2 at 249.6 and 405.4 s, route 5 at 357.4 s)."""
         cfg = self.cfg
         if not seen:
-            self.stop_sign_cleared = self.stop_sign_glimpse = False
-        elif not self.stop_sign_cleared and not (self.stop_sign_glimpse and p < cfg.stop_sign_threshold):
-            if not self.stop_sign_pending:
-                self.stop_sign_peak, self.stop_sign_under = 0.0, None
-            self.stop_sign_pending, self.stop_sign_glimpse = True, False
+            self.stop_sign_cleared = False
+        elif not self.stop_sign_cleared and not self.stop_sign_pending and p >= cfg.stop_sign_threshold:
+            self.stop_sign_pending, self.stop_sign_peak, self.stop_sign_under = True, 0.0, None
         if not self.stop_sign_pending:
             return False
         self.stop_sign_peak = max(self.stop_sign_peak, p)
@@ -838,7 +835,7 @@ class Controller:
             elif self.stop_sign_under is None:
                 self.stop_sign_under = stamp
             if self.stop_sign_under is not None and (stamp - self.stop_sign_under) * 1e-9 >= cfg.stop_sign_glimpse:
-                self.stop_sign_pending, self.stop_sign_glimpse, self.stopped_since = False, True, None
+                self.stop_sign_pending, self.stopped_since = False, None
                 return False
         if speed >= STANDING or self._short_of_sign():
             self.stopped_since = None

@@ -90,8 +90,7 @@ class Serving:
     def service(self, checkpoint: str):
         """A context manager yielding (client, info) of the service that serves `checkpoint`."""
         if self.connect:
-            wanted = None if self.precision == "auto" else self.precision
-            return running_service(self.connect, checkpoint, self.vehicle, precision=wanted)
+            return running_service(self.connect, checkpoint, self.vehicle, precision=self.precision)
         return local_service(checkpoint, extra_args=self.service_args(), vehicle=self.vehicle)
 
 
@@ -177,7 +176,7 @@ def drive_parts(checkpoints: list[str], suite: str, repetitions: int, out_dir: P
                        str(answer_timeout_s), "--connect", endpoint, "--vehicle", f"ego{i}",
                        *(["--time-limit", str(time_limit_s)] if time_limit_s is not None else []),
                        *(["--repetition", str(repetition)] if repetition is not None else []),
-                       *(["--precision", serving.precision] if serving.precision != "auto" else []),
+                       "--precision", serving.precision,
                        *(["--record"] if record else [])]
                 jobs.append((cmd, part / f"{Path(ckpt).stem}.log"))
             failed = run_children(jobs, serving.workers, f"{Path(ckpt).stem} on {suite}")

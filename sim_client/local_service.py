@@ -86,11 +86,11 @@ def local_service(checkpoint: str, init_untrained: str | None = None, extra_args
 
 @contextmanager
 def running_service(endpoint: str, checkpoint: str, vehicle: str = "ego", wait_s: float = 60.0,
-                    precision: str | None = None):
+                    precision: str = "auto"):
     """Yields (client, info) of the one service reachable at `endpoint` once it is up; a
     ServiceExited if none answers within `wait_s`, if several do, if it serves other
     weights than `checkpoint` (its sha256 digest, as the service reports it), or if it runs
-    another precision than `precision` (fp32 or bf16; None: any)."""
+    another precision than `precision` (fp32 or bf16; 'auto': whichever it chose)."""
     want = checkpoint_digest(checkpoint)
     with lockstep_client(vehicle, endpoint) as client:
         if not client.wait_for_service(wait_s):
@@ -103,7 +103,7 @@ def running_service(endpoint: str, checkpoint: str, vehicle: str = "ego", wait_s
         if served != want:
             raise ServiceExited(f"the service at {endpoint} serves weights of digest {str(served)[:12]}, "
                                 f"not {checkpoint} ({want[:12]})")
-        if precision is not None and infos[0].get("precision") != precision:
+        if precision != "auto" and infos[0].get("precision") != precision:
             raise ServiceExited(f"the service at {endpoint} runs precision {infos[0].get('precision')!r}, "
                                 f"not {precision!r}")
         yield client, infos[0]
