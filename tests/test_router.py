@@ -15,7 +15,11 @@ STEPS = 6
 
 
 def drive(vehicle: str, spec: dict, router: int, out: dict) -> None:
-    with M2DAClient(vehicle, zenoh_config("client", connect=[endpoint(router)])) as client:
+    # lockstep, so its sensor messages block on a full queue as `m2da-sim --agent service` does:
+    # dropped, all five parts of a frame were lost beside the other vehicle's (once in CI, and
+    # in 1 of 160 frames of two vehicles sent through a router to a slow subscriber), and such a
+    # frame is never answered
+    with M2DAClient(vehicle, zenoh_config("client", connect=[endpoint(router)]), block=True) as client:
         if not client.wait_for_service(60):
             out[vehicle] = "no service"
             return

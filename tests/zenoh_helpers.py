@@ -38,16 +38,24 @@ def endpoint(port: int) -> str:
 
 @contextmanager
 def running(args: list[str]):
-    """A `python -m ...` subprocess, SIGTERMed at the end; its exit code must be 0."""
+    """A `python -m ...` subprocess, SIGTERMed at the end; its exit code must be 0. A failure
+    inside the block carries the end of the process's log, which often says why."""
     proc = subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     try:
         yield proc
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=30)
-        assert proc.returncode == 0, f"{args[0]} exited with {proc.returncode}:\n{out[-3000:]}"
+    except BaseException as exc:
+        exc.add_note(f"{args[0]}'s log:\n{stop(proc)[-3000:]}")
+        raise
+    out = stop(proc)
+    assert proc.returncode == 0, f"{args[0]} exited with {proc.returncode}:\n{out[-3000:]}"
+
+
+def stop(proc: subprocess.Popen) -> str:
+    """SIGTERM the process if it still runs; its output."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    return proc.communicate(timeout=30)[0]
 
 
 def sensor_frame(stamp: int, rng: np.random.Generator, size=(600, 800), points: int = 3000) -> Frame:
