@@ -27,12 +27,21 @@ def service(tiny_checkpoint):
         yield port, proc
 
 
+def connected(service, vehicle: str, block: bool) -> M2DAClient:
+    port, _ = service
+    c = M2DAClient(vehicle, zenoh_config(listen=[endpoint(free_port())], connect=[endpoint(port)]), block=block)
+    if not c.wait_for_service(60):
+        c.close()
+        raise AssertionError("the service did not come up")
+    return c
+
+
 @pytest.fixture
 def client(service):
-    port, _ = service
-    config = zenoh_config(listen=[endpoint(free_port())], connect=[endpoint(port)])
-    with M2DAClient("car-1", config) as c:
-        assert c.wait_for_service(60), "the service did not come up"
+    """A vehicle that waits for each answer, so its sensor messages block on a full queue as
+    a lockstep `m2da-sim --agent service` does rather than drop (a frame dropped whole is
+    never answered)."""
+    with connected(service, "car-1", block=True) as c:
         yield c
 
 
@@ -127,26 +136,27 @@ def test_liveliness_ends_when_the_service_stops(tiny_checkpoint):
             assert proc.wait(60) == 0  # a clean exit, not a second signal from the fixture
 
 
-def test_a_realtime_drive_keeps_wall_clock_pace_and_brakes_on_stale_controls(client):
+def test_a_realtime_drive_keeps_wall_clock_pace_and_brakes_on_stale_controls(service):
     from sim_client.run import load_suite, run_route
     from sim_client.service_agent import ServiceAgent
     from sim_client.vehicle import DT
 
-    route = load_suite("smoke")[0]
-    agent = ServiceAgent(client, realtime=True)
-    t0 = time.monotonic()
-    run_route(route, agent, time_limit_s=1.0)
-    elapsed, report = time.monotonic() - t0, agent.report()
-    assert report["mode"] == "realtime" and report["frames"] in (20, 21)
-    assert elapsed >= 0.9 * report["frames"] * DT  # paced by the clock, not by the answers
-    applied = sum(report["reasons"].values())
-    assert applied >= 1 and applied + report["no_answer"] == report["frames"]
-    assert report["latency_ms"]["p50"] > 0
+    with connected(service, "car-1", block=False) as client:  # real time drops a late frame, as m2da-sim does
+        route = load_suite("smoke")[0]
+        agent = ServiceAgent(client, realtime=True)
+        t0 = time.monotonic()
+        run_route(route, agent, time_limit_s=1.0)
+        elapsed, report = time.monotonic() - t0, agent.report()
+        assert report["mode"] == "realtime" and report["frames"] in (20, 21)
+        assert elapsed >= 0.9 * report["frames"] * DT  # paced by the clock, not by the answers
+        applied = sum(report["reasons"].values())
+        assert applied >= 1 and applied + report["no_answer"] == report["frames"]
+        assert report["latency_ms"]["p50"] > 0
 
-    # no answer can be as fresh as the frame just sent: every step brakes, and is counted
-    strict = ServiceAgent(client, realtime=True, max_age_s=1e-9)
-    run_route(route, strict, time_limit_s=0.5)
-    assert strict.report()["no_answer"] == strict.report()["frames"] and not strict.report()["reasons"]
+        # no answer can be as fresh as the frame just sent: every step brakes, and is counted
+        strict = ServiceAgent(client, realtime=True, max_age_s=1e-9)
+        run_route(route, strict, time_limit_s=0.5)
+        assert strict.report()["no_answer"] == strict.report()["frames"] and not strict.report()["reasons"]
 
 
 def test_lockstep_clients_block_on_a_full_queue_instead_of_dropping_sensor_messages():
