@@ -5,9 +5,10 @@
 Writes the checkpoint (weights int8 per output channel, see `m2da.checkpoint`) and, beside it,
 `<name>.md`: the data, the commands, wall time, the validation figures of both runs (and of
 the runs its --init weights came from), whether the model's outputs depend on its inputs at
-all (`m2da.probe`), the red light / stop sign thresholds chosen on validation frames (written
-into the shipped controller config, today's `ControllerConfig` otherwise: it is not trained,
-and the run's copy is the one of its training day), what the red light output reads while the
+all (`m2da.probe`), the red light / stop sign thresholds and the stop sign's confirm level
+chosen on validation frames (written into the shipped controller config, today's
+`ControllerConfig` otherwise: it is not trained, and the run's copy is the one of its
+training day), what the red light output reads while the
 car stands at red, at green after a red stand and elsewhere, the object map's detection
 threshold chosen the same way and how well it then finds the labelled agents (an object map
 that finds none leaves the tracker the LiDAR's clusters, `config.LIDAR_TRACKING`), and what
@@ -42,6 +43,7 @@ CARD_FRAMES = 32  # validation frames the int8 / bf16 comparison runs on
 CALIBRATION_PER_EPISODE = 1000  # at most this many frames of each validation episode choose the thresholds: 40
 # left 200 frames with 34 red lights in session 15, too few to tell 0.3 from 0.5 (F1 0.87 and 0.86 on all 463)
 THRESHOLDS = np.round(np.arange(0.1, 0.91, 0.05), 2)  # stop and detection thresholds tried
+CONFIRM_RECALL = 0.95  # the stop sign's confirm level is one this share of the validation's sign approaches reach
 MATCH_M = 2.0  # a detection within this distance of a labelled agent finds it
 MIN_PRECISION = 0.5  # a calibrated threshold must be right at least as often as wrong: each false
 # detection or stop brakes the car for nothing (an object map at precision 0.01 stood it on 3 of 5 routes)
@@ -125,6 +127,59 @@ def calibrate_stops(outputs: dict[str, np.ndarray], cfg) -> dict[str, dict]:
         out[name] = {"chosen": best or at_config, "config": at_config, "learnt": best is not None,
                      "frames": len(labels), "positives": int(labels[:, k].sum())}
     return out
+
+
+def runs(mask: np.ndarray, episode: np.ndarray) -> np.ndarray:
+    """mask (F,) bool and episode (F,) int -> each frame's run number (0, 1, ...: runs of
+    consecutive masked frames, one never spanning two episodes), -1 where unmasked."""
+    new_episode = np.concatenate([[True], episode[1:] != episode[:-1]])
+    starts = mask & (new_episode | ~np.concatenate([[False], mask[:-1]]))
+    return np.where(mask, np.cumsum(starts) - 1, -1)
+
+
+def run_peaks(prob: np.ndarray, run: np.ndarray) -> np.ndarray:
+    """The highest `prob` of each run of `runs` (R,)."""
+    return np.array([prob[run == k].max() for k in range(run.max(initial=-1) + 1)])
+
+
+def share_reaching(peaks: np.ndarray, level: float) -> float | None:
+    """The share of `peaks` at or over `level`; None for none."""
+    return float(np.mean(peaks >= level)) if len(peaks) else None
+
+
+def calibrate_confirm(prob: np.ndarray, label: np.ndarray, episode: np.ndarray, threshold: float,
+                      default: float) -> dict:
+    """The controller's `stop_sign_confirm` from validation frames: the stop sign output prob
+    (F,), its label (F,) bool and each frame's episode (F,). The highest value in THRESHOLDS,
+    at or over `threshold`, that the output reaches on at least CONFIRM_RECALL of the sign
+    approaches (runs of labelled frames): a firing that falls away before reading it is taken
+    for a glimpse and stops nothing. Beside it, the firings on unlabelled frames (runs at or
+    over `threshold`) and the share of them that reach it, and the same at `default`. With no
+    approach, or too few reaching `threshold`, `default` is kept ('learnt': False)."""
+    approaches = run_peaks(prob, runs(label, episode))
+    firings = run_peaks(prob, runs((prob >= threshold) & ~label, episode))
+    usable = [float(t) for t in THRESHOLDS if t >= threshold and (share_reaching(approaches, t) or 0) >= CONFIRM_RECALL]
+
+    def at(level: float) -> dict:
+        return {"confirm": level, "approaches_reaching": share_reaching(approaches, level),
+                "firings_reaching": share_reaching(firings, level)}
+
+    def median(peaks: np.ndarray) -> float | None:
+        return float(np.median(peaks)) if len(peaks) else None
+
+    return {"chosen": at(max(usable) if usable else default), "config": at(default), "learnt": bool(usable),
+            "approaches": len(approaches), "firings": len(firings), "approach_peak_median": median(approaches),
+            "firing_peak_median": median(firings)}
+
+
+def episode_of_frames(shards: list[Path]) -> np.ndarray:
+    """The shard index of each frame `validation_outputs` saw over `shards` (F,): at most
+    CALIBRATION_PER_EPISODE of each, as `episode_batches` takes them."""
+    counts = []
+    for path in shards:
+        with np.load(path) as z:
+            counts.append(len(spread(len(z["speed"]), CALIBRATION_PER_EPISODE)))
+    return np.repeat(np.arange(len(shards)), counts)
 
 
 def light_stands(speed: np.ndarray, red: np.ndarray) -> np.ndarray:
@@ -288,6 +343,28 @@ def calibration_section(calibration: dict[str, dict]) -> list[str]:
     return lines + [""]
 
 
+def confirm_section(confirm: dict, threshold: float) -> list[str]:
+    def share(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
+    def median(x: float | None) -> str:
+        return "" if x is None else f", median peak {x:.2f}"
+
+    lines = ["### The stop sign's confirm level", "",
+             f"A stop sign firing (the output at or over its threshold {threshold:.2f}) whose output falls away "
+             "before it has read the confirm level is a glimpse and stops nothing. The level chosen is the highest "
+             f"of {THRESHOLDS[0]:g}-{THRESHOLDS[-1]:g} that {CONFIRM_RECALL:.0%} of the validation's sign "
+             f"approaches (runs of frames labelled with a sign: {confirm['approaches']}"
+             f"{median(confirm['approach_peak_median'])}) reach; firings on frames without the label: "
+             f"{confirm['firings']}{median(confirm['firing_peak_median'])}."
+             f"{'' if confirm['learnt'] else ' No level qualifies: the default is kept.'}", "",
+             "| confirm | sign approaches reaching it | firings without a sign reaching it |", "|---|---|---|"]
+    for name, c in (("chosen", confirm["chosen"]), ("default", confirm["config"])):
+        lines.append(f"| {c['confirm']:.2f} ({name}) | {share(c['approaches_reaching'])} | "
+                     f"{share(c['firings_reaching'])} |")
+    return lines + [""]
+
+
 def stand_section(stands: dict[str, dict], threshold: float) -> list[str]:
     lines = ["### The red light output by how the car stood", "",
              f"Validation frames by `light_stands` (stands under {STANDING:g} m/s); the share of the output at "
@@ -412,8 +489,8 @@ def imported_from(first: dict, out: Path) -> list[str]:
 
 
 def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: float, data_summaries: list,
-               sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict], stands: dict[str, dict],
-               objects: dict, attention: list[str]) -> str:
+               sensitivity: dict, prior: dict[str, float], calibration: dict[str, dict], confirm: dict,
+               stands: dict[str, dict], objects: dict, attention: list[str]) -> str:
     cfg = drive["config"]
     lines = [f"# Model card: `{out.name}`", "",
              f"M2DA `{cfg['preset']}` trained here by imitation of the simulator's privileged expert "
@@ -444,6 +521,7 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
         f"{prior[name]:.3f} ({name.replace('_', ' ')})" for name in TRAFFIC) + ": a traffic head at or above "
         "that has not learnt its label.", ""]
     lines += [*sensitivity_section(sensitivity), *attention, *calibration_section(calibration),
+              *confirm_section(confirm, calibration["stop_sign"]["chosen"]["threshold"]),
               *stand_section(stands, calibration["red_light"]["chosen"]["threshold"]), *object_map_section(objects),
               "## What int8 storage and bf16 inference cost", "",
               f"Largest differences over {CARD_FRAMES} validation frames, against the fp32 weights run in fp32:", "",
@@ -477,13 +555,17 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     outputs = validation_outputs(model, episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE))
     calibration, objects = calibrate_stops(outputs, model.cfg), calibrate_objects(outputs, model.cfg)
     thresholds = {f"{name}_threshold": c["chosen"]["threshold"] for name, c in calibration.items()}
+    confirm = calibrate_confirm(outputs["traffic"][:, 1], outputs["traffic_label"][:, 1], episode_of_frames(held),
+                                thresholds["stop_sign_threshold"], ControllerConfig().stop_sign_confirm)
     lidar = not objects["learnt"] and "lidar" in model.cfg.fusion.views  # track the LiDAR's clusters instead
     objects["tracker"] = "lidar" if lidar else "object_map"
-    model.cfg = model.cfg.replace(controller=dataclasses.replace(ControllerConfig(), **thresholds),
+    model.cfg = model.cfg.replace(controller=dataclasses.replace(ControllerConfig(), **thresholds,
+                                                                 stop_sign_confirm=confirm["chosen"]["confirm"]),
                                   objects={"threshold": objects["chosen"]["threshold"]},
                                   tracker=LIDAR_TRACKING if lidar else {})
     stands = red_light_by_stand(outputs, held, thresholds["red_light_threshold"])
     meta["stop_calibration"], meta["object_map"] = json.dumps(calibration), json.dumps(objects)
+    meta["stop_sign_confirm"] = json.dumps(confirm)
     meta["red_light_by_stand"] = json.dumps(stands)
     checkpoint.save(out, model, meta, weights="int8")
     shipped, _ = checkpoint.load(out)
@@ -501,7 +583,7 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     attention = attention_section(outputs["attention"], lineage(drive), figure)
     card = out.with_suffix(".md")
     card.write_text(model_card(out, drive, da, errors, out.stat().st_size / 1e6, summaries, sensitivity, prior,
-                                calibration, stands, json.loads(meta["object_map"]), attention))
+                                calibration, confirm, stands, json.loads(meta["object_map"]), attention))
     return out, card
 
 

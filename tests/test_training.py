@@ -21,11 +21,13 @@ from m2da.model import build
 from m2da.objects import encode
 from m2da.ship import (
     best_f1,
+    calibrate_confirm,
     command_of,
     detection_match,
     detection_scores,
     imported_from,
     light_stands,
+    runs,
     settings_of,
     ship,
 )
@@ -137,7 +139,9 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     # the controller is not trained: what ships is today's, with the thresholds chosen here
     assert after.cfg.controller.stop_distance == 3.0 and shipped_cfg.controller == dataclasses.replace(
         ControllerConfig(), red_light_threshold=shipped_cfg.controller.red_light_threshold,
-        stop_sign_threshold=shipped_cfg.controller.stop_sign_threshold)
+        stop_sign_threshold=shipped_cfg.controller.stop_sign_threshold,
+        stop_sign_confirm=json.loads(meta["stop_sign_confirm"])["chosen"]["confirm"])
+    assert "### The stop sign's confirm level" in text
     assert "## Stop thresholds" in text and "| red light" in text
     stands = json.loads(meta["red_light_by_stand"])
     assert sum(c["frames"] for c in stands.values()) <= calibration["red_light"]["frames"]
@@ -333,6 +337,21 @@ def test_a_stand_that_began_at_red_is_standing_at_green_once_the_light_turns():
     assert light_stands(speed, red).tolist() == [
         "", "moving at red", "standing at red", "standing at red", "standing at green after a red", "",
         "standing otherwise", "standing otherwise", ""]
+
+
+def test_the_stop_sign_confirm_level_is_the_highest_that_the_sign_approaches_reach():
+    episode = np.array([0] * 9 + [1] * 4)
+    label = np.array([0, 1, 1, 1, 0, 0, 0, 0, 1, 1, 1, 0, 1], bool)  # a run that goes on into the next episode
+    prob = np.array([0.1, 0.6, 0.98, 0.9, 0.2, 0.45, 0.3, 0.8, 0.99, 0.86, 0.5, 0.1, 0.99])  # is two approaches
+    assert runs(label, episode).tolist() == [-1, 0, 0, 0, -1, -1, -1, -1, 1, 2, 2, -1, 3]
+    c = calibrate_confirm(prob, label, episode, threshold=0.3, default=0.75)
+    assert c["learnt"] and c["approaches"] == 4 and c["firings"] == 1  # frames 5-7, peaking at 0.8
+    assert c["chosen"] == {"confirm": 0.85, "approaches_reaching": 1.0, "firings_reaching": 0.0}
+    assert c["config"] == {"confirm": 0.75, "approaches_reaching": 1.0, "firings_reaching": 1.0}
+    # a head that reads under its threshold at a sign, or no sign at all: the default stays
+    for p, signs in ((prob * 0.2, label), (prob, np.zeros_like(label))):
+        weak = calibrate_confirm(p, signs, episode, threshold=0.3, default=0.75)
+        assert not weak["learnt"] and weak["chosen"]["confirm"] == 0.75
 
 
 def test_a_threshold_is_calibrated_only_where_it_is_right_more_often_than_wrong():
