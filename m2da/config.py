@@ -412,9 +412,9 @@ class ControllerConfig:
     7-9 m before the line whatever the speed): the car goes on when its plan does and stops
     again. A stop sign firing whose output falls under `stop_sign_threshold` before it has
     once read `stop_sign_confirm` is a glimpse, and its stop is dropped once the output has
-    been under the threshold for `stop_sign_glimpse` s (confirm 0: none is). Those
-    outputs count as on until
-    they have been below their thresholds for `signal_hold` s; the red light's also once it
+    been under the threshold for `stop_sign_glimpse` s (confirm 0: none is; `m2da.ship`
+    chooses confirm from validation frames, as it does the thresholds). Those outputs count
+    as on until they have been below their thresholds for `signal_hold` s; the red light's also once it
     falls under `signal_drop` times
     (after the car has stood for it `red_light_patience` s, longer than a light's 18 s from
     yellow to green, `patience_drop` times, unless it is more than `patience_margin` over the
