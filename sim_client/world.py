@@ -588,11 +588,13 @@ class World:
     def _walked_into(self, a: Actor, position: np.ndarray) -> np.ndarray:
         """The vehicles (rows of the actor arrays, the ego's last) that a step of the walker to
         `position` (2,) would take it closer to, where it is within WALKER_MARGIN of their box
-        there (a moving vehicle's, or the standing ego's beside its sides), or into the box of
-        any other vehicle. A walker waits rather than walk into a car's side: one that began to
-        cross beside the ego standing at a stop sign walked on into the ego as it drove off
-        (`long10` routes 1 and 5, sessions 17 and 18). A standing car gets no margin ahead of
-        its front or behind its rear, because it may be standing for the walker: on `long10`
+        there (a moving vehicle's, or the standing ego's beside its sides and behind it), or
+        into the box of any other vehicle. A walker does not walk into a car's side (it steps
+        round a standing one, `_step_round`, or waits): one that began to cross beside the ego
+        standing at a stop sign walked on into the ego as it drove off (`long10` routes 1 and 5,
+        sessions 17 and 18). Without the margin behind it, a walker rounding the standing ego's
+        rear grazed it. A standing car gets no margin ahead of its front (nor an NPC behind its
+        rear), because it may be standing for the walker: on `long10`
         route 0 (session 21) a walker 0.1 m before an NPC's front corner waited for the NPC,
         the NPC for the walker, and both stood for good; in `make demo` (session 30) a walker
         crossing 0.4 m before the front of the ego, which had stopped on the crosswalk, waited
@@ -603,25 +605,29 @@ class World:
         ego = idx == len(self.actors)
         moving = self._speed[idx] > NPC_STANDING
         along = self.to_ego(position[None])[0, 0]
-        beside_ego = ego & (abs(along) <= self.ego_params.length / 2)
+        beside_ego = ego & (along <= self.ego_params.length / 2)  # or behind it
         margin = np.where(moving | beside_ego, WALKER_MARGIN, 0.0)
         return idx[(gaps[1] < margin) & (gaps[1] < gaps[0])]
 
     def _step_round(self, a: Actor, heading: float, step: float, blockers: np.ndarray) -> np.ndarray | None:
         """Where (2,) a walker whose step of `step` m along `heading` (rad) runs into the
-        standing NPCs `blockers` (rows) steps instead: round the nearer end of the nearest one's
-        box, by the least turn off its way (`DETOUR`) towards that end that walks into no
-        vehicle; the same end every step until it is past. None where the ego or a moving
-        vehicle is among `blockers`, or no turn is clear: then it waits. On `long10` route 5,
-        repetition 2 (session 33), an NPC that had driven off at green stood with its nose on
-        the crosswalk for two walkers crossing there, and they, whose way ran through its nose,
-        stood for it until the route was blocked. The ego is not walked round: a walker
-        stepping out round its front as it drove off would be the ego's collision."""
-        if (blockers == len(self.actors)).any() or (self._speed[blockers] > NPC_STANDING).any():
+        standing vehicles `blockers` (rows) steps instead: round the nearer end of the nearest
+        one's box (the ego's rear), by the least turn off its way (`DETOUR`) towards that end
+        that walks into no vehicle; the same end every step until it is past. None where a
+        moving vehicle is among `blockers`, or no turn is clear: then it waits. On `long10`
+        route 5, repetition 2 (session 33), an NPC that had driven off at green stood with its
+        nose on the crosswalk for two walkers crossing there, and they, whose way ran through
+        its nose, stood for it until the route was blocked. The ego is walked round by its rear
+        only: a walker stepping out round its front as it drove off would be the ego's
+        collision. Not walked round at all, two walkers whose way ran through the front of the
+        ego, which stood 1.9 m past the line on the crosswalk, waited at its front corners,
+        and the ego for them, until the route was blocked (`long10` route 0, repetition 3,
+        session 44)."""
+        if (self._speed[blockers] > NPC_STANDING).any():
             return None
         m = blockers[np.argmin(self._box_gap(a.state.position[None], blockers)[0])]
         forward = heading_vector(float(self._yaw[m]))
-        end = forward if (a.state.position - self._pos[m]) @ forward >= 0 else -forward
+        end = -forward if m == len(self.actors) or (a.state.position - self._pos[m]) @ forward < 0 else forward
         way = heading_vector(heading)
         side = 1.0 if way[0] * end[1] - way[1] * end[0] >= 0 else -1.0  # the turn towards `end`
         for turn in DETOUR:

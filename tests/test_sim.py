@@ -564,25 +564,51 @@ def _add_walker(world: World, path: np.ndarray) -> Actor:
     return walker
 
 
-def test_a_walker_waits_beside_a_car_instead_of_walking_into_its_side():
-    """A walker whose path runs into the standing ego's right side stops short of it and
-    walks on once the car has driven off (routes 1 and 5: walkers walked into the car)."""
+def _walker_across_the_ego(offset: float, ego_speed: float, throttle: float) -> tuple[Actor, dict, float, float]:
+    """A walker crossing the ego's lane from 4 m right of the ego to 4 m left, along a line
+    `offset` m ahead of its centre, the ego starting at `ego_speed` m/s and driven with
+    `throttle` (brake 1 at 0), stepped 15 s: the walker, the infractions, the closest its
+    centre came to the ego's box (m), and how far ahead of the ego's rear it was (m) when it
+    crossed the ego's centre line (the most of that while within 0.1 m of it)."""
     town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
     lane = _straight_lane(town, min_length=70.0)
     world = _bare_world(town, [lane.id])
     forward = np.array([math.cos(world.ego.yaw), math.sin(world.ego.yaw)])
     left = np.array([-forward[1], forward[0]])
-    path = world.ego.position + np.arange(-4.0, 4.5, 0.5)[:, None] * left  # from 4 m right to 4 m left
+    path = world.ego.position + offset * forward + np.array([[-4.0], [4.0]]) * left  # a crossing: kerb to kerb
     walker = _add_walker(world, path)
+    world.ego.speed = ego_speed
     scorer = RouteScorer(world.route.points, "walker")
-    for _ in range(int(6 / vehicle.DT)):
-        scorer.step(world.step(0.0, 0.0, 1.0))
-    across = world.to_ego(walker.state.position)[0, 1]
-    assert -0.95 - 0.25 - 0.35 < across < -0.95 - 0.25 and walker.state.speed == 0.0  # waits 0.3 m off the side
-    for _ in range(int(12 / vehicle.DT)):
-        scorer.step(world.step(0.0, 0.5, 0.0))
-    assert walker.progress == len(path) - 1  # crossed behind the car
-    assert scorer.infractions["collisions_pedestrian"] == []
+    closest, crossed_at = np.inf, -np.inf
+    for _ in range(int(15 / vehicle.DT)):
+        scorer.step(world.step(0.0, throttle, 0.0 if throttle else 1.0))
+        ego = world.ego
+        box = np.array([[ego.x, ego.y, ego.yaw, world.ego_params.length, world.ego_params.width]])
+        closest = min(closest, float(point_box_gap(walker.state.position, box)[0, 0]))
+        along, across = world.to_ego(walker.state.position[None])[0]
+        if abs(across) <= 0.1:
+            crossed_at = max(crossed_at, along + world.ego_params.length / 2)
+    return walker, scorer.infractions, closest, crossed_at
+
+
+def test_a_walker_steps_round_the_standing_egos_rear_not_into_its_side_nor_round_its_front():
+    """A walker whose way runs into the side of the standing ego, through its middle or 0.4 m
+    behind its front, walks round its rear and crosses (`long10` route 0, repetition 3,
+    session 44: the ego stood on the crosswalk, and two walkers waited at its front corners
+    and it for them until the route was blocked)."""
+    for offset in (0.0, 2.25 - 0.4):  # the ego is 4.5 m long
+        walker, infractions, closest, crossed_at = _walker_across_the_ego(offset, 0.0, 0.0)
+        assert walker.progress == len(walker.path) - 1, offset  # it crossed
+        assert crossed_at < 0.0, (offset, crossed_at)  # behind the rear, not round the front
+        assert closest > 0.25 - 1e-6 and infractions["collisions_pedestrian"] == []
+
+
+def test_a_walker_waits_beside_a_moving_car_instead_of_walking_into_its_side():
+    """A walker whose way runs into the side of the moving ego waits off its side and crosses
+    behind it (routes 1 and 5: walkers walked into the car as it drove off)."""
+    walker, infractions, closest, crossed_at = _walker_across_the_ego(0.0, 1.0, 0.5)
+    assert walker.progress == len(walker.path) - 1 and crossed_at < 0.0  # crossed behind the car
+    assert closest > 0.25 - 1e-6 and infractions["collisions_pedestrian"] == []
 
 
 def test_a_walker_crosses_before_the_front_of_the_standing_ego():
