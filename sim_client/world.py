@@ -593,8 +593,9 @@ class World:
         round a standing one, `_step_round`, or waits): one that began to cross beside the ego
         standing at a stop sign walked on into the ego as it drove off (`long10` routes 1 and 5,
         sessions 17 and 18). Without the margin behind it, a walker rounding the standing ego's
-        rear grazed it. A standing car gets no margin ahead of its front (nor an NPC behind its
-        rear), because it may be standing for the walker: on `long10`
+        rear grazed it; and a step whose box (turned the way it steps) would touch the ego's is
+        into it, as touching is a collision. A standing car gets no margin ahead of its front
+        (nor an NPC behind its rear), because it may be standing for the walker: on `long10`
         route 0 (session 21) a walker 0.1 m before an NPC's front corner waited for the NPC,
         the NPC for the walker, and both stood for good; in `make demo` (session 30) a walker
         crossing 0.4 m before the front of the ego, which had stopped on the crosswalk, waited
@@ -607,12 +608,16 @@ class World:
         along = self.to_ego(position[None])[0, 0]
         beside_ego = ego & (along <= self.ego_params.length / 2)  # or behind it
         margin = np.where(moving | beside_ego, WALKER_MARGIN, 0.0)
-        return idx[(gaps[1] < margin) & (gaps[1] < gaps[0])]
+        d = position - a.state.position
+        turned = np.array([[*position, math.atan2(d[1], d[0]), a.length, a.width]])  # its box there
+        touches_ego = ego & boxes_overlap(turned, self.ego.box(self.ego_params)[None])[0, 0]
+        return idx[((gaps[1] < margin) & (gaps[1] < gaps[0])) | touches_ego]
 
     def _step_round(self, a: Actor, heading: float, step: float, blockers: np.ndarray) -> np.ndarray | None:
         """Where (2,) a walker whose step of `step` m along `heading` (rad) runs into the
         standing vehicles `blockers` (rows) steps instead: round the nearer end of the nearest
-        one's box (the ego's rear), by the least turn off its way (`DETOUR`) towards that end
+        one's box (the ego's rear, unless the walker is ahead of its front, where it steps
+        away from it), by the least turn off its way (`DETOUR`) towards that end
         that walks into no vehicle; the same end every step until it is past. None where a
         moving vehicle is among `blockers`, or no turn is clear: then it waits. On `long10`
         route 5, repetition 2 (session 33), an NPC that had driven off at green stood with its
@@ -627,7 +632,8 @@ class World:
             return None
         m = blockers[np.argmin(self._box_gap(a.state.position[None], blockers)[0])]
         forward = heading_vector(float(self._yaw[m]))
-        end = -forward if m == len(self.actors) or (a.state.position - self._pos[m]) @ forward < 0 else forward
+        front = self.ego_params.length / 2 if m == len(self.actors) else 0.0  # the ego's: from ahead of it only
+        end = forward if (a.state.position - self._pos[m]) @ forward >= front else -forward
         way = heading_vector(heading)
         side = 1.0 if way[0] * end[1] - way[1] * end[0] >= 0 else -1.0  # the turn towards `end`
         for turn in DETOUR:

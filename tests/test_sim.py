@@ -15,7 +15,7 @@ from sim_client.scene import LAMP, LAMP_OFF, POLE_CLEARANCE, SIGN_BACK, STOP_RED
 from sim_client.scoring import RouteScorer
 from sim_client.sensors import Sensors, truth
 from sim_client.town import LANE_WIDTH, STOP_LINE_SETBACK, Town, TownParams
-from sim_client.world import Actor, World, WorldConfig, red_light_crossed
+from sim_client.world import EGO, Actor, World, WorldConfig, red_light_crossed
 
 SMALL = TownParams(columns=4, rows=4)
 
@@ -591,16 +591,19 @@ def _walker_across_the_ego(offset: float, ego_speed: float, throttle: float) -> 
     return walker, scorer.infractions, closest, crossed_at
 
 
-def test_a_walker_steps_round_the_standing_egos_rear_not_into_its_side_nor_round_its_front():
+def test_a_walker_steps_round_the_standing_egos_rear_or_before_its_front_never_into_it():
     """A walker whose way runs into the side of the standing ego, through its middle or 0.4 m
-    behind its front, walks round its rear and crosses (`long10` route 0, repetition 3,
-    session 44: the ego stood on the crosswalk, and two walkers waited at its front corners
-    and it for them until the route was blocked)."""
-    for offset in (0.0, 2.25 - 0.4):  # the ego is 4.5 m long
+    behind its front, walks round its rear; one whose way grazes its front steps away from it
+    and crosses before it. Neither touches it (`long10` route 0, repetition 3, session 44: the
+    ego stood on the crosswalk, and walkers waited 0.02-0.06 m from its front corners and it
+    for them until the route was blocked)."""
+    length = EGO.length
+    for offset, behind in ((0.0, True), (length / 2 - 0.4, True), (length / 2 + 0.1, False),
+                           (length / 2 + 0.25, False)):
         walker, infractions, closest, crossed_at = _walker_across_the_ego(offset, 0.0, 0.0)
         assert walker.progress == len(walker.path) - 1, offset  # it crossed
-        assert crossed_at < 0.0, (offset, crossed_at)  # behind the rear, not round the front
-        assert closest > 0.25 - 1e-6 and infractions["collisions_pedestrian"] == []
+        assert crossed_at < 0.0 if behind else crossed_at > length, (offset, crossed_at)  # behind, or before it
+        assert closest > 0.25 - 1e-6 and infractions["collisions_pedestrian"] == [], offset
 
 
 def test_a_walker_waits_beside_a_moving_car_instead_of_walking_into_its_side():
