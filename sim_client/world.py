@@ -608,9 +608,11 @@ class World:
         along = self.to_ego(position[None])[0, 0]
         beside_ego = ego & (along <= self.ego_params.length / 2)  # or behind it
         margin = np.where(moving | beside_ego, WALKER_MARGIN, 0.0)
-        d = position - a.state.position
-        turned = np.array([[*position, math.atan2(d[1], d[0]), a.length, a.width]])  # its box there
-        touches_ego = ego & boxes_overlap(turned, self.ego.box(self.ego_params)[None])[0, 0]
+        touches_ego = ego & (gaps[1] < a.width / 2)  # a box turned any way reaches the ego's only from here
+        if touches_ego.any():
+            d = position - a.state.position
+            turned = np.array([[*position, math.atan2(d[1], d[0]), a.length, a.width]])  # its box there
+            touches_ego &= boxes_overlap(turned, self.ego.box(self.ego_params)[None])[0, 0]
         return idx[((gaps[1] < margin) & (gaps[1] < gaps[0])) | touches_ego]
 
     def _step_round(self, a: Actor, heading: float, step: float, blockers: np.ndarray) -> np.ndarray | None:
