@@ -619,14 +619,14 @@ class World:
         """Where (2,) a walker whose step of `step` m along `heading` (rad) runs into the
         standing vehicles `blockers` (rows) steps instead: round the nearer end of the nearest
         one's box (the ego's rear, unless the walker is ahead of its front, where it steps
-        away from it), by the least turn off its way (`DETOUR`) towards that end
-        that walks into no vehicle; the same end every step until it is past. None where a
-        moving vehicle is among `blockers`, or no turn is clear: then it waits. On `long10`
+        away from it), by the least turn off its way (`DETOUR`) towards that end that walks
+        into no vehicle; the same end every step until it is past. None where a moving
+        vehicle is among `blockers`, or no turn is clear: then it waits. On `long10`
         route 5, repetition 2 (session 33), an NPC that had driven off at green stood with its
         nose on the crosswalk for two walkers crossing there, and they, whose way ran through
-        its nose, stood for it until the route was blocked. The ego is walked round by its rear
-        only: a walker stepping out round its front as it drove off would be the ego's
-        collision. Not walked round at all, two walkers whose way ran through the front of the
+        its nose, stood for it until the route was blocked. From beside it, the ego is walked
+        round by its rear only: a walker stepping out round its front as it drove off would be
+        the ego's collision. Not walked round at all, two walkers whose way ran through the front of the
         ego, which stood 1.9 m past the line on the crosswalk, waited at its front corners,
         and the ego for them, until the route was blocked (`long10` route 0, repetition 3,
         session 44)."""
