@@ -626,10 +626,10 @@ class World:
         nose on the crosswalk for two walkers crossing there, and they, whose way ran through
         its nose, stood for it until the route was blocked. From beside it, the ego is walked
         round by its rear only: a walker stepping out round its front as it drove off would be
-        the ego's collision. Not walked round at all, two walkers whose way ran through the front of the
-        ego, which stood 1.9 m past the line on the crosswalk, waited at its front corners,
-        and the ego for them, until the route was blocked (`long10` route 0, repetition 3,
-        session 44)."""
+        the ego's collision. Not walked round at all, two walkers whose way ran through the
+        front of the ego, which stood 1.9 m past the line on the crosswalk, waited at its front
+        corners, and the ego for them, until the route was blocked (`long10` route 0,
+        repetition 3, session 44)."""
         if (self._speed[blockers] > NPC_STANDING).any():
             return None
         m = blockers[np.argmin(self._box_gap(a.state.position[None], blockers)[0])]
