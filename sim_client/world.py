@@ -574,6 +574,10 @@ class World:
         position = a.state.position + step * heading_vector(heading)
         blockers = self._walked_into(a, position)
         if len(blockers):
+            leg = target - path[a.progress]
+            if (a.state.position - target) @ leg >= -step * np.hypot(*leg):
+                a.progress += 1  # within a step of level with its way point, which the margin may keep it from
+                return
             position = self._step_round(a, heading, step, blockers)
             if position is None:
                 a.state = vehicle.VehicleState(a.state.x, a.state.y, heading, 0.0)
@@ -588,26 +592,23 @@ class World:
     def _walked_into(self, a: Actor, position: np.ndarray) -> np.ndarray:
         """The vehicles (rows of the actor arrays, the ego's last) that a step of the walker to
         `position` (2,) would take it closer to, where it is within WALKER_MARGIN of their box
-        there (a moving vehicle's, or the standing ego's beside its sides and behind it), or
-        into the box of any other vehicle. A walker does not walk into a car's side (it steps
-        round a standing one, `_step_round`, or waits): one that began to cross beside the ego
-        standing at a stop sign walked on into the ego as it drove off (`long10` routes 1 and 5,
-        sessions 17 and 18). Without the margin behind it, a walker rounding the standing ego's
-        rear grazed it; and a step whose box (turned the way it steps) would touch the ego's is
-        into it, as touching is a collision. A standing car gets no margin ahead of its front
-        (nor an NPC behind its rear), because it may be standing for the walker: on `long10`
-        route 0 (session 21) a walker 0.1 m before an NPC's front corner waited for the NPC,
-        the NPC for the walker, and both stood for good; in `make demo` (session 30) a walker
-        crossing 0.4 m before the front of the ego, which had stopped on the crosswalk, waited
-        30 s for the ego and the ego for it. A standing NPC gets no margin at its sides either.
-        A car can still drive into a walker."""
+        there (a moving vehicle's, or the ego's), or into the box of a standing NPC. A walker
+        does not walk into a car's side (it steps round a standing one, `_step_round`, or
+        waits): one that began to cross beside the ego standing at a stop sign walked on into
+        the ego as it drove off (`long10` routes 1 and 5, sessions 17 and 18). Without the
+        margin behind and ahead of it, walkers rounding the standing ego grazed its rear, or
+        passed its front corner at 0.00 m (`long10` route 0, repetition 3, session 44); and a
+        step whose box (turned the way it steps) would touch the ego's is into it, as touching
+        is a collision. A step within the margin that takes the walker no closer is free, so a
+        walker the ego stops beside is never held there. A standing NPC gets no margin, because
+        it may be standing for the walker: on `long10` route 0 (session 21) a walker 0.1 m
+        before an NPC's front corner waited for the NPC, the NPC for the walker, and both stood
+        for good. A car can still drive into a walker."""
         idx = np.nonzero(self._vehicle)[0]
         gaps = self._box_gap(np.stack([a.state.position, position]), idx) - a.width / 2
         ego = idx == len(self.actors)
         moving = self._speed[idx] > NPC_STANDING
-        along = self.to_ego(position[None])[0, 0]
-        beside_ego = ego & (along <= self.ego_params.length / 2)  # or behind it
-        margin = np.where(moving | beside_ego, WALKER_MARGIN, 0.0)
+        margin = np.where(moving | ego, WALKER_MARGIN, 0.0)
         touches_ego = ego & (gaps[1] < a.width / 2)  # a box turned any way reaches the ego's only from here
         if touches_ego.any():
             d = position - a.state.position

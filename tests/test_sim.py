@@ -15,7 +15,7 @@ from sim_client.scene import LAMP, LAMP_OFF, POLE_CLEARANCE, SIGN_BACK, STOP_RED
 from sim_client.scoring import RouteScorer
 from sim_client.sensors import Sensors, truth
 from sim_client.town import LANE_WIDTH, STOP_LINE_SETBACK, Town, TownParams
-from sim_client.world import EGO, Actor, World, WorldConfig, red_light_crossed
+from sim_client.world import EGO, WALKER_MARGIN, Actor, World, WorldConfig, red_light_crossed
 
 SMALL = TownParams(columns=4, rows=4)
 
@@ -564,18 +564,20 @@ def _add_walker(world: World, path: np.ndarray) -> Actor:
     return walker
 
 
-def _walker_across_the_ego(offset: float, ego_speed: float, throttle: float) -> tuple[Actor, dict, float, float]:
+def _walker_across_the_ego(offset: float, ego_speed: float, throttle: float,
+                           spacing: float = 8.0) -> tuple[Actor, dict, float, float]:
     """A walker crossing the ego's lane from 4 m right of the ego to 4 m left, along a line
-    `offset` m ahead of its centre, the ego starting at `ego_speed` m/s and driven with
-    `throttle` (brake 1 at 0), stepped 15 s: the walker, the infractions, the closest its
-    centre came to the ego's box (m), and how far ahead of the ego's rear it was (m) when it
-    crossed the ego's centre line (the most of that while within 0.1 m of it)."""
+    `offset` m ahead of its centre with way points every `spacing` m, the ego starting at
+    `ego_speed` m/s and driven with `throttle` (brake 1 at 0), stepped 15 s: the walker, the
+    infractions, the closest its centre came to the ego's box (m), and how far ahead of the
+    ego's rear it was (m) when it crossed the ego's centre line (the most of that while within
+    0.1 m of it)."""
     town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
     lane = _straight_lane(town, min_length=70.0)
     world = _bare_world(town, [lane.id])
     forward = np.array([math.cos(world.ego.yaw), math.sin(world.ego.yaw)])
     left = np.array([-forward[1], forward[0]])
-    path = world.ego.position + offset * forward + np.array([[-4.0], [4.0]]) * left  # a crossing: kerb to kerb
+    path = world.ego.position + offset * forward + np.arange(-4.0, 4.01, spacing)[:, None] * left  # kerb to kerb
     walker = _add_walker(world, path)
     world.ego.speed = ego_speed
     scorer = RouteScorer(world.route.points, "walker")
@@ -594,16 +596,22 @@ def _walker_across_the_ego(offset: float, ego_speed: float, throttle: float) -> 
 def test_a_walker_steps_round_the_standing_egos_rear_or_before_its_front_never_into_it():
     """A walker whose way runs into the side of the standing ego, through its middle or 0.4 m
     behind its front, walks round its rear; one whose way grazes its front steps away from it
-    and crosses before it. Neither touches it (`long10` route 0, repetition 3, session 44: the
-    ego stood on the crosswalk, and walkers waited 0.02-0.06 m from its front corners and it
-    for them until the route was blocked)."""
+    and crosses before it. Each keeps WALKER_MARGIN off its box (`long10` route 0, repetition
+    3, session 44: the ego stood on the crosswalk, and walkers waited 0.02-0.06 m from its
+    front corners and it for them until the route was blocked; with a walker stepping round
+    its front without the margin, they passed its corner at 0.00 m). Way points every 0.5 m
+    along a line 0.4 m before its front, which the margin keeps the walker from reaching, are
+    passed as it comes level with them (`make demo`, session 30: the ego had stopped on the
+    crosswalk, and that walker waited 30 s for the ego and the ego for it)."""
     length = EGO.length
-    for offset, behind in ((0.0, True), (length / 2 - 0.4, True), (length / 2 + 0.1, False),
-                           (length / 2 + 0.25, False)):
-        walker, infractions, closest, crossed_at = _walker_across_the_ego(offset, 0.0, 0.0)
+    for offset, behind, spacing in ((0.0, True, 8.0), (length / 2 - 0.4, True, 8.0), (length / 2 + 0.1, False, 8.0),
+                                    (length / 2 + 0.25, False, 8.0), (length / 2 + 0.4, False, 0.5),
+                                    (length / 2 + 0.6, False, 8.0)):
+        walker, infractions, closest, crossed_at = _walker_across_the_ego(offset, 0.0, 0.0, spacing)
         assert walker.progress == len(walker.path) - 1, offset  # it crossed
         assert crossed_at < 0.0 if behind else crossed_at > length, (offset, crossed_at)  # behind, or before it
-        assert closest > 0.25 - 1e-6 and infractions["collisions_pedestrian"] == [], offset
+        assert closest > walker.width / 2 + WALKER_MARGIN - 1e-6, (offset, closest)
+        assert infractions["collisions_pedestrian"] == [], offset
 
 
 def test_a_walker_waits_beside_a_moving_car_instead_of_walking_into_its_side():
@@ -612,25 +620,6 @@ def test_a_walker_waits_beside_a_moving_car_instead_of_walking_into_its_side():
     walker, infractions, closest, crossed_at = _walker_across_the_ego(0.0, 1.0, 0.5)
     assert walker.progress == len(walker.path) - 1 and crossed_at < 0.0  # crossed behind the car
     assert closest > 0.25 - 1e-6 and infractions["collisions_pedestrian"] == []
-
-
-def test_a_walker_crosses_before_the_front_of_the_standing_ego():
-    """A walker whose centre crosses 0.4 m before the front of the standing ego walks on past
-    its front (`make demo`, session 30: the ego had stopped on the crosswalk, and the walker
-    waited 30 s for the ego and the ego for the walker)."""
-    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
-    lane = _straight_lane(town, min_length=70.0)
-    world = _bare_world(town, [lane.id])
-    forward = np.array([math.cos(world.ego.yaw), math.sin(world.ego.yaw)])
-    left = np.array([-forward[1], forward[0]])
-    front = world.ego.position + (world.ego_params.length / 2 + 0.4) * forward
-    path = front + np.arange(3.0, -4.0, -0.5)[:, None] * left  # from the left, across the front, to the right
-    walker = _add_walker(world, path)
-    scorer = RouteScorer(world.route.points, "walker_front")
-    for _ in range(int(8 / vehicle.DT)):
-        scorer.step(world.step(0.0, 0.0, 1.0))
-    assert walker.progress == len(path) - 1  # it crossed
-    assert scorer.infractions["collisions_pedestrian"] == []
 
 
 def _walkers_by_a_standing_npc(paths) -> tuple[list[Actor], float, float]:
