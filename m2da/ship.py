@@ -29,6 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from . import checkpoint, saliency
 from .ablations import variant
@@ -100,7 +101,7 @@ def validation_outputs(model: torch.nn.Module, batches: list[tuple[dict, dict]])
     out = {"traffic": [], "traffic_label": [], "objects": [], "objects_label": []}
     attention = []
     with torch.no_grad():
-        for inputs, targets in batches:
+        for inputs, targets in tqdm(batches, desc="validation episodes", unit="episode"):
             pred = model(inputs)
             maps = pred["objects"].numpy()
             maps[..., 0] = 1 / (1 + np.exp(-maps[..., 0]))
@@ -538,6 +539,18 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
     return "\n".join(lines) + "\n"
 
 
+def calibrate(model: torch.nn.Module, shards: list[Path]) -> tuple[dict, dict, dict, dict]:
+    """The model over at most CALIBRATION_PER_EPISODE frames of each validation shard, and the
+    levels chosen on them: `validation_outputs`, the stop thresholds (`calibrate_stops`), the
+    stop sign's confirm level (`calibrate_confirm`, against today's default) and the object
+    map's threshold (`calibrate_objects`)."""
+    outputs = validation_outputs(model, episode_batches(shards, model.cfg, len(shards), CALIBRATION_PER_EPISODE))
+    stops = calibrate_stops(outputs, model.cfg)
+    confirm = calibrate_confirm(outputs["traffic"][:, 1], outputs["traffic_label"][:, 1], episode_of_frames(shards),
+                                stops["stop_sign"]["chosen"]["threshold"], ControllerConfig().stop_sign_confirm)
+    return outputs, stops, confirm, calibrate_objects(outputs, model.cfg)
+
+
 def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, Path]:
     drive = run_summary(drive_run)
     da = run_summary(da_run) if da_run else None
@@ -552,11 +565,8 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     batches, prior = episode_batches(held, cfg, episodes=CARD_FRAMES // 8), label_frequency_bce(held)
     sensitivity = input_sensitivity(model, batches)
     meta["input_sensitivity"] = json.dumps(sensitivity)
-    outputs = validation_outputs(model, episode_batches(held, cfg, len(held), CALIBRATION_PER_EPISODE))
-    calibration, objects = calibrate_stops(outputs, model.cfg), calibrate_objects(outputs, model.cfg)
+    outputs, calibration, confirm, objects = calibrate(model, held)
     thresholds = {f"{name}_threshold": c["chosen"]["threshold"] for name, c in calibration.items()}
-    confirm = calibrate_confirm(outputs["traffic"][:, 1], outputs["traffic_label"][:, 1], episode_of_frames(held),
-                                thresholds["stop_sign_threshold"], ControllerConfig().stop_sign_confirm)
     lidar = not objects["learnt"] and "lidar" in model.cfg.fusion.views  # track the LiDAR's clusters instead
     objects["tracker"] = "lidar" if lidar else "object_map"
     model.cfg = model.cfg.replace(controller=dataclasses.replace(ControllerConfig(), **thresholds,

@@ -16,6 +16,7 @@ import torch
 from zenoh_helpers import free_port
 
 from m2da import checkpoint
+from m2da.calibrate import main as calibrate_main
 from m2da.config import LIDAR_TRACKING, ConfigError, ControllerConfig, ObjectMapConfig, override, preset
 from m2da.model import build
 from m2da.objects import encode
@@ -54,18 +55,21 @@ def test_validation_towns_are_held_out(data):
         split_shards((data,), (101, 102))
 
 
-def test_several_collect_folders_make_one_dataset(data, tmp_path):
+def town_folder(data, town: int, out):
+    """A collect folder at `out` with the episodes of `data` from `town` alone, as a collect
+    run in that town would make it."""
     manifest = json.loads((data / "manifest.json").read_text())
-    folders = []
-    for town in (101, 102):  # one folder per town, as two collect runs would make them
-        folder = tmp_path / str(town)
-        folder.mkdir()
-        episodes = [e for e in manifest["episodes"] if e["town"] == town]
-        for e in episodes:
-            if e["shard"]:
-                shutil.copy(data / e["shard"], folder / e["shard"])
-        (folder / "manifest.json").write_text(json.dumps({**manifest, "episodes": episodes}))
-        folders.append(folder)
+    out.mkdir()
+    episodes = [e for e in manifest["episodes"] if e["town"] == town]
+    for e in episodes:
+        if e["shard"]:
+            shutil.copy(data / e["shard"], out / e["shard"])
+    (out / "manifest.json").write_text(json.dumps({**manifest, "episodes": episodes}))
+    return out
+
+
+def test_several_collect_folders_make_one_dataset(data, tmp_path):
+    folders = [town_folder(data, town, tmp_path / str(town)) for town in (101, 102)]
     train, val, towns = split_shards(tuple(folders), ())
     assert towns == (102,)
     assert {p.parent for p in train} == {folders[0]} and {p.parent for p in val} == {folders[1]}
@@ -159,6 +163,17 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     assert ("tracks the LiDAR's clusters instead" in text) == (not objects["learnt"])
     assert shipped_cfg.replace(controller=after.cfg.controller, objects=after.cfg.objects,
                                tracker=after.cfg.tracker) == after.cfg  # all else
+    # its levels chosen again on frames of its held-out town (102), not of a town it trained on
+    assert calibrate_main([str(shipped), "--data", str(town_folder(data, 101, tmp_path / "101"))]) == 2
+    assert calibrate_main([str(shipped), "--data", str(town_folder(data, 102, tmp_path / "102")), "--json",
+                           str(tmp_path / "levels.json")]) == 0
+    again = json.loads((tmp_path / "levels.json").read_text())
+    assert again["frames"] == calibration["red_light"]["frames"] and again["digest"] == checkpoint.digest(shipped)[:12]
+    assert {k: v["stored"] for k, v in again["levels"].items()} == {
+        "controller.red_light_threshold": shipped_cfg.controller.red_light_threshold,
+        "controller.stop_sign_threshold": shipped_cfg.controller.stop_sign_threshold,
+        "controller.stop_sign_confirm": shipped_cfg.controller.stop_sign_confirm,
+        "objects.threshold": shipped_cfg.objects.threshold}
 
 
 def test_the_card_names_the_checkpoint_its_first_stage_imported(tmp_path):

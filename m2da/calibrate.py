@@ -1,0 +1,110 @@
+"""`m2da-calibrate`: choose a shipped checkpoint's stop levels again, on fresh held-out frames.
+
+    m2da-sim collect --towns 108 --frames 1600 --seed 4545 --out data/val108
+    m2da-calibrate checkpoints/m2da_lite.safetensors --data data/val108 [--json levels.json]
+
+`m2da.ship` chooses the red light and stop sign thresholds, the stop sign's confirm level and
+the object map's threshold on its run's validation frames (`m2da.ship.calibrate`), and stores
+them in the checkpoint's controller config. This runs the same choice for a checkpoint on
+other frames of its held-out towns (the checkpoint's `val_towns`; frames of a town it trained
+on would flatter its heads), for a level added after its shipping day or to check one, and
+prints each beside the value the checkpoint stores. It changes nothing: `m2da-retune --set`
+stores a level (the line it prints), under a new digest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import checkpoint
+from .ship import CALIBRATION_PER_EPISODE, calibrate
+
+
+def held_out_shards(folders: list[Path], towns: set[int]) -> list[Path]:
+    """The shards of these collect folders, each of whose towns must be among `towns`."""
+    shards = []
+    for folder in folders:
+        manifest = folder / "manifest.json"
+        if not manifest.exists():
+            raise ValueError(f"data folder {str(folder)!r} has no manifest.json (make it with m2da-sim collect)")
+        for episode in json.loads(manifest.read_text())["episodes"]:
+            if not episode["shard"]:
+                continue
+            if episode["town"] not in towns:
+                raise ValueError(f"{folder / episode['shard']} is from town {episode['town']}, which the checkpoint "
+                                 f"did not hold out (its val_towns: {sorted(towns)}): calibrate on held-out towns")
+            shards.append(folder / episode["shard"])
+    if not shards:
+        raise ValueError(f"data folders {[str(f) for f in folders]} hold no frames")
+    return shards
+
+
+def levels(path: Path, folders: list[Path]) -> dict:
+    """The levels chosen on the frames of `folders` beside those the checkpoint stores:
+    {'frames', 'episodes', 'digest', 'levels': {setting: {'stored', 'chosen', 'learnt', ...}}}."""
+    meta = checkpoint.read_metadata(path)
+    if "val_towns" not in meta:
+        raise ValueError(f"{path} records no held-out towns (val_towns): it was not trained by m2da-train")
+    shards = held_out_shards(folders, set(json.loads(meta["val_towns"])))
+    model, cfg = checkpoint.load(path)
+    model.eval()
+    outputs, stops, confirm, objects = calibrate(model, shards)
+    found = {f"controller.{name}_threshold": {"stored": getattr(cfg.controller, f"{name}_threshold"),
+                                               "chosen": c["chosen"]["threshold"], "learnt": c["learnt"],
+                                               "positives": c["positives"], "precision": c["chosen"]["precision"],
+                                               "recall": c["chosen"]["recall"]} for name, c in stops.items()}
+    found["controller.stop_sign_confirm"] = {
+        "stored": cfg.controller.stop_sign_confirm, "chosen": confirm["chosen"]["confirm"], "learnt": confirm["learnt"],
+        "approaches": confirm["approaches"], "approaches_reaching": confirm["chosen"]["approaches_reaching"],
+        "firings": confirm["firings"], "firings_reaching": confirm["chosen"]["firings_reaching"]}
+    found["objects.threshold"] = {"stored": cfg.objects.threshold, "chosen": objects["chosen"]["threshold"],
+                                  "learnt": objects["learnt"], "precision": objects["chosen"]["precision"],
+                                  "recall": objects["chosen"]["recall"]}
+    return {"frames": len(outputs["traffic"]), "episodes": len(shards), "digest": checkpoint.digest(path)[:12],
+            "levels": found}
+
+
+def describe(level: dict) -> str:
+    """One line of figures for a level of `levels`."""
+    if "approaches" in level:
+        share = level["approaches_reaching"]
+        firing = level["firings_reaching"]
+        return (f"{level['approaches']} sign approaches, {'-' if share is None else f'{share:.2f}'} reach it; "
+                f"{level['firings']} firings without a sign, {'-' if firing is None else f'{firing:.2f}'} reach it")
+    count = f"{level['positives']} positive frames, " if "positives" in level else ""
+    return f"{count}precision {level['precision']:.2f}, recall {level['recall']:.2f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="m2da-calibrate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoint", type=Path)
+    parser.add_argument("--data", type=Path, nargs="+", required=True, help="collect folders of held-out towns")
+    parser.add_argument("--json", type=Path, help="also write the levels and their figures here")
+    args = parser.parse_args(argv)
+    try:
+        found = levels(args.checkpoint, args.data)
+    except (ValueError, OSError, KeyError, checkpoint.CheckpointError) as exc:
+        print(f"m2da-calibrate: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.checkpoint} ({found['digest']}): {found['frames']} frames of {found['episodes']} held-out episodes "
+          f"(at most {CALIBRATION_PER_EPISODE} of each)")
+    print(f"{'setting':32s} {'stored':>7s} {'chosen':>7s}  figures at the chosen level")
+    changed = []
+    for setting, level in found["levels"].items():
+        note = "" if level["learnt"] else " (none qualifies: the default)"
+        print(f"{setting:32s} {level['stored']:7.2f} {level['chosen']:7.2f}  {describe(level)}{note}")
+        if level["learnt"] and abs(level["chosen"] - level["stored"]) > 1e-9 and setting.startswith("controller."):
+            changed.append(f"{setting}={level['chosen']:g}")
+    if changed:
+        print(f"to store: m2da-retune {args.checkpoint} --set {' '.join(changed)} --out {args.checkpoint}")
+    if args.json:
+        args.json.write_text(json.dumps(found, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
