@@ -58,8 +58,10 @@ def levels(path: Path, folders: list[Path]) -> dict:
                                                "recall": c["chosen"]["recall"]} for name, c in stops.items()}
     found["controller.stop_sign_confirm"] = {
         "stored": cfg.controller.stop_sign_confirm, "chosen": confirm["chosen"]["confirm"], "learnt": confirm["learnt"],
-        "approaches": confirm["approaches"], "approaches_reaching": confirm["chosen"]["approaches_reaching"],
-        "firings": confirm["firings"], "firings_reaching": confirm["chosen"]["firings_reaching"]}
+        "approaches": confirm["approaches"], "missed": confirm["missed"], "standing": confirm["standing"],
+        "approaches_reaching": confirm["chosen"]["approaches_reaching"],
+        "firings": confirm["firings"], "firings_reaching": confirm["chosen"]["firings_reaching"],
+        "approach_peaks": confirm["approach_peaks"], "firing_peaks": confirm["firing_peaks"]}
     found["objects.threshold"] = {"stored": cfg.objects.threshold, "chosen": objects["chosen"]["threshold"],
                                   "learnt": objects["learnt"], "precision": objects["chosen"]["precision"],
                                   "recall": objects["chosen"]["recall"]}
@@ -72,8 +74,9 @@ def describe(level: dict) -> str:
     if "approaches" in level:
         share = level["approaches_reaching"]
         firing = level["firings_reaching"]
-        return (f"{level['approaches']} sign approaches, {'-' if share is None else f'{share:.2f}'} reach it; "
-                f"{level['firings']} firings without a sign, {'-' if firing is None else f'{firing:.2f}'} reach it")
+        return (f"{level['approaches']} sign approaches, {'-' if share is None else f'{share:.2f}'} reach it "
+                f"({level['missed']} never fired on, {level['standing']} entered standing); {level['firings']} "
+                f"glimpses, {'-' if firing is None else f'{firing:.2f}'} reach it")
     count = f"{level['positives']} positive frames, " if "positives" in level else ""
     return f"{count}precision {level['precision']:.2f}, recall {level['recall']:.2f}"
 

@@ -45,6 +45,7 @@ CALIBRATION_PER_EPISODE = 1000  # at most this many frames of each validation ep
 # left 200 frames with 34 red lights in session 15, too few to tell 0.3 from 0.5 (F1 0.87 and 0.86 on all 463)
 THRESHOLDS = np.round(np.arange(0.1, 0.91, 0.05), 2)  # stop and detection thresholds tried
 CONFIRM_RECALL = 0.95  # the stop sign's confirm level is one this share of the validation's sign approaches reach
+SIGN_EDGE_FRAMES = 2  # frames (1 s at 2 Hz) either side of a stop sign's labelled ones that count to its approach
 MATCH_M = 2.0  # a detection within this distance of a labelled agent finds it
 MIN_PRECISION = 0.5  # a calibrated threshold must be right at least as often as wrong: each false
 # detection or stop brakes the car for nothing (an object map at precision 0.01 stood it on 3 of 5 routes)
@@ -148,17 +149,38 @@ def share_reaching(peaks: np.ndarray, level: float) -> float | None:
     return float(np.mean(peaks >= level)) if len(peaks) else None
 
 
-def calibrate_confirm(prob: np.ndarray, label: np.ndarray, episode: np.ndarray, threshold: float,
-                      default: float) -> dict:
+def widen(mask: np.ndarray, episode: np.ndarray, frames: int) -> np.ndarray:
+    """mask (F,) bool with each masked frame's `frames` neighbours on either side of it in the
+    same episode (F,) masked too."""
+    out = mask.copy()
+    for shift in range(1, frames + 1):
+        same = episode[shift:] == episode[:-shift]
+        out[shift:] |= mask[:-shift] & same
+        out[:-shift] |= mask[shift:] & same
+    return out
+
+
+def calibrate_confirm(prob: np.ndarray, label: np.ndarray, episode: np.ndarray, speed: np.ndarray,
+                      threshold: float, default: float) -> dict:
     """The controller's `stop_sign_confirm` from validation frames: the stop sign output prob
-    (F,), its label (F,) bool and each frame's episode (F,). The highest value in THRESHOLDS,
-    at or over `threshold`, that the output reaches on at least CONFIRM_RECALL of the sign
-    approaches (runs of labelled frames): a firing that falls away before reading it is taken
-    for a glimpse and stops nothing. Beside it, the firings on unlabelled frames (runs at or
-    over `threshold`) and the share of them that reach it, and the same at `default`. With no
-    approach, or too few reaching `threshold`, `default` is kept ('learnt': False)."""
-    approaches = run_peaks(prob, runs(label, episode))
-    firings = run_peaks(prob, runs((prob >= threshold) & ~label, episode))
+    (F,), its label (F,) bool, each frame's episode (F,) and speed (F,, m/s). The highest value
+    in THRESHOLDS, at or over `threshold`, that the output reaches on at least CONFIRM_RECALL
+    of the sign approaches: a firing that falls away before reading it is taken for a glimpse
+    and stops nothing. An approach is a run of frames within SIGN_EDGE_FRAMES of labelled ones
+    (the label begins where the expert brakes, and the output fired a frame before or after
+    it), entered moving (at its first labelled frame) and on which the output fires (reaches
+    `threshold`): only there does the level decide a stop. One it never fires on is missed
+    at any level ('missed'); one entered standing, queued at the line, needs no stop
+    ('standing'). Beside it, the glimpses (runs at or over `threshold` outside the approaches)
+    and the share of them that reach it, and the same at `default`. With no approach, or too
+    few reaching `threshold`, `default` is kept ('learnt': False)."""
+    near, fired = widen(label, episode, SIGN_EDGE_FRAMES), runs(prob >= threshold, episode)
+    near |= np.isin(fired, fired[near & (fired >= 0)])  # with all of a firing that reaches it
+    run = runs(near, episode)
+    peaks = run_peaks(prob, run)
+    entered = np.array([speed[np.nonzero((run == k) & label)[0][0]] >= STANDING for k in range(len(peaks))], bool)
+    approaches = peaks[entered & (peaks >= threshold)]
+    firings = run_peaks(prob, runs((prob >= threshold) & ~near, episode))
     usable = [float(t) for t in THRESHOLDS if t >= threshold and (share_reaching(approaches, t) or 0) >= CONFIRM_RECALL]
 
     def at(level: float) -> dict:
@@ -169,18 +191,22 @@ def calibrate_confirm(prob: np.ndarray, label: np.ndarray, episode: np.ndarray, 
         return float(np.median(peaks)) if len(peaks) else None
 
     return {"chosen": at(max(usable) if usable else default), "config": at(default), "learnt": bool(usable),
-            "approaches": len(approaches), "firings": len(firings), "approach_peak_median": median(approaches),
-            "firing_peak_median": median(firings)}
+            "approaches": len(approaches), "missed": int((entered & (peaks < threshold)).sum()),
+            "standing": int((~entered).sum()), "firings": len(firings), "approach_peak_median": median(approaches),
+            "firing_peak_median": median(firings), "approach_peaks": approaches.round(3).tolist(),
+            "firing_peaks": firings.round(3).tolist()}
 
 
-def episode_of_frames(shards: list[Path]) -> np.ndarray:
-    """The shard index of each frame `validation_outputs` saw over `shards` (F,): at most
-    CALIBRATION_PER_EPISODE of each, as `episode_batches` takes them."""
-    counts = []
-    for path in shards:
+def calibration_frames(shards: list[Path]) -> tuple[np.ndarray, np.ndarray]:
+    """Of each frame `validation_outputs` saw over `shards` (at most CALIBRATION_PER_EPISODE
+    of each, as `episode_batches` takes them): its shard's index (F,) and the car's speed
+    (F,, m/s)."""
+    episode, speed = [], []
+    for s, path in enumerate(shards):
         with np.load(path) as z:
-            counts.append(len(spread(len(z["speed"]), CALIBRATION_PER_EPISODE)))
-    return np.repeat(np.arange(len(shards)), counts)
+            speed.append(z["speed"][spread(len(z["speed"]), CALIBRATION_PER_EPISODE)])
+        episode.append(np.full(len(speed[-1]), s))
+    return np.concatenate(episode), np.concatenate(speed)
 
 
 def light_stands(speed: np.ndarray, red: np.ndarray) -> np.ndarray:
@@ -197,17 +223,15 @@ def light_stands(speed: np.ndarray, red: np.ndarray) -> np.ndarray:
     return np.array(kinds)
 
 
-def red_light_by_stand(outputs: dict[str, np.ndarray], shards: list[Path], threshold: float) -> dict[str, dict]:
-    """The red light output of `validation_outputs` over `shards` (CALIBRATION_PER_EPISODE
-    frames of each) by `light_stands`: frames, median and the share at or over threshold."""
-    kinds = []
-    for path in shards:
-        with np.load(path) as z:
-            kinds.append(light_stands(z["speed"], z["traffic"][:, 0] > 0.5)[spread(len(z["speed"]),
-                                                                                   CALIBRATION_PER_EPISODE)])
-    kinds, red = np.concatenate(kinds), outputs["traffic"][:, 0]
-    if len(kinds) != len(red):
-        raise ValueError(f"{len(red)} red light outputs for {len(kinds)} frames of {len(shards)} shards")
+def red_light_by_stand(outputs: dict[str, np.ndarray], threshold: float) -> dict[str, dict]:
+    """The red light output of `calibrate`'s outputs by `light_stands` of each episode's
+    frames: frames, median and the share at or over threshold."""
+    red, label, episode, speed = outputs["traffic"][:, 0], outputs["traffic_label"][:, 0], outputs["episode"], \
+        outputs["speed"]
+    if not len(episode) == len(red):
+        raise ValueError(f"{len(red)} red light outputs for {len(episode)} calibration frames")
+    kinds = np.concatenate([light_stands(speed[episode == e], label[episode == e]) for e in np.unique(episode)]) \
+        if len(red) else np.array([], str)
     out = {}
     for kind in STANDS:
         of = red[kinds == kind]
@@ -355,11 +379,13 @@ def confirm_section(confirm: dict, threshold: float) -> list[str]:
              f"A stop sign firing (the output at or over its threshold {threshold:.2f}) whose output falls away "
              "before it has read the confirm level is a glimpse and stops nothing. The level chosen is the highest "
              f"of {THRESHOLDS[0]:g}-{THRESHOLDS[-1]:g} that {CONFIRM_RECALL:.0%} of the validation's sign "
-             f"approaches (runs of frames labelled with a sign: {confirm['approaches']}"
-             f"{median(confirm['approach_peak_median'])}) reach; firings on frames without the label: "
+             f"approaches reach: runs of frames labelled with a sign (and {SIGN_EDGE_FRAMES} either side) that the "
+             f"car entered moving and on which the output fired ({confirm['approaches']}"
+             f"{median(confirm['approach_peak_median'])}; {confirm['missed']} more it never fired on, and "
+             f"{confirm['standing']} entered standing). Glimpses, firings outside them: "
              f"{confirm['firings']}{median(confirm['firing_peak_median'])}."
              f"{'' if confirm['learnt'] else ' No level qualifies: the default is kept.'}", "",
-             "| confirm | sign approaches reaching it | firings without a sign reaching it |", "|---|---|---|"]
+             "| confirm | sign approaches reaching it | glimpses reaching it |", "|---|---|---|"]
     for name, c in (("chosen", confirm["chosen"]), ("default", confirm["config"])):
         lines.append(f"| {c['confirm']:.2f} ({name}) | {share(c['approaches_reaching'])} | "
                      f"{share(c['firings_reaching'])} |")
@@ -543,11 +569,14 @@ def calibrate(model: torch.nn.Module, shards: list[Path]) -> tuple[dict, dict, d
     """The model over at most CALIBRATION_PER_EPISODE frames of each validation shard, and the
     levels chosen on them: `validation_outputs`, the stop thresholds (`calibrate_stops`), the
     stop sign's confirm level (`calibrate_confirm`, against today's default) and the object
-    map's threshold (`calibrate_objects`)."""
+    map's threshold (`calibrate_objects`). The outputs gain each frame's 'episode' and
+    'speed' (`calibration_frames`)."""
     outputs = validation_outputs(model, episode_batches(shards, model.cfg, len(shards), CALIBRATION_PER_EPISODE))
+    outputs["episode"], outputs["speed"] = calibration_frames(shards)
     stops = calibrate_stops(outputs, model.cfg)
-    confirm = calibrate_confirm(outputs["traffic"][:, 1], outputs["traffic_label"][:, 1], episode_of_frames(shards),
-                                stops["stop_sign"]["chosen"]["threshold"], ControllerConfig().stop_sign_confirm)
+    confirm = calibrate_confirm(outputs["traffic"][:, 1], outputs["traffic_label"][:, 1], outputs["episode"],
+                                outputs["speed"], stops["stop_sign"]["chosen"]["threshold"],
+                                ControllerConfig().stop_sign_confirm)
     return outputs, stops, confirm, calibrate_objects(outputs, model.cfg)
 
 
@@ -573,7 +602,7 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
                                                                  stop_sign_confirm=confirm["chosen"]["confirm"]),
                                   objects={"threshold": objects["chosen"]["threshold"]},
                                   tracker=LIDAR_TRACKING if lidar else {})
-    stands = red_light_by_stand(outputs, held, thresholds["red_light_threshold"])
+    stands = red_light_by_stand(outputs, thresholds["red_light_threshold"])
     meta["stop_calibration"], meta["object_map"] = json.dumps(calibration), json.dumps(objects)
     meta["stop_sign_confirm"] = json.dumps(confirm)
     meta["red_light_by_stand"] = json.dumps(stands)

@@ -31,6 +31,7 @@ from m2da.ship import (
     runs,
     settings_of,
     ship,
+    widen,
 )
 from m2da.training import TrainConfig, frozen_parts, import_compatible, main, split_shards
 from sim_client.collect import CollectConfig, collect
@@ -355,17 +356,26 @@ def test_a_stand_that_began_at_red_is_standing_at_green_once_the_light_turns():
 
 
 def test_the_stop_sign_confirm_level_is_the_highest_that_the_sign_approaches_reach():
-    episode = np.array([0] * 9 + [1] * 4)
-    label = np.array([0, 1, 1, 1, 0, 0, 0, 0, 1, 1, 1, 0, 1], bool)  # a run that goes on into the next episode
-    prob = np.array([0.1, 0.6, 0.98, 0.9, 0.2, 0.45, 0.3, 0.8, 0.99, 0.86, 0.5, 0.1, 0.99])  # is two approaches
-    assert runs(label, episode).tolist() == [-1, 0, 0, 0, -1, -1, -1, -1, 1, 2, 2, -1, 3]
-    c = calibrate_confirm(prob, label, episode, threshold=0.3, default=0.75)
-    assert c["learnt"] and c["approaches"] == 4 and c["firings"] == 1  # frames 5-7, peaking at 0.8
+    episode = np.array([0] * 16 + [1] * 5 + [2] * 6)
+    label = np.zeros(27, bool)
+    label[[2, 3, 4, 12, 13, 17, 18, 23, 24]] = True
+    prob = np.full(27, 0.1)
+    prob[[1, 2, 3, 4, 8, 12, 13]] = [0.98, 0.6, 0.9, 0.5, 0.8, 0.2, 0.2]  # fired a frame before the label; frame 8
+    prob[[23, 24, 25]] = [0.4, 0.87, 0.3]  # is a glimpse, 4 frames after the approach and 4 before a stand
+    speed = np.full(27, 4.0)
+    speed[10:16] = 0.0  # the car stands from frame 10: at 12 the sign's label comes on
+    assert runs(label, episode).tolist() == [-1, -1, 0, 0, 0] + [-1] * 7 + [1, 1, -1, -1, -1, 2, 2] + [-1] * 4 + \
+        [3, 3, -1, -1]
+    assert widen(label, episode, 2)[[0, 6, 7, 9, 10, 15, 16, 19, 20, 21]].tolist() == [
+        True, True, False, False, True, True, True, True, True, True]  # never into the next episode's frames
+    c = calibrate_confirm(prob, label, episode, speed, threshold=0.3, default=0.75)
+    assert c["learnt"] and (c["approaches"], c["missed"], c["standing"], c["firings"]) == (2, 1, 1, 1)
+    assert c["approach_peaks"] == [0.98, 0.87] and c["firing_peaks"] == [0.8]
     assert c["chosen"] == {"confirm": 0.85, "approaches_reaching": 1.0, "firings_reaching": 0.0}
     assert c["config"] == {"confirm": 0.75, "approaches_reaching": 1.0, "firings_reaching": 1.0}
     # a head that reads under its threshold at a sign, or no sign at all: the default stays
     for p, signs in ((prob * 0.2, label), (prob, np.zeros_like(label))):
-        weak = calibrate_confirm(p, signs, episode, threshold=0.3, default=0.75)
+        weak = calibrate_confirm(p, signs, episode, speed, threshold=0.3, default=0.75)
         assert not weak["learnt"] and weak["chosen"]["confirm"] == 0.75
 
 
