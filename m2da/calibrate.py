@@ -19,8 +19,10 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from . import checkpoint
-from .ship import CALIBRATION_PER_EPISODE, calibrate
+from .ship import CALIBRATION_PER_EPISODE, calibrate, share_reaching
 
 
 def held_out_shards(folders: list[Path], towns: set[int]) -> list[Path]:
@@ -61,7 +63,11 @@ def levels(path: Path, folders: list[Path]) -> dict:
         "approaches": confirm["approaches"], "missed": confirm["missed"], "standing": confirm["standing"],
         "approaches_reaching": confirm["chosen"]["approaches_reaching"],
         "firings": confirm["firings"], "firings_reaching": confirm["chosen"]["firings_reaching"],
-        "approach_peaks": confirm["approach_peaks"], "firing_peaks": confirm["firing_peaks"]}
+        "approach_peaks": confirm["approach_peaks"], "firing_peaks": confirm["firing_peaks"],
+        "stored_reached_by": {"approaches": share_reaching(np.array(confirm["approach_peaks"]),
+                                                           cfg.controller.stop_sign_confirm),
+                              "glimpses": share_reaching(np.array(confirm["firing_peaks"]),
+                                                         cfg.controller.stop_sign_confirm)}}
     found["objects.threshold"] = {"stored": cfg.objects.threshold, "chosen": objects["chosen"]["threshold"],
                                   "learnt": objects["learnt"], "precision": objects["chosen"]["precision"],
                                   "recall": objects["chosen"]["recall"]}
@@ -69,14 +75,18 @@ def levels(path: Path, folders: list[Path]) -> dict:
             "levels": found}
 
 
+def share(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
 def describe(level: dict) -> str:
     """One line of figures for a level of `levels`."""
     if "approaches" in level:
-        share = level["approaches_reaching"]
-        firing = level["firings_reaching"]
-        return (f"{level['approaches']} sign approaches, {'-' if share is None else f'{share:.2f}'} reach it "
-                f"({level['missed']} never fired on, {level['standing']} entered standing); {level['firings']} "
-                f"glimpses, {'-' if firing is None else f'{firing:.2f}'} reach it")
+        stored = level["stored_reached_by"]
+        return (f"{level['approaches']} sign approaches, {share(level['approaches_reaching'])} reach it "
+                f"({share(stored['approaches'])} the stored; {level['missed']} never fired on, {level['standing']} "
+                f"entered standing); {level['firings']} glimpses, {share(level['firings_reaching'])} reach it "
+                f"({share(stored['glimpses'])} the stored)")
     count = f"{level['positives']} positive frames, " if "positives" in level else ""
     return f"{count}precision {level['precision']:.2f}, recall {level['recall']:.2f}"
 
