@@ -228,7 +228,7 @@ def red_light_by_stand(outputs: dict[str, np.ndarray], threshold: float) -> dict
     frames: frames, median and the share at or over threshold."""
     red, label, episode, speed = outputs["traffic"][:, 0], outputs["traffic_label"][:, 0], outputs["episode"], \
         outputs["speed"]
-    if not len(episode) == len(red):
+    if len(episode) != len(red):
         raise ValueError(f"{len(red)} red light outputs for {len(episode)} calibration frames")
     kinds = np.concatenate([light_stands(speed[episode == e], label[episode == e]) for e in np.unique(episode)]) \
         if len(red) else np.array([], str)
