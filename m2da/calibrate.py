@@ -1,7 +1,7 @@
 """`m2da-calibrate`: choose a shipped checkpoint's stop levels again, on fresh held-out frames.
 
     m2da-sim collect --towns 108 --frames 1600 --seed 4545 --out data/val108
-    m2da-calibrate checkpoints/m2da_lite.safetensors --data data/val108 [--json levels.json]
+    m2da-calibrate checkpoints/m2da_lite.safetensors --data data/val108 [--json levels.json] [--png peaks.png]
 
 `m2da.ship` chooses the red light and stop sign thresholds, the stop sign's confirm level and
 the object map's threshold on its run's validation frames (`m2da.ship.calibrate`), and stores
@@ -91,12 +91,37 @@ def describe(level: dict) -> str:
     return f"{count}precision {level['precision']:.2f}, recall {level['recall']:.2f}"
 
 
+def confirm_figure(level: dict, path: Path) -> Path:
+    """A PNG of the stop sign's peaks: each sign approach's and each glimpse's (dots), and the
+    stored and chosen confirm levels (lines)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    rng = np.random.default_rng(0)  # jitter, so equal peaks stay apart
+    for x, (name, peaks) in enumerate((("sign approaches", level["approach_peaks"]),
+                                       ("glimpses (no sign)", level["firing_peaks"]))):
+        ax.scatter(x + rng.uniform(-0.15, 0.15, len(peaks)), peaks, s=18, label=f"{name}: {len(peaks)}")
+    for value, name, style in ((level["stored"], "stored", "--"), (level["chosen"], "chosen", ":")):
+        ax.axhline(value, color="k", linestyle=style, linewidth=1, label=f"{name} confirm {value:.2f}")
+    ax.set(xticks=[0, 1], xticklabels=["sign approaches", "glimpses"], ylim=(0, 1.02), xlim=(-0.5, 1.5),
+           ylabel="stop sign output, highest of the run", title="The stop sign's confirm level")
+    ax.legend(loc="lower center", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="m2da-calibrate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--data", type=Path, nargs="+", required=True, help="collect folders of held-out towns")
     parser.add_argument("--json", type=Path, help="also write the levels and their figures here")
+    parser.add_argument("--png", type=Path, help="also draw the stop sign's approach and glimpse peaks here")
     args = parser.parse_args(argv)
     try:
         found = levels(args.checkpoint, args.data)
@@ -116,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"to store: m2da-retune {args.checkpoint} --set {' '.join(changed)} --out {args.checkpoint}")
     if args.json:
         args.json.write_text(json.dumps(found, indent=1) + "\n")
+    if args.png:
+        print(f"{confirm_figure(found['levels']['controller.stop_sign_confirm'], args.png)}: the confirm level's peaks")
     return 0
 
 

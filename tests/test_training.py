@@ -167,7 +167,8 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
     # its levels chosen again on frames of its held-out town (102), not of a town it trained on
     assert calibrate_main([str(shipped), "--data", str(town_folder(data, 101, tmp_path / "101"))]) == 2
     assert calibrate_main([str(shipped), "--data", str(town_folder(data, 102, tmp_path / "102")), "--json",
-                           str(tmp_path / "levels.json")]) == 0
+                           str(tmp_path / "levels.json"), "--png", str(tmp_path / "peaks.png")]) == 0
+    assert (tmp_path / "peaks.png").stat().st_size > 1000
     again = json.loads((tmp_path / "levels.json").read_text())
     assert again["frames"] == calibration["red_light"]["frames"] and again["digest"] == checkpoint.digest(shipped)[:12]
     assert {k: v["stored"] for k, v in again["levels"].items()} == {
