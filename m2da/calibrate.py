@@ -17,12 +17,22 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from . import checkpoint
 from .ship import CALIBRATION_PER_EPISODE, calibrate, share_reaching
+
+
+def readable(shard: Path) -> Path:
+    """The shard, once its archive opens: a clear error now, not a traceback mid-pass."""
+    try:
+        np.load(shard).close()
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{shard}: not a readable shard ({exc})") from exc
+    return shard
 
 
 def held_out_shards(folders: list[Path], towns: set[int]) -> list[Path]:
@@ -38,7 +48,7 @@ def held_out_shards(folders: list[Path], towns: set[int]) -> list[Path]:
             if episode["town"] not in towns:
                 raise ValueError(f"{folder / episode['shard']} is from town {episode['town']}, which the checkpoint "
                                  f"did not hold out (its val_towns: {sorted(towns)}): calibrate on held-out towns")
-            shards.append(folder / episode["shard"])
+            shards.append(readable(folder / episode["shard"]))
     if not shards:
         raise ValueError(f"data folders {[str(f) for f in folders]} hold no frames")
     return shards

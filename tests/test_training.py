@@ -108,7 +108,7 @@ def test_attention_learns_from_a_public_dataset_as_its_own_domain(data, tmp_path
     assert {"val_dada_KLD", "val_dada_CC", "val_dada_SIM", "val_dada_NSS"} <= set(row)
 
 
-def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
+def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path, capsys):
     da = tmp_path / "da"
     assert run("attention", "--data", data, "--out", da, "--epochs", "1") == 0
     assert run("drive", "--data", data, "--out", tmp_path / "drive", "--epochs", "1", "--da",
@@ -166,6 +166,10 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path):
                                tracker=after.cfg.tracker) == after.cfg  # all else
     # its levels chosen again on frames of its held-out town (102), not of a town it trained on
     assert calibrate_main([str(shipped), "--data", str(town_folder(data, 101, tmp_path / "101"))]) == 2
+    broken = town_folder(data, 102, tmp_path / "broken")
+    next(broken.glob("*.npz")).write_bytes(b"PK not a shard")
+    assert calibrate_main([str(shipped), "--data", str(broken)]) == 2
+    assert "not a readable shard" in capsys.readouterr().err
     assert calibrate_main([str(shipped), "--data", str(town_folder(data, 102, tmp_path / "102")), "--json",
                            str(tmp_path / "levels.json"), "--png", str(tmp_path / "peaks.png")]) == 0
     assert (tmp_path / "peaks.png").stat().st_size > 1000
