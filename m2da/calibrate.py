@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint
-from .ship import CALIBRATION_PER_EPISODE, calibrate, share_reaching
+from .ship import CALIBRATION_PER_EPISODE, calibrate
 
 
 def readable(shard: Path) -> Path:
@@ -63,7 +63,7 @@ def levels(path: Path, folders: list[Path]) -> dict:
     shards = held_out_shards(folders, set(json.loads(meta["val_towns"])))
     model, cfg = checkpoint.load(path)
     model.eval()
-    outputs, stops, confirm, objects = calibrate(model, shards)
+    outputs, stops, confirm, objects = calibrate(model, shards, cfg.controller.stop_sign_confirm)
     found = {f"controller.{name}_threshold": {"stored": getattr(cfg.controller, f"{name}_threshold"),
                                                "chosen": c["chosen"]["threshold"], "learnt": c["learnt"],
                                                "positives": c["positives"], "precision": c["chosen"]["precision"],
@@ -74,10 +74,8 @@ def levels(path: Path, folders: list[Path]) -> dict:
         "approaches_reaching": confirm["chosen"]["approaches_reaching"],
         "firings": confirm["firings"], "firings_reaching": confirm["chosen"]["firings_reaching"],
         "approach_peaks": confirm["approach_peaks"], "firing_peaks": confirm["firing_peaks"],
-        "stored_reached_by": {"approaches": share_reaching(np.array(confirm["approach_peaks"]),
-                                                           cfg.controller.stop_sign_confirm),
-                              "glimpses": share_reaching(np.array(confirm["firing_peaks"]),
-                                                         cfg.controller.stop_sign_confirm)}}
+        "stored_reached_by": {"approaches": confirm["config"]["approaches_reaching"],
+                              "glimpses": confirm["config"]["firings_reaching"]}}
     found["objects.threshold"] = {"stored": cfg.objects.threshold, "chosen": objects["chosen"]["threshold"],
                                   "learnt": objects["learnt"], "precision": objects["chosen"]["precision"],
                                   "recall": objects["chosen"]["recall"]}
@@ -143,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'setting':32s} {'stored':>7s} {'chosen':>7s}  figures at the chosen level")
     changed = []
     for setting, level in found["levels"].items():
-        note = "" if level["learnt"] else " (none qualifies: the default)"
+        note = "" if level["learnt"] else " (none qualifies: the stored one stays)"
         print(f"{setting:32s} {level['stored']:7.2f} {level['chosen']:7.2f}  {describe(level)}{note}")
         if level["learnt"] and abs(level["chosen"] - level["stored"]) > 1e-9 and setting.startswith("controller."):
             changed.append(f"{setting}={level['chosen']:g}")

@@ -565,18 +565,17 @@ def model_card(out: Path, drive: dict, da: dict | None, errors: dict, size_mb: f
     return "\n".join(lines) + "\n"
 
 
-def calibrate(model: torch.nn.Module, shards: list[Path]) -> tuple[dict, dict, dict, dict]:
+def calibrate(model: torch.nn.Module, shards: list[Path], confirm: float) -> tuple[dict, dict, dict, dict]:
     """The model over at most CALIBRATION_PER_EPISODE frames of each validation shard, and the
     levels chosen on them: `validation_outputs`, the stop thresholds (`calibrate_stops`), the
-    stop sign's confirm level (`calibrate_confirm`, against today's default) and the object
-    map's threshold (`calibrate_objects`). The outputs gain each frame's 'episode' and
-    'speed' (`calibration_frames`)."""
+    stop sign's confirm level (`calibrate_confirm`, against `confirm`) and the object map's
+    threshold (`calibrate_objects`). The outputs gain each frame's 'episode' and 'speed'
+    (`calibration_frames`)."""
     outputs = validation_outputs(model, episode_batches(shards, model.cfg, len(shards), CALIBRATION_PER_EPISODE))
     outputs["episode"], outputs["speed"] = calibration_frames(shards)
     stops = calibrate_stops(outputs, model.cfg)
     confirm = calibrate_confirm(outputs["traffic"][:, 1], outputs["traffic_label"][:, 1], outputs["episode"],
-                                outputs["speed"], stops["stop_sign"]["chosen"]["threshold"],
-                                ControllerConfig().stop_sign_confirm)
+                                outputs["speed"], stops["stop_sign"]["chosen"]["threshold"], confirm)
     return outputs, stops, confirm, calibrate_objects(outputs, model.cfg)
 
 
@@ -594,7 +593,7 @@ def ship(drive_run: Path, out: Path, da_run: Path | None = None) -> tuple[Path, 
     batches, prior = episode_batches(held, cfg, episodes=CARD_FRAMES // 8), label_frequency_bce(held)
     sensitivity = input_sensitivity(model, batches)
     meta["input_sensitivity"] = json.dumps(sensitivity)
-    outputs, calibration, confirm, objects = calibrate(model, held)
+    outputs, calibration, confirm, objects = calibrate(model, held, ControllerConfig().stop_sign_confirm)
     thresholds = {f"{name}_threshold": c["chosen"]["threshold"] for name, c in calibration.items()}
     lidar = not objects["learnt"] and "lidar" in model.cfg.fusion.views  # track the LiDAR's clusters instead
     objects["tracker"] = "lidar" if lidar else "object_map"
