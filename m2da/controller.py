@@ -35,7 +35,8 @@ within `creep_window` s (10) of standing for one and if less, at (v + `stop_marg
 (2 stop_decel) for the speed v the car had then: the heads learnt the expert's stop, which
 begins where that much is left to 1 m before the line; a red light firing within
 `commit_after` m (1) of moving off from a stand for one stands it again at once
-(`Controller._after_stand`). A car that had stood at a red light
+(`Controller._after_stand`), and it goes on once its plan has reached `creep_plan` m (10.5)
+for 2 s (`Controller._creep_goes`). A car that had stood at a red light
 4-6 m back crept on as the output fell, and at the next firing, at 0.7-3 m/s, a fixed 6 m
 took it over the line (three lights on `long10` route 0, bf16). With the shorter distance
 for every stop (session 12) the car stood 7.7-7.8 m back on its first approach, where the
@@ -574,6 +575,9 @@ class Controller:
         self.patience_since: int | None = None  # stamp (ns) of the stand that red_light_patience counts from
         self.red_recent: deque[tuple[int, float]] = deque()  # (stamp ns, output) of its last patience_window s
         self.moved_off: float | None = None  # m driven since the car moved off from a stand for a red light
+        self.let_go: int | None = None  # stamp (ns) at which a stop for a red light last ended with the car standing
+        self.creep_stand = False  # a creep's stop (`_after_stand`) that came as the car moved off holds it
+        self.creep_far_since: int | None = None  # stamp (ns) from which its plan has reached creep_plan m
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
@@ -598,8 +602,11 @@ class Controller:
         fixed = fixed[fixed[:, 0] > 0]  # the car does not back into what stands behind its centre
         beside = self.side_memory.update(fixed, speed, yaw, stamp)  # with what it saw there and sees no more
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
-        red_light = self._red_light(traffic[0], speed, stamp, float(np.linalg.norm(waypoints[-1])))
+        reach = float(np.linalg.norm(waypoints[-1]))
+        red_light = self._red_light(traffic[0], speed, stamp, reach)
         after_stand = self._after_stand(red_light, speed, dt)
+        if self._creep_goes(red_light, after_stand, float(traffic[0]), speed, stamp, reach):
+            after_stand = "gone_on"
         red_light = red_light and after_stand != "gone_on"
         waypoints = self.nudge.step(waypoints, speed, fixed, dt, yaw, held=red_light)
         nudging = self.nudge.active
@@ -743,7 +750,7 @@ class Controller:
         cfg = self.cfg
         if self.red_stand_since is not None:
             if (stamp - self.patience_since) * 1e-9 >= cfg.red_light_patience:
-                rising = p > min(q for _, q in self.red_recent) + cfg.patience_margin
+                rising = self._rising(p)
                 going = 0 < cfg.patience_plan <= reach and not rising
                 # until the output falls under its release (the light is behind)
                 self.red_light.relax(1.0 if going else cfg.signal_drop if rising else cfg.patience_drop)
@@ -752,7 +759,7 @@ class Controller:
                 self.red_recent.popleft()
         on = self.red_light.step(p, stamp)
         if not on and self.red_stand_since is not None:
-            self.moved_off = 0.0  # the stop ended: the car goes on
+            self.moved_off, self.let_go = 0.0, stamp  # the stop ended: the car goes on
         if not on or speed >= cfg.brake_speed:
             self.red_stand_since = None
             self.red_recent.clear()
@@ -806,6 +813,45 @@ class Controller:
             self.moved_off = None
             return None
         return "gone_on" if self.moved_off >= cfg.commit_after else None
+
+    def _rising(self, p: float) -> bool:
+        """Whether the red light output `p` is more than `patience_margin` over the lowest it read
+        standing in the last `patience_window` s (`_red_light`): the light turned yellow or red."""
+        return bool(self.red_recent) and p > min(q for _, q in self.red_recent) + self.cfg.patience_margin
+
+    def _creep_goes(self, held: bool, after_stand: str | None, p: float, speed: float, stamp: int,
+                    reach: float) -> bool:
+        """Whether a creep's stand (`_after_stand`) ends now with the car gone on past the line:
+        standing with the output `p` not rising (`_rising`), the learnt plan has ended `reach` >=
+        `creep_plan` m ahead for `signal_hold` s. The stand before the creep ended at green; the
+        output fired again as the car moved off, and standing, the world looks the same from
+        frame to frame, and so does the output: no fall ends the stop, and the patience counted
+        from the stand at red ran out only after the next yellow. In nine recorded `long10`
+        drives (sessions 44-45, `b03898fc`) nine such stands at green lasted 23-27 s, through
+        the yellow and the red, with the output at 0.27-0.79 and the plan ending 10.8-12.9 m
+        ahead. In the seven creeps' stands at red or yellow it ended 0.5-9.6 m ahead, but for
+        0.6 s at 10.3 m as route 6's light turned yellow, and at patience_plan's 9 m two of
+        them would have gone on (1.0 m past the line at red, route 4; at yellow, repetition 1's
+        route 0). A plan that reaches far for a frame or two (11.2 m as a creep began at red,
+        route 2 of repetition 1, then 5.1 m) is the reason for the hold. Those creeps fired
+        0.2-0.9 s after the stand before ended, and only a firing within `signal_hold` s of it
+        counts: a car that stood on at green, a walker at its front 1.9 m past the line (route 0,
+        session 44), read 0.62-0.86 at the yellow 8 s later with its plan ending 12-13 m ahead.
+        """
+        cfg = self.cfg
+        if after_stand == "creep":
+            self.creep_stand = (stamp - self.let_go) * 1e-9 <= cfg.signal_hold
+        self.creep_stand = held and self.creep_stand
+        far = self.creep_stand and 0 < cfg.creep_plan <= reach and speed < cfg.brake_speed and not self._rising(p)
+        if not far:
+            self.creep_far_since = None
+            return False
+        self.creep_far_since = stamp if self.creep_far_since is None else self.creep_far_since
+        if (stamp - self.creep_far_since) * 1e-9 < cfg.signal_hold:
+            return False
+        self.creep_stand, self.creep_far_since = False, None
+        self.moved_off = cfg.commit_after  # `_after_stand`: gone on from here
+        return True
 
     def _stop_sign(self, seen: bool, p: float, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: from when it is first seen

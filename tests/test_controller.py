@@ -303,6 +303,56 @@ def test_a_creeps_stand_keeps_the_patience_of_the_stand_before_it_and_no_other_s
     assert set(later) == {"red_light"}
 
 
+def _creep_at_a_green(creep: list[tuple], cfg: ControllerConfig = CFG, wait: float = 0.0):
+    """A car that stood for a red light (0.99, its plan ending 3.4 m ahead) 10 s, stood on at
+    green (0.16, 11.4 m) until the stop ended, `wait` s more, moved off at 0.5 m/s and fired
+    again at 0.55 0.1 m on; then for each (p, seconds, reach) in `creep` it stood with the
+    output at p and its plan ending reach m ahead. -> the reasons of those stands, every 0.1 s,
+    and step(p, speed, reach) -> Control, which goes on from there."""
+    ctrl, t = Controller(cfg), 0
+
+    def step(p: float, speed: float, reach: float):
+        nonlocal t
+        t += S // 10
+        plan = np.array([[reach * (k + 1) / 10, 0.0] for k in range(10)])
+        return ctrl.step(plan, speed, np.array([p, 0, 0]), None, t)
+
+    assert {step(0.99, 0.0, 3.4).reason for _ in range(100)} == {"red_light"}
+    while step(0.16, 0.0, 11.4).reason == "red_light":
+        pass
+    for _ in range(int(round(wait * 10))):
+        step(0.16, 0.0, 11.4)
+    step(0.16, 0.5, 11.4)
+    assert step(0.55, 0.5, 11.4).reason == "red_light"  # 0.1 m on: a creep's stop
+    reasons = [step(p, 0.0, reach).reason for p, seconds, reach in creep for _ in range(int(round(seconds * 10)))]
+    return reasons, step
+
+
+def test_a_creeps_stand_at_a_green_ends_once_the_plan_has_gone_on_for_signal_hold():
+    """`long10` route 0's light at 197 s (sessions 44-45): standing 0.9 m before the line, the
+    stop ended at green, the output fired again 0.1 m on and read 0.34 standing there, with the
+    plan ending 11.6 m ahead; the car stood through the yellow and the red, 27 s. Gone on, it
+    does not stop for that output until it has driven commit_span m with the output off."""
+    reasons, step = _creep_at_a_green([(0.52, 6.0, 11.6)])
+    assert set(reasons[:19]) == {"red_light"} and set(reasons[21:]) == {"cruise"}
+    assert {step(0.52, 1.0, 11.6).reason for _ in range(30)} == {"cruise"}  # 3 m on, still firing
+    for _ in range(100):
+        step(0.0, 2.0, 11.6)  # 20 m on with the output off: past the junction
+    assert step(0.55, 2.0, 11.6).reason == "red_light"  # the next light stops it
+    off, _ = _creep_at_a_green([(0.52, 6.0, 11.6)], ControllerConfig(creep_plan=0.0))
+    assert set(off) == {"red_light"}
+    # a plan ending short of creep_plan (9.5 m at red, 1.0 m past the line: route 4), an output
+    # that rises (the light turned yellow), or a plan far for less than signal_hold keep the stop
+    kept = ([(0.52, 6.0, 9.5)], [(0.52, 1.0, 11.6), (0.84, 5.0, 11.6)], [(0.52, 1.5, 11.6), (0.52, 0.5, 5.1)] * 3)
+    for creep in kept:
+        assert set(_creep_at_a_green(creep)[0]) == {"red_light"}
+    # so does a firing that came over signal_hold s after the stand before ended: a car held at
+    # green by a walker at its front (route 0, session 44) read 0.86 at the yellow 8 s later
+    assert set(_creep_at_a_green([(0.52, 4.0, 12.1)], wait=3.0)[0]) == {"red_light"}
+    with pytest.raises(ConfigError, match="controller.creep_plan=-1"):
+        ControllerConfig(creep_plan=-1)
+
+
 def test_a_car_gone_on_past_the_line_after_a_stand_does_not_stop_for_the_light_turning_yellow():
     """`long10` route 5 (session 24): held 0.3 m before the line at green, the car moved off;
     the light turned yellow 2.7 m on, its front 2.4 m past the line, and the output read 0.70."""
