@@ -9,7 +9,9 @@ them in the checkpoint's controller config. This runs the same choice for a chec
 other frames of its held-out towns (the checkpoint's `val_towns`; frames of a town it trained
 on would flatter its heads), for a level added after its shipping day or to check one, and
 prints each beside the value the checkpoint stores. It changes nothing: `m2da-retune --set`
-stores a level (the line it prints), under a new digest.
+stores a level (the line it prints), under a new digest. Beside them, the stored levels'
+figures on the frames of each weather and of each daylight (`by_look`): whether a head that
+falls short does so in fog or at night.
 """
 
 from __future__ import annotations
@@ -23,7 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from . import checkpoint
-from .ship import CALIBRATION_PER_EPISODE, calibrate
+from .ship import CALIBRATION_PER_EPISODE, calibrate, calibrate_confirm, detection_scores
+
+LOOKS = ("weather", "daylight")  # the shard meta's keys `by_look` splits the frames by
 
 
 def readable(shard: Path) -> Path:
@@ -54,6 +58,57 @@ def held_out_shards(folders: list[Path], towns: set[int]) -> list[Path]:
     return shards
 
 
+def shard_looks(shards: list[Path]) -> list[dict[str, str]]:
+    """Each shard's weather and daylight (LOOKS), from its meta."""
+    looks = []
+    for path in shards:
+        with np.load(path) as z:
+            meta = json.loads(str(z["meta"]))
+        looks.append({key: str(meta.get(key)) for key in LOOKS})
+    return looks
+
+
+def by_look(outputs: dict[str, np.ndarray], looks: list[dict[str, str]], cfg) -> dict[str, dict[str, dict]]:
+    """The stored stop levels' figures (`cfg.controller`) on the frames of each weather and of
+    each daylight: `outputs` of `m2da.ship.calibrate`, whose 'episode' indexes `looks` (one per
+    shard). -> {'weather': {name: figures}, 'daylight': {...}}, each with the episodes and
+    frames, the red light's positive frames, precision and recall (None with no firing or no
+    positive), and the stop sign's approaches, the lowest of their peaks and the share reaching
+    the stored confirm level, and its glimpses and the share reaching it (`calibrate_confirm`)."""
+    c = cfg.controller
+    traffic, label, episode, speed = outputs["traffic"], outputs["traffic_label"], outputs["episode"], outputs["speed"]
+    out: dict[str, dict[str, dict]] = {}
+    for key in LOOKS:
+        out[key] = {}
+        for name in sorted({look[key] for look in looks}):
+            shards = [i for i, look in enumerate(looks) if look[key] == name]
+            of = np.isin(episode, shards)
+            red = detection_scores(traffic[of, 0], label[of, 0], c.red_light_threshold)
+            fired, positives = int((traffic[of, 0] >= c.red_light_threshold).sum()), int(label[of, 0].sum())
+            sign = calibrate_confirm(traffic[of, 1], label[of, 1], episode[of], speed[of], c.stop_sign_threshold,
+                                     c.stop_sign_confirm)
+            out[key][name] = {
+                "episodes": len(shards), "frames": int(of.sum()), "red_light_positives": positives,
+                "red_light_precision": red["precision"] if fired else None,
+                "red_light_recall": red["recall"] if positives else None,
+                "sign_approaches": sign["approaches"], "lowest_approach": min(sign["approach_peaks"], default=None),
+                "approaches_reaching": sign["config"]["approaches_reaching"], "glimpses": sign["firings"],
+                "glimpses_reaching": sign["config"]["firings_reaching"]}
+    return out
+
+
+def look_line(name: str, figures: dict) -> str:
+    """One line of `by_look`'s figures for a weather or daylight."""
+    def num(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f}"
+
+    return (f"  {name:12s} {figures['episodes']:3d} ep {figures['frames']:5d} frames  red light "
+            f"{num(figures['red_light_precision'])}/{num(figures['red_light_recall'])} of "
+            f"{figures['red_light_positives']}  signs {figures['sign_approaches']} (lowest "
+            f"{num(figures['lowest_approach'])}, {num(figures['approaches_reaching'])} reach)  glimpses "
+            f"{figures['glimpses']} ({num(figures['glimpses_reaching'])} reach)")
+
+
 def levels(path: Path, folders: list[Path]) -> dict:
     """The levels chosen on the frames of `folders` beside those the checkpoint stores:
     {'frames', 'episodes', 'digest', 'levels': {setting: {'stored', 'chosen', 'learnt', ...}}}."""
@@ -80,7 +135,7 @@ def levels(path: Path, folders: list[Path]) -> dict:
                                   "learnt": objects["learnt"], "precision": objects["chosen"]["precision"],
                                   "recall": objects["chosen"]["recall"]}
     return {"frames": len(outputs["traffic"]), "episodes": len(shards), "digest": checkpoint.digest(path)[:12],
-            "levels": found}
+            "levels": found, "by_look": by_look(outputs, shard_looks(shards), cfg)}
 
 
 def share(x: float | None) -> str:
@@ -147,6 +202,13 @@ def main(argv: list[str] | None = None) -> int:
             changed.append(f"{setting}={level['chosen']:g}")
     if changed:
         print(f"to store: m2da-retune {args.checkpoint} --set {' '.join(changed)} --out {args.checkpoint}")
+    stored = {k.split(".")[1]: f"{v['stored']:g}" for k, v in found["levels"].items() if k.startswith("controller.")}
+    print(f"at the stored levels ({', '.join(f'{k} {v}' for k, v in stored.items())}): red light precision/recall, "
+          "and the sign approaches and glimpses that reach the confirm level, by")
+    for key, names in found["by_look"].items():
+        print(f"{key}:")
+        for name, figures in names.items():
+            print(look_line(name, figures))
     if args.json:
         args.json.write_text(json.dumps(found, indent=1) + "\n")
     if args.png:

@@ -16,6 +16,7 @@ import torch
 from zenoh_helpers import free_port
 
 from m2da import checkpoint
+from m2da.calibrate import by_look
 from m2da.calibrate import main as calibrate_main
 from m2da.config import LIDAR_TRACKING, ConfigError, ControllerConfig, ObjectMapConfig, override, preset
 from m2da.model import build
@@ -174,6 +175,8 @@ def test_drive_trains_with_the_da_predictor_frozen(data, tmp_path, capsys):
                            str(tmp_path / "levels.json"), "--png", str(tmp_path / "peaks.png")]) == 0
     assert (tmp_path / "peaks.png").stat().st_size > 1000
     again = json.loads((tmp_path / "levels.json").read_text())
+    assert sum(look["frames"] for look in again["by_look"]["weather"].values()) == again["frames"]
+    assert "weather:" in capsys.readouterr().out
     assert again["frames"] == calibration["red_light"]["frames"] and again["digest"] == checkpoint.digest(shipped)[:12]
     assert {k: v["stored"] for k, v in again["levels"].items()} == {
         "controller.red_light_threshold": shipped_cfg.controller.red_light_threshold,
@@ -382,6 +385,32 @@ def test_the_stop_sign_confirm_level_is_the_highest_that_the_sign_approaches_rea
     for p, signs in ((prob * 0.2, label), (prob, np.zeros_like(label))):
         weak = calibrate_confirm(p, signs, episode, speed, threshold=0.3, default=0.75)
         assert not weak["learnt"] and weak["chosen"]["confirm"] == 0.75
+
+
+def test_the_stored_levels_are_figured_on_the_frames_of_each_weather_and_daylight():
+    """Three episodes: a clear noon with a red light the head reads and a sign approach peaking
+    at 0.6, a foggy noon with a glimpse, and a clear night where the red light output never fires."""
+    cfg = preset("tiny")  # red light 0.5, stop sign 0.5, confirm 0.75
+    episode = np.repeat([0, 1, 2], 6)
+    traffic, label = np.full((18, 3), 0.1), np.zeros((18, 3), bool)
+    label[[1, 2], 0], traffic[[1, 2, 3], 0] = True, [0.9, 0.8, 0.7]  # one false red light frame
+    label[[4, 5], 1], traffic[[4, 5], 1] = True, [0.55, 0.6]  # the clear noon's sign
+    traffic[9, 1] = 0.8  # the fog's glimpse
+    label[[13, 14], 0] = True  # the night's red light, never read
+    looks = [{"weather": "clear", "daylight": "noon"}, {"weather": "fog", "daylight": "noon"},
+             {"weather": "clear", "daylight": "night"}]
+    outputs = {"traffic": traffic, "traffic_label": label, "episode": episode, "speed": np.full(18, 3.0)}
+    split = by_look(outputs, looks, cfg)
+    assert list(split) == ["weather", "daylight"] and list(split["weather"]) == ["clear", "fog"]
+    clear, fog, night = split["weather"]["clear"], split["weather"]["fog"], split["daylight"]["night"]
+    assert (clear["episodes"], clear["frames"], clear["red_light_positives"]) == (2, 12, 4)
+    assert clear["red_light_precision"] == pytest.approx(2 / 3) and clear["red_light_recall"] == 0.5
+    assert (clear["sign_approaches"], clear["lowest_approach"], clear["approaches_reaching"]) == (1, 0.6, 0.0)
+    assert (fog["sign_approaches"], fog["lowest_approach"], fog["glimpses"], fog["glimpses_reaching"]) == (
+        0, None, 1, 1.0)
+    assert fog["red_light_precision"] is None and fog["red_light_recall"] is None  # no firing, no positive
+    assert night["red_light_precision"] is None and night["red_light_recall"] == 0.0
+    assert split["daylight"]["noon"]["frames"] == 12
 
 
 def test_a_threshold_is_calibrated_only_where_it_is_right_more_often_than_wrong():
