@@ -401,7 +401,8 @@ class ControllerConfig:
     stood 2.7 m back, where the output at green and at red were 0.21-0.26 and 0.33-0.39 in
     `make demo`; a firing as late as 4 m still stops it
     before the junction, 4 m past the line) or,
-    if less and the car stood for a stop within the last `creep_window` s, by
+    if less and the car stood for a stop within the last `creep_window` s, or for any red light
+    with `light_stop_expert`, by
     (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then: the stop sign
     head learnt where the expert starts to stop (`sim_client.collect`), where its stop cap, at
     COMFORT_DECEL 2 m/s^2 to 1 m before the line, falls below its speed plus its STOPPING_MARGIN
@@ -485,6 +486,7 @@ class ControllerConfig:
     stop_decel: float = 2.0
     stop_distance: float = 8.0
     light_stop_distance: float = 8.0
+    light_stop_expert: bool = True
     stop_margin: float = 1.5
     creep_window: float = 10.0
     commit_after: float = 1.0

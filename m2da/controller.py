@@ -646,7 +646,7 @@ class Controller:
             first = cfg.stop_distance
             if stop == "red_light":  # a creep's stop stands the car again at once
                 first = speed ** 2 / (2 * cfg.stop_decel) if after_stand == "creep" else cfg.light_stop_distance
-            target, reason = min(target, self._stop_ramp(speed, dt, stamp, first, stop == "stop_sign")), stop
+            target, reason = min(target, self._stop_ramp(speed, dt, stamp, first, stop)), stop
         else:
             self.stop_left = None
         self.stamp = stamp
@@ -679,24 +679,39 @@ class Controller:
         aim = samples[samples[:, 3] > look - cfg.sweep_step, :2]  # from the last sample within the look-ahead
         return pure_pursuit(aim, cfg.wheelbase, math.radians(cfg.max_steer_angle))
 
-    def _stop_ramp(self, speed: float, dt: float, stamp: int, first: float, sign: bool) -> float:
+    def _stop_ramp(self, speed: float, dt: float, stamp: int, first: float,
+                   stop: Literal["red_light", "stop_sign"]) -> float:
         """The most target speed (m/s) while stopping: the speed from which stop_decel stops
         the car in the distance still to go, at the first stopping step `first` (m) or, for
-        a stop within creep_window s of standing for one, the least of it and the distance the
-        expert's stop from this speed takes (see the module docstring), less what the car has
-        driven since, and none once the car stands (< STANDING m/s): a car its plan stopped at
-        the line, with metres of the distance left, rolled over the line at a red light
-        (`long10` route 3). For a stop `sign` a stand with more than `stop_sign_slack` m
-        still to go (`_short_of_sign`) keeps the distance left."""
+        a stop within creep_window s of standing for one or a red light's with
+        `light_stop_expert`, the least of it and the distance the expert's stop from this speed
+        takes (see the module docstring), less what the car has driven since, and none once the
+        car stands (< STANDING m/s): a car its plan stopped at the line, with metres of the
+        distance left, rolled over the line at a red light (`long10` route 3). For a stop sign
+        a stand with more than `stop_sign_slack` m still to go (`_short_of_sign`) keeps the
+        distance left.
+
+        A red light's head fires where its label begins, 10 m before a line whose light says
+        stop, at any speed, and light_stop_distance's 8 m stands the car 2 m before the line
+        from there; a later firing stands it that much further on. At 2.1-2.25 m/s the output
+        fired 3.5 and 4.2 m before the line at green, a second before the yellow, and 8 m stood
+        the car 4.5 and 3.7 m past the line with its tail short of it; standing there the
+        output no longer saw the light (0.18-0.30 at red), the stop ended at red and the tail
+        crossed (`long10` routes 1 and 3 of repetition 1, session 46). The expert's distance
+        from those speeds, 3.3-3.5 m, ends before the line. At the cruise speed of ~3.5 m/s
+        at lights it is 6.3 m, and 43 firings at 5.9-10.4 m in 14 recorded drives (sessions
+        44-46) would have stood 0.7-4.5 m before the line rather than 0.5 m past to 4.3 m
+        before it; standing 2-7 m before a line at red the output read 0.98 (median) where no
+        car stood in front of the ego."""
         cfg = self.cfg
         if self.stop_left is None:
             since = math.inf if self.stood_stopping is None else (stamp - self.stood_stopping) * 1e-9
-            creep = since <= cfg.creep_window
+            expert_cap = since <= cfg.creep_window or (stop == "red_light" and cfg.light_stop_expert)
             expert = (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel)
-            self.stop_left = min(first, expert) if creep else first
+            self.stop_left = min(first, expert) if expert_cap else first
         else:
             self.stop_left = max(0.0, self.stop_left - speed * dt)
-        if speed < STANDING and not (sign and self._short_of_sign()):
+        if speed < STANDING and not (stop == "stop_sign" and self._short_of_sign()):
             self.stop_left = 0.0
             self.stood_stopping = stamp
         return math.sqrt(2 * cfg.stop_decel * self.stop_left)

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -5,7 +6,7 @@ import pytest
 from scipy.optimize import linprog
 
 from m2da import controller
-from m2da.config import ConfigError, ControllerConfig
+from m2da.config import ConfigError, ControllerConfig, M2DAConfig, override
 from m2da.controller import (
     Controller,
     driven,
@@ -229,7 +230,8 @@ def test_a_creeps_stop_distance_is_the_experts_from_that_speed_at_most_light_sto
 
 
 def test_only_a_stop_within_creep_window_of_standing_for_one_starts_at_the_experts_distance():
-    ctrl, red, plan = Controller(NO_COMMIT), np.array([0.9, 0, 0]), np.array([[1.25 * (k + 1), 0.0] for k in range(10)])
+    ctrl = Controller(ControllerConfig(commit_span=0.0, light_stop_expert=False))
+    red, plan = np.array([0.9, 0, 0]), np.array([[1.25 * (k + 1), 0.0] for k in range(10)])
     ctrl.step(plan, 2.5, red, None, 0)
     assert ctrl.stop_left == pytest.approx(CFG.light_stop_distance)  # the first approach: 8 m, not 4
     ctrl.step(plan, 0.0, red, None, 3 * S)  # stood for it
@@ -377,13 +379,18 @@ def test_a_car_gone_on_past_the_line_after_a_stand_does_not_stop_for_the_light_t
         ControllerConfig(commit_after=5.0, commit_span=3.0)
 
 
-def test_a_red_light_stops_the_car_light_stop_distance_past_its_first_firing_a_stop_sign_stop_distance():
-    plan = np.array([[2.0 * (k + 1), 0.0] for k in range(10)])  # 4 m/s
+@pytest.mark.parametrize("speed, light_stop", [(5.0, 8.0), (4.0, 7.5625), (2.2, 3.4225)])
+def test_a_red_light_stops_the_car_past_its_first_firing_by_the_least_of_8_m_and_the_experts_stop(speed, light_stop):
+    """A firing 4 m before the line at 2.2 m/s stands the car before it, not 4 m past it (`long10`
+    routes 1 and 3 of repetition 1, session 46); a stop sign's stop runs stop_distance."""
+    plan = np.array([[speed / 2 * (k + 1), 0.0] for k in range(10)])
     cfg = ControllerConfig(light_stop_distance=8.0, stop_distance=7.0)
-    light, sign = Controller(cfg), Controller(cfg)
-    light.step(plan, 4.0, np.array([0.9, 0, 0]), None, 0)
-    sign.step(plan, 4.0, np.array([0, 0.9, 0]), None, 0)
-    assert (light.stop_left, sign.stop_left) == (8.0, 7.0)
+    light, sign, fixed = Controller(cfg), Controller(cfg), Controller(dataclasses.replace(cfg, light_stop_expert=False))
+    for ctrl, traffic in ((light, [0.9, 0, 0]), (sign, [0, 0.9, 0]), (fixed, [0.9, 0, 0])):
+        ctrl.step(plan, speed, np.array(traffic), None, 0)
+    assert (light.stop_left, sign.stop_left, fixed.stop_left) == (pytest.approx(light_stop), 7.0, 8.0)
+    with pytest.raises(ConfigError, match="controller.light_stop_expert=1: expected true or false"):
+        override(M2DAConfig(), "controller.light_stop_expert=1")
     with pytest.raises(ConfigError, match="controller.light_stop_distance=-1"):
         ControllerConfig(light_stop_distance=-1)
 
@@ -394,10 +401,10 @@ def test_a_red_light_output_that_drops_for_a_moment_keeps_its_stop_and_distance(
     ctrl.step(plan, 3.0, red, None, 0)
     flicker = ctrl.step(plan, 3.0, dark, None, 1_000_000_000)  # the light left the band's view
     assert flicker.reason == "red_light"
-    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven of 8, not a fresh 8
-    assert near.reason == "red_light" and ctrl.stop_left == pytest.approx(3.5)
-    nearer = ctrl.step(plan, 3.0, red, None, 2_500_000_000)  # 0.5 m to go
-    assert nearer.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 0.5))
+    near = ctrl.step(plan, 3.0, red, None, 1_500_000_000)  # 4.5 m driven of (3 + 1.5)^2 / 4, not a fresh 5.06
+    assert near.reason == "red_light" and ctrl.stop_left == pytest.approx(0.5625)
+    nearer = ctrl.step(plan, 3.0, red, None, 1_600_000_000)  # 0.26 m to go
+    assert nearer.target_speed == pytest.approx(math.sqrt(2 * CFG.stop_decel * 0.2625))
     unheld = Controller(ControllerConfig(signal_hold=0.0))
     unheld.step(plan, 3.0, red, None, 0)
     assert unheld.step(plan, 3.0, dark, None, 1_000_000_000).reason == "cruise"
