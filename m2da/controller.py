@@ -698,11 +698,12 @@ class Controller:
         the car 4.5 and 3.7 m past the line with its tail short of it; standing there the
         output no longer saw the light (0.18-0.30 at red), the stop ended at red and the tail
         crossed (`long10` routes 1 and 3 of repetition 1, session 46). The expert's distance
-        from those speeds, 3.3-3.5 m, ends before the line. At the cruise speed of ~3.5 m/s
-        at lights it is 6.3 m, and 43 firings at 5.9-10.4 m in 14 recorded drives (sessions
-        44-46) would have stood 0.7-4.5 m before the line rather than 0.5 m past to 4.3 m
-        before it; standing 2-7 m before a line at red the output read 0.98 (median) where no
-        car stood in front of the ego."""
+        from those speeds, 3.3-3.5 m, ends before the line. At the speed the car comes to lights
+        at, 2.4-3.7 m/s (median 3.5), it is 4.8-6.9 m: 62 firings 5.9-10.4 m out in 12 recorded
+        drives (sessions 44-46) stood the car from 1.8 m past the line (13 of them past it) to
+        4.3 m before it, and the expert's distance would have stood them 0.5-4.5 m before it.
+        Standing 2-7 m before a line at red the output read 0.97-1.00 (the median of each
+        metre), but for one stand behind a car, at 0.26-0.31."""
         cfg = self.cfg
         if self.stop_left is None:
             since = math.inf if self.stood_stopping is None else (stamp - self.stood_stopping) * 1e-9
