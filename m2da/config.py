@@ -495,7 +495,7 @@ class ControllerConfig:
     commit_speed: float = 2.5
     signal_hold: float = 2.0
     signal_release: float = 0.75
-    signal_drop: float = 0.6
+    signal_drop: float = 0.75
     red_light_patience: float = 20.0
     patience_drop: float = 0.95
     patience_margin: float = 0.05

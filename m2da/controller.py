@@ -127,7 +127,14 @@ class Held:
     through the green phase. Standing at a line, the red light output read 0.97
     at red and 0.38-0.40 at green (`long10` route 1), over its 0.35 threshold: the level of the
     output there says where the car stands as much as what the light shows, its fall says the
-    light changed. `relax(drop)` uses another drop until p has been under `release`."""
+    light changed. The red light's drop was 0.6 until the car stood for lights where the
+    expert's stop from its speed ends (`Controller._stop_ramp`), 2.7-3.7 m before the line:
+    there `b03898fc` read 0.94-0.99 at red and 0.57-0.69 at green, a stop at 0.69 lasted
+    until the patience ran out 7 s into the green (`make demo`'s `smoke_0`), and one that
+    0.57 ended fired again at 0.63-0.69, so the car stood through the green (`long10` route 3,
+    session 47). At 0.75 no stand at red or yellow in 12 recorded drives (70 stands, sessions
+    44-46) read under it for longer than 0.8 s. `relax(drop)` uses another drop until p has
+    been under `release`."""
 
     def __init__(self, hold: float, threshold: float, release: float | None = None, drop: float = 0.0):
         self.hold, self.threshold, self.drop, self.base_drop = hold, threshold, drop, drop
@@ -740,7 +747,7 @@ class Controller:
         red phase, a fall to `patience_drop` of the highest it read ends the stop, and so does any
         fall while the plan reaches `patience_plan` m (below). Standing at `long10` route 0's first
         light, 0.7 m back, `a9e04aef` read 1.00 at red and 0.86-0.88 at green, over signal_drop's
-        0.60, and the car stood there until the route was declared blocked (session 17). A reading
+        0.60 of then, and the car stood there until the route was declared blocked (session 17). A reading
         more than `patience_margin` over the lowest of the last `patience_window` s (a rise: the
         light turned yellow or red) does not end it: standing 0.7 m back at `long10` route 4's
         light, it read 0.92-0.93 at red, 0.75-0.79 at green and 0.89 at yellow, the car went on at
