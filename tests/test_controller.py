@@ -440,19 +440,12 @@ def test_after_standing_longer_than_a_red_phase_a_small_fall_of_the_red_light_ou
 def test_a_stand_well_before_the_line_ends_at_a_green_read_at_two_thirds_of_the_red_and_stays_ended():
     """`long10` route 3 (session 47): standing 3.7 m before the line, 0.99 at red and
     0.57-0.69 at green; at 0.6 of its peak the stop ended at 0.57 and fired again at 0.63."""
-    ctrl, s = Controller(CFG), S // 10
-    reasons = {}
-    phases = [(0, 30, 0.99), (30, 40, 0.80), (40, 100, 0.99), (100, 130, 0.57), (130, 200, 0.66)]
-    for start, end, p in phases:  # tenths of a second: red with a 1 s sag to 0.8, then green
-        for k in range(start, end):
-            reasons[k] = ctrl.step(STRAIGHT, 0.0, np.array([p, 0, 0]), None, k * s).reason
-    assert all(reasons[k] == "red_light" for k in range(100))  # the sag at red keeps the stop
-    assert reasons[115] == "red_light" and all(reasons[k] == "cruise" for k in range(121, 200))
-    old = Controller(ControllerConfig(signal_drop=0.6))
-    for start, end, p in phases:
-        for k in range(start, end):
-            reasons[k] = old.step(STRAIGHT, 0.0, np.array([p, 0, 0]), None, k * s).reason
-    assert reasons[125] == "cruise" and reasons[135] == "red_light"  # ended, and fired again
+    phases = [(0.99, 0, 3), (0.80, 3, 4), (0.99, 4, 10), (0.57, 10, 13), (0.66, 13, 20)]  # a 1 s sag at red
+    reasons = _stand_through(phases)
+    assert {reasons[t] for t in reasons if t < 10} == {"red_light"}  # the sag at red keeps the stop
+    assert reasons[11.0] == "red_light" and {reasons[t] for t in reasons if t >= 12} == {"cruise"}
+    old = _stand_through(phases, ControllerConfig(signal_drop=0.6))
+    assert old[12.5] == "cruise" and old[13.5] == "red_light"  # ended, and fired again
 
 
 def _stand_through(phases: list[tuple], cfg: ControllerConfig = CFG) -> dict[float, str]:
