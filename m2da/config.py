@@ -424,9 +424,9 @@ class ControllerConfig:
     the highest it read since it fired (`controller.Held`); once on, the red light's stays on while it is at least
     `signal_release` times its threshold. After the car moved off from a stand for a red
     light, a firing within `commit_after` m stands it again at once, at stop_decel, and that
-    stand's patience counts from the stand before it, but once its plan, with the output not
-    rising so, has ended `creep_plan` m ahead or more for `signal_hold` s, the car goes on
-    (0: off); from there
+    stand's patience counts from the stand before it, but once its plan, with the output no
+    more than `creep_margin` over the lowest it read in the last `patience_window` s, has ended
+    `creep_plan` m ahead or more for `signal_hold` s, the car goes on (0: off); from there
     until it has driven `commit_span` m (0: off) with the output off, it has gone on past the
     line and does not stop for that output (`Controller._after_stand`), nor drives slower than
     `commit_speed` m/s where its plan would (0: off; the safety program still brakes). A
@@ -491,6 +491,7 @@ class ControllerConfig:
     creep_window: float = 10.0
     commit_after: float = 1.0
     creep_plan: float = 10.5
+    creep_margin: float = 0.15
     commit_span: float = 20.0
     commit_speed: float = 2.5
     signal_hold: float = 2.0
@@ -549,6 +550,7 @@ class ControllerConfig:
         _check(self.patience_window > 0, "controller.patience_window", self.patience_window, "> 0 s")
         _check(self.patience_plan >= 0, "controller.patience_plan", self.patience_plan, ">= 0 m (0: off)")
         _check(self.creep_plan >= 0, "controller.creep_plan", self.creep_plan, ">= 0 m (0: off)")
+        _check(0 <= self.creep_margin < 1, "controller.creep_margin", self.creep_margin, "in [0, 1)")
         _check(self.red_light_patience >= 0 and self.signal_drop <= self.patience_drop < 1,
                "controller.red_light_patience, patience_drop", (self.red_light_patience, self.patience_drop),
                f">= 0 s, and in [signal_drop, 1) = [{self.signal_drop}, 1)")

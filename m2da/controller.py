@@ -773,7 +773,7 @@ class Controller:
         cfg = self.cfg
         if self.red_stand_since is not None:
             if (stamp - self.patience_since) * 1e-9 >= cfg.red_light_patience:
-                rising = self._rising(p)
+                rising = self._rising(p, cfg.patience_margin)
                 going = 0 < cfg.patience_plan <= reach and not rising
                 # until the output falls under its release (the light is behind)
                 self.red_light.relax(1.0 if going else cfg.signal_drop if rising else cfg.patience_drop)
@@ -837,35 +837,42 @@ class Controller:
             return None
         return "gone_on" if self.moved_off >= cfg.commit_after else None
 
-    def _rising(self, p: float) -> bool:
-        """Whether the red light output `p` is more than `patience_margin` over the lowest it read
-        standing in the last `patience_window` s (`_red_light`): the light turned yellow or red."""
-        return bool(self.red_recent) and p > min(q for _, q in self.red_recent) + self.cfg.patience_margin
+    def _rising(self, p: float, margin: float) -> bool:
+        """Whether the red light output `p` is more than `margin` over the lowest it read standing
+        in the last `patience_window` s (`_red_light`): the light turned yellow or red."""
+        return bool(self.red_recent) and p > min(q for _, q in self.red_recent) + margin
 
     def _creep_goes(self, held: bool, after_stand: str | None, p: float, speed: float, stamp: int,
                     reach: float) -> bool:
         """Whether a creep's stand (`_after_stand`) ends now with the car gone on past the line:
-        standing with the output `p` not rising (`_rising`), the learnt plan has ended `reach` >=
-        `creep_plan` m ahead for `signal_hold` s. The stand before the creep ended at green; the
-        output fired again as the car moved off, and standing, the world looks the same from
-        frame to frame, and so does the output: no fall ends the stop, and the patience counted
-        from the stand at red ran out only after the next yellow. In nine recorded `long10`
-        drives (sessions 44-45, `b03898fc`) nine such stands at green lasted 23-27 s, through
-        the yellow and the red, with the output at 0.27-0.79 and the plan ending 10.8-12.9 m
-        ahead. In the seven creeps' stands at red or yellow it ended 0.5-9.6 m ahead, but for
-        0.6 s at 10.3 m as route 6's light turned yellow, and at patience_plan's 9 m two of
-        them would have gone on (1.0 m past the line at red, route 4; at yellow, repetition 1's
-        route 0). A plan that reaches far for a frame or two (11.2 m as a creep began at red,
-        route 2 of repetition 1, then 5.1 m) is the reason for the hold. Those creeps fired
-        0.2-0.9 s after the stand before ended, and only a firing within `signal_hold` s of it
-        counts: a car that stood on at green, a walker at its front 1.9 m past the line (route 0,
-        session 44), read 0.62-0.86 at the yellow 8 s later with its plan ending 12-13 m ahead.
+        standing with the output `p` no more than `creep_margin` over its lowest (`_rising`),
+        the learnt plan has ended `reach` >= `creep_plan` m ahead for `signal_hold` s. The stand
+        before the creep ended at green; the output fired again as the car moved off, and
+        standing, the world looks the same from frame to frame, and so does the output: no fall
+        ends the stop, and the patience counted from the stand at red ran out only after the
+        next yellow. In nine recorded `long10` drives (sessions 44-45, `b03898fc`) nine such
+        stands at green lasted 23-27 s, through the yellow and the red, with the output at
+        0.27-0.79 and the plan ending 10.8-12.9 m ahead. In the seven creeps' stands at red or
+        yellow it ended 0.5-9.6 m ahead, but for 0.6 s at 10.3 m as route 6's light turned
+        yellow, and at patience_plan's 9 m two of them would have gone on (1.0 m past the line
+        at red, route 4; at yellow, repetition 1's route 0). A plan that reaches far for a frame
+        or two (11.2 m as a creep began at red, route 2 of repetition 1, then 5.1 m) is the
+        reason for the hold. Those creeps fired 0.2-0.9 s after the stand before ended, and only
+        a firing within `signal_hold` s of it counts: a car that stood on at green, a walker at
+        its front 1.9 m past the line (route 0, session 44), read 0.62-0.86 at the yellow 8 s
+        later with its plan ending 12-13 m ahead. The margin is not the patience's 0.05: at
+        green the output drifts and flickers by more (0.63 to 0.67-0.68 over 3 s standing 3.7 m
+        back, repetition 1's route 3, session 47, where the car stood through the yellow and the
+        red), and at a yellow it rose 0.19-0.29 in the stands of sessions 44-47; stepping this
+        rule over the 63 creep stands of 21 timelines of those drives (0.1 s rows), 0.15 sent no
+        car on at yellow or red, and 0.20 one, 2.4 m past the line.
         """
         cfg = self.cfg
         if after_stand == "creep":
             self.creep_stand = (stamp - self.let_go) * 1e-9 <= cfg.signal_hold
         self.creep_stand = held and self.creep_stand
-        far = self.creep_stand and 0 < cfg.creep_plan <= reach and speed < cfg.brake_speed and not self._rising(p)
+        far = (self.creep_stand and 0 < cfg.creep_plan <= reach and speed < cfg.brake_speed
+               and not self._rising(p, cfg.creep_margin))
         if not far:
             self.creep_far_since = None
             return False

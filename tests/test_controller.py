@@ -355,6 +355,25 @@ def test_a_creeps_stand_at_a_green_ends_once_the_plan_has_gone_on_for_signal_hol
         ControllerConfig(creep_plan=-1)
 
 
+def test_a_creeps_stand_at_a_green_ends_through_the_outputs_drift_and_flicker_not_through_a_yellow():
+    """`long10` route 3's light at 160 s (repetition 1, session 47's check drive with `signal_drop`
+    0.6): standing 3.7 m back at green, a creep's stop read 0.63, drifting to 0.67-0.68 over 3
+    s, with the plan ending 12.5-13.3 m ahead, and the car stood through the yellow and the red
+    (28 s): a rise of 0.05 was read as the light turning. The smallest rise seen at a yellow was
+    0.19 (0.20 to 0.39, repetition 1's route 0, session 45); creep_margin 0.15 tells the two
+    apart."""
+    drift = [(0.63, 1.0, 12.9), (0.66, 1.0, 12.7), (0.69, 4.0, 12.7)]
+    flicker = [(0.63, 0.1, 12.7), (0.70, 0.1, 12.7)] * 30
+    for creep in (drift, flicker):
+        reasons, _ = _creep_at_a_green(creep)
+        assert reasons[-1] == "cruise" and "red_light" in reasons
+        assert set(_creep_at_a_green(creep, ControllerConfig(creep_margin=0.05))[0]) == {"red_light"}
+    yellow = [(0.52, 1.0, 12.7), (0.71, 5.0, 12.7)]  # a rise of 0.19
+    assert set(_creep_at_a_green(yellow)[0]) == {"red_light"}
+    with pytest.raises(ConfigError, match="controller.creep_margin=1"):
+        ControllerConfig(creep_margin=1)
+
+
 def test_a_car_gone_on_past_the_line_after_a_stand_does_not_stop_for_the_light_turning_yellow():
     """`long10` route 5 (session 24): held 0.3 m before the line at green, the car moved off;
     the light turned yellow 2.7 m on, its front 2.4 m past the line, and the output read 0.70."""
