@@ -426,7 +426,8 @@ class ControllerConfig:
     light, a firing within `commit_after` m stands it again at once, at stop_decel, and that
     stand's patience counts from the stand before it, but once its plan, with the output no
     more than `creep_margin` over the lowest it read in the last `patience_window` s, has ended
-    `creep_plan` m ahead or more for `signal_hold` s, the car goes on (0: off); from there
+    `creep_plan` m ahead or more for `signal_hold` s, the car goes on (0: off), unless the
+    output has been over the stand's lowest by that much for `signal_hold` s; from there
     until it has driven `commit_span` m (0: off) with the output off, it has gone on past the
     line and does not stop for that output (`Controller._after_stand`), nor drives slower than
     `commit_speed` m/s where its plan would (0: off; the safety program still brakes). A

@@ -585,6 +585,8 @@ class Controller:
         self.let_go: int | None = None  # stamp (ns) at which a stop for a red light last ended with the car standing
         self.creep_stand = False  # a creep's stop (`_after_stand`) that came as the car moved off holds it
         self.creep_far_since: int | None = None  # stamp (ns) from which its plan has reached creep_plan m
+        self.creep_low = math.inf  # the lowest red light output read standing in that stand
+        self.creep_up_since: int | None = None  # stamp (ns) from which it has been creep_margin over that
         self.stamp: int | None = None
 
     def step(self, waypoints: np.ndarray, speed: float, traffic: np.ndarray, tracks: Tracks | None,
@@ -846,7 +848,8 @@ class Controller:
                     reach: float) -> bool:
         """Whether a creep's stand (`_after_stand`) ends now with the car gone on past the line:
         standing with the output `p` no more than `creep_margin` over its lowest (`_rising`),
-        the learnt plan has ended `reach` >= `creep_plan` m ahead for `signal_hold` s. The stand
+        the learnt plan has ended `reach` >= `creep_plan` m ahead for `signal_hold` s, and the
+        light has not turned since the stand began (`_light_turned`). The stand
         before the creep ended at green; the output fired again as the car moved off, and
         standing, the world looks the same from frame to frame, and so does the output: no fall
         ends the stop, and the patience counted from the stand at red ran out only after the
@@ -870,7 +873,8 @@ class Controller:
         cfg = self.cfg
         if after_stand == "creep":
             self.creep_stand = (stamp - self.let_go) * 1e-9 <= cfg.signal_hold
-        self.creep_stand = held and self.creep_stand
+            self.creep_low, self.creep_up_since = math.inf, None
+        self.creep_stand = held and self.creep_stand and not self._light_turned(p, speed, stamp)
         far = (self.creep_stand and 0 < cfg.creep_plan <= reach and speed < cfg.brake_speed
                and not self._rising(p, cfg.creep_margin))
         if not far:
@@ -882,6 +886,22 @@ class Controller:
         self.creep_stand, self.creep_far_since = False, None
         self.moved_off = cfg.commit_after  # `_after_stand`: gone on from here
         return True
+
+    def _light_turned(self, p: float, speed: float, stamp: int) -> bool:
+        """Whether the red light output `p` of a creep's stand (`_creep_goes`) has been more than
+        `creep_margin` over the lowest it read standing there for `signal_hold` s: the light turned
+        yellow or red, and from then on the stand is one for the light like any other. Without
+        this, once the rise was older than `patience_window` s the readings at red were the
+        lowest of the window, and a plan that reaches far at red (11.8 m standing 3.7 m back
+        with the output at 0.77, `long10` route 6, session 48) would send the car on."""
+        if speed >= self.cfg.brake_speed:
+            return False
+        self.creep_low = min(self.creep_low, p)
+        if p <= self.creep_low + self.cfg.creep_margin:
+            self.creep_up_since = None
+            return False
+        self.creep_up_since = stamp if self.creep_up_since is None else self.creep_up_since
+        return (stamp - self.creep_up_since) * 1e-9 >= self.cfg.signal_hold
 
     def _stop_sign(self, seen: bool, p: float, speed: float, stamp: int) -> bool:
         """True while the ego must still stop for a stop sign: from when it is first seen

@@ -370,6 +370,10 @@ def test_a_creeps_stand_at_a_green_ends_through_the_outputs_drift_and_flicker_no
         assert set(_creep_at_a_green(creep, ControllerConfig(creep_margin=0.05))[0]) == {"red_light"}
     yellow = [(0.52, 1.0, 12.7), (0.71, 5.0, 12.7)]  # a rise of 0.19
     assert set(_creep_at_a_green(yellow)[0]) == {"red_light"}
+    # nor, once the light has turned, a plan that reaches far at red when the rise is long past
+    # (11.8 m standing 3.7 m back, route 6, session 48)
+    red = [(0.52, 1.0, 5.0), (0.84, 3.0, 8.0), (0.99, 10.0, 11.8)]
+    assert set(_creep_at_a_green(red)[0]) == {"red_light"}
     with pytest.raises(ConfigError, match="controller.creep_margin=1"):
         ControllerConfig(creep_margin=1)
 
