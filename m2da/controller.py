@@ -867,7 +867,7 @@ class Controller:
         green the output drifts and flickers by more (0.63 to 0.67-0.68 over 3 s standing 3.7 m
         back, repetition 1's route 3, session 47, where the car stood through the yellow and the
         red), and at a yellow it rose 0.19-0.29 in the stands of sessions 44-47; stepping this
-        rule over the 63 creep stands of 21 timelines of those drives (0.1 s rows), 0.15 sent no
+        rule over the 71 creep stands of 23 timelines (0.1 s rows, sessions 44-48), 0.15 sent no
         car on at yellow or red, and 0.20 one, 2.4 m past the line.
         """
         cfg = self.cfg
