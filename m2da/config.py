@@ -426,7 +426,9 @@ class ControllerConfig:
     light, a firing within `commit_after` m stands it again at once, at stop_decel, and that
     stand's patience counts from the stand before it, but once its plan, with the output no
     more than `creep_margin` over the lowest it read in the last `patience_window` s, has ended
-    `creep_plan` m ahead or more for `signal_hold` s, the car goes on (0: off), unless the
+    `creep_plan` m ahead or more for `signal_hold` s, the car goes on (0, the default: off;
+    10.5 in sessions 46-48, when it sent the car across two red lights: a creep's firing that
+    is itself the light turning has no rise to see, `docs/eval/long10.md`), unless the
     output has been over the stand's lowest by that much for `signal_hold` s; from there
     until it has driven `commit_span` m (0: off) with the output off, it has gone on past the
     line and does not stop for that output (`Controller._after_stand`), nor drives slower than
@@ -491,7 +493,7 @@ class ControllerConfig:
     stop_margin: float = 1.5
     creep_window: float = 10.0
     commit_after: float = 1.0
-    creep_plan: float = 10.5
+    creep_plan: float = 0.0
     creep_margin: float = 0.15
     commit_span: float = 20.0
     commit_speed: float = 2.5

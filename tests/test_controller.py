@@ -305,7 +305,10 @@ def test_a_creeps_stand_keeps_the_patience_of_the_stand_before_it_and_no_other_s
     assert set(later) == {"red_light"}
 
 
-def _creep_at_a_green(creep: list[tuple], cfg: ControllerConfig = CFG, wait: float = 0.0):
+CREEP = ControllerConfig(creep_plan=10.5)  # the creep rule on, as in sessions 46-48
+
+
+def _creep_at_a_green(creep: list[tuple], cfg: ControllerConfig = CREEP, wait: float = 0.0):
     """A car that stood for a red light (0.99, its plan ending 3.4 m ahead) 10 s, stood on at
     green (0.16, 11.4 m) until the stop ended, `wait` s more, moved off at 0.5 m/s and fired
     again at 0.55 0.1 m on; then for each (p, seconds, reach) in `creep` it stood with the
@@ -355,6 +358,19 @@ def test_a_creeps_stand_at_a_green_ends_once_the_plan_has_gone_on_for_signal_hol
         ControllerConfig(creep_plan=-1)
 
 
+def test_the_creep_rule_is_off_by_default_as_a_creeps_firing_can_be_the_light_turning():
+    """`long10` route 7 (repetition 1, session 48): in a chain of creeps' stands at green
+    (0.09-0.28), the light turned yellow as a stop ended, the output fired again at 0.94 with
+    the plan 13.8 m ahead, and with no rise over that stand's own readings the rule sent the
+    car on 2 s later, across the line at red. Route 8: standing 1.4 m past the line, the
+    output read 0.26 at yellow, which ended the stop as red came, and fired again at 0.71 with
+    the plan 11.5 m ahead: the same."""
+    assert ControllerConfig().creep_plan == 0.0
+    for creep in ([(0.94, 5.0, 13.8)], [(0.71, 5.0, 11.5)]):
+        assert set(_creep_at_a_green(creep, CFG)[0]) == {"red_light"}
+        assert set(_creep_at_a_green(creep)[0]) == {"red_light", "cruise"}  # the rule on: gone at red
+
+
 def test_a_creeps_stand_at_a_green_ends_through_the_outputs_drift_and_flicker_not_through_a_yellow():
     """`long10` route 3's light at 160 s (repetition 1, session 47's check drive with `signal_drop`
     0.6): standing 3.7 m back at green, a creep's stop read 0.63, drifting to 0.67-0.68 over 3
@@ -367,7 +383,7 @@ def test_a_creeps_stand_at_a_green_ends_through_the_outputs_drift_and_flicker_no
     for creep in (drift, flicker):
         reasons, _ = _creep_at_a_green(creep)
         assert reasons[-1] == "cruise" and "red_light" in reasons
-        assert set(_creep_at_a_green(creep, ControllerConfig(creep_margin=0.05))[0]) == {"red_light"}
+        assert set(_creep_at_a_green(creep, ControllerConfig(creep_plan=10.5, creep_margin=0.05))[0]) == {"red_light"}
     yellow = [(0.52, 1.0, 12.7), (0.71, 5.0, 12.7)]  # a rise of 0.19
     assert set(_creep_at_a_green(yellow)[0]) == {"red_light"}
     # nor, once the light has turned, a plan that reaches far at red when the rise is long past
