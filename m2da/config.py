@@ -403,7 +403,9 @@ class ControllerConfig:
     before the junction, 4 m past the line) or,
     if less and the car stood for a stop within the last `creep_window` s, or for any red light
     with `light_stop_expert`, by
-    (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then: the stop sign
+    (v + `stop_margin`)^2 / (2 `stop_decel`) at the speed v the car had then (a red light's
+    that fires again within `commit_after` m of its stop's end, the car not yet stood: what
+    that stop had left if less, and no less than v^2 / (2 `stop_decel`)): the stop sign
     head learnt where the expert starts to stop (`sim_client.collect`), where its stop cap, at
     COMFORT_DECEL 2 m/s^2 to 1 m before the line, falls below its speed plus its STOPPING_MARGIN
     of 1.5 m/s: 8.6 m before the line at 4 m/s, 5.0 m at 2.5 m/s; the red light head, from 10 m

@@ -35,8 +35,11 @@ within `creep_window` s (10) of standing for one and if less, at (v + `stop_marg
 (2 stop_decel) for the speed v the car had then: the heads learnt the expert's stop, which
 begins where that much is left to 1 m before the line; a red light firing within
 `commit_after` m (1) of moving off from a stand for one stands it again at once
-(`Controller._after_stand`), and it goes on once its plan has reached `creep_plan` m (10.5)
-for 2 s (`Controller._creep_goes`). A car that had stood at a red light
+(`Controller._after_stand`), and one within `commit_after` m of a stop for one that ended
+before the car stood goes on from what that stop had left, if less, but no shorter than a
+stop at stop_decel (`Controller._stop_ramp`). With `creep_plan` m set (0, the default: off),
+a creep's stand goes on once its plan has reached that far for 2 s
+(`Controller._creep_goes`). A car that had stood at a red light
 4-6 m back crept on as the output fell, and at the next firing, at 0.7-3 m/s, a fixed 6 m
 took it over the line (three lights on `long10` route 0, bf16). With the shorter distance
 for every stop (session 12) the car stood 7.7-7.8 m back on its first approach, where the
@@ -583,6 +586,8 @@ class Controller:
         self.red_recent: deque[tuple[int, float]] = deque()  # (stamp ns, output) of its last patience_window s
         self.moved_off: float | None = None  # m driven since the car moved off from a stand for a red light
         self.let_go: int | None = None  # stamp (ns) at which a stop for a red light last ended with the car standing
+        self.rolled_stop: tuple[float, float] | None = None  # (m to go, m on): a red light's stop ended rolling
+        self.red_on = False  # whether the red light output held at the last step
         self.creep_stand = False  # a creep's stop (`_after_stand`) that came as the car moved off holds it
         self.creep_far_since: int | None = None  # stamp (ns) from which its plan has reached creep_plan m
         self.creep_low = math.inf  # the lowest red light output read standing in that stand
@@ -612,7 +617,7 @@ class Controller:
         beside = self.side_memory.update(fixed, speed, yaw, stamp)  # with what it saw there and sees no more
         dt = 0.0 if self.stamp is None else (stamp - self.stamp) * 1e-9
         reach = float(np.linalg.norm(waypoints[-1]))
-        red_light = self._red_light(traffic[0], speed, stamp, reach)
+        red_light = self._red_light(traffic[0], speed, stamp, dt, reach)
         after_stand = self._after_stand(red_light, speed, dt)
         if self._creep_goes(red_light, after_stand, float(traffic[0]), speed, stamp, reach):
             after_stand = "gone_on"
@@ -712,13 +717,27 @@ class Controller:
         drives (sessions 44-46) stood the car from 1.8 m past the line (13 of them past it) to
         4.3 m before it, and the expert's distance would have stood them 0.5-4.5 m before it.
         Standing 2-7 m before a line at red the output read 0.97-1.00 (the median of each
-        metre), but for one stand behind a car, at 0.26-0.31."""
+        metre), but for one stand behind a car, at 0.26-0.31.
+
+        A red light's stop that ended before the car stood (`rolled_stop`) and fires again
+        within `commit_after` m goes on from what it had left to go if that is less, but no
+        shorter than a stop at stop_decel from the car's speed: on `long10` route 8 (repetition
+        1, session 48) a false firing at green slowed the car to 0.4 m/s 1.3 m before the line
+        and ended there, the light turned yellow, and the output fired again 0.5 m on at 1.6
+        m/s. The expert's distance from that speed, 2.4 m, stood the car 1.4 m past the line,
+        where the output read 0.26 at yellow and the stop ended as red came; from 1.6 m/s
+        stop_decel takes 0.64 m. Of 69 firings within 10 s of a red light's stop's end in 26 timelines
+        (sessions 44-48), two came after a stop that ended rolling, 0.2 and 0.6 s after it."""
         cfg = self.cfg
         if self.stop_left is None:
             since = math.inf if self.stood_stopping is None else (stamp - self.stood_stopping) * 1e-9
             expert_cap = since <= cfg.creep_window or (stop == "red_light" and cfg.light_stop_expert)
             expert = (speed + cfg.stop_margin) ** 2 / (2 * cfg.stop_decel)
             self.stop_left = min(first, expert) if expert_cap else first
+            if stop == "red_light" and self.rolled_stop is not None:
+                left, driven = self.rolled_stop
+                self.stop_left = min(self.stop_left, max(speed ** 2 / (2 * cfg.stop_decel), left - driven))
+                self.rolled_stop = None
         else:
             self.stop_left = max(0.0, self.stop_left - speed * dt)
         if speed < STANDING and not (stop == "stop_sign" and self._short_of_sign()):
@@ -743,7 +762,7 @@ class Controller:
         0.72-0.99."""
         return self.stop_left is not None and self.stop_left > self.cfg.stop_sign_slack
 
-    def _red_light(self, p: float, speed: float, stamp: int, reach: float) -> bool:
+    def _red_light(self, p: float, speed: float, stamp: int, dt: float, reach: float) -> bool:
         """Whether the red light output `p` stops the car (`Held`); `reach`: how far ahead the
         learnt plan ends (m). Once the car has stood for it `red_light_patience` s, longer than any
         red phase, a fall to `patience_drop` of the highest it read ends the stop, and so does any
@@ -782,9 +801,15 @@ class Controller:
             self.red_recent.append((stamp, p))
             while (stamp - self.red_recent[0][0]) * 1e-9 > cfg.patience_window:
                 self.red_recent.popleft()
+        if self.rolled_stop is not None:
+            left, driven = self.rolled_stop[0], self.rolled_stop[1] + speed * dt
+            self.rolled_stop = (left, driven) if driven < cfg.commit_after else None
         on = self.red_light.step(p, stamp)
         if not on and self.red_stand_since is not None:
             self.moved_off, self.let_go = 0.0, stamp  # the stop ended: the car goes on
+        elif not on and self.red_on and self.stop_left is not None:
+            self.rolled_stop = (self.stop_left, 0.0)  # it ended before the car stood (`_stop_ramp`)
+        self.red_on = on
         if not on or speed >= cfg.brake_speed:
             self.red_stand_since = None
             self.red_recent.clear()

@@ -269,6 +269,38 @@ def test_a_red_light_firing_just_after_moving_off_from_a_stand_stands_the_car_ag
     assert ctrl.step(plan, 0.9, red, None, int(3.0 * S)).brake == 1.0  # 0.16 m to go: braking
 
 
+def _refired_after_a_stop_that_ended_rolling(rolling: float, speed: float, gap: float) -> Controller:
+    """A red light (0.9) that fired at 3.6 m/s, 6.5 m to go by the expert's distance; the car
+    rolled on at `rolling` m/s (its plan slowed it) with the output off from 1 s, the stop ended
+    at 3 s with the car still rolling, and the output fired again `gap` s later at `speed` m/s."""
+    ctrl, red, dark = Controller(CFG), np.array([0.9, 0, 0]), np.zeros(3)
+    plan = np.array([[0.25 * (k + 1), 0.0] for k in range(10)])
+    for k in range(30):
+        v = 3.6 if k == 0 else rolling
+        assert ctrl.step(plan, v, red if k < 10 else dark, None, k * S // 10).reason == "red_light"
+    assert ctrl.step(plan, rolling, dark, None, 3 * S).reason != "red_light"  # ended, rolling
+    for k in range(1, int(round(gap * 10))):
+        ctrl.step(plan, speed, dark, None, 3 * S + k * S // 10)
+    assert ctrl.step(plan, speed, red, None, 3 * S + int(round(gap * 10)) * S // 10).reason == "red_light"
+    return ctrl
+
+
+def test_a_red_light_firing_just_after_its_stop_ended_rolling_goes_on_from_what_that_stop_had_left():
+    """`long10` route 8 (repetition 1, session 48): a false firing at green slowed the car to
+    0.4 m/s 1.3 m before the line and its stop ended there; the light turned yellow, and the
+    output fired again 0.5 m on at 1.6 m/s. The expert's distance from 1.6 m/s, 2.4 m, stood the
+    car 1.4 m past the line. Now it stops at stop_decel, in 0.64 m."""
+    fresh = (3.6 + CFG.stop_margin) ** 2 / 4
+    ctrl = _refired_after_a_stop_that_ended_rolling(2.0, 1.6, 0.4)  # 0.70 m left, 0.64 m driven
+    assert ctrl.stop_left == pytest.approx(1.6 ** 2 / (2 * CFG.stop_decel))
+    # what that stop had left, where that is less than a fresh stop's and more than stop_decel's
+    slow = _refired_after_a_stop_that_ended_rolling(1.0, 3.0, 0.1)
+    assert slow.stop_left == pytest.approx(fresh - 2.9 * 1.0 - 0.3)
+    # commit_after m on, a stop of its own: the expert's distance
+    far = _refired_after_a_stop_that_ended_rolling(2.0, 1.6, 1.0)
+    assert far.stop_left == pytest.approx((1.6 + CFG.stop_margin) ** 2 / 4)
+
+
 def test_a_creeps_stand_keeps_the_patience_of_the_stand_before_it_and_no_other_stand_does():
     """`long10` route 1, light 4037 (session 26): standing 1.1 m before the line from yellow, the
     output read 0.99 at red and 0.07 at green, and the stop ended; 0.3 m on it fired at 0.53,
