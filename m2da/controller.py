@@ -374,7 +374,11 @@ class Nudge:
     `long10` routes 0 and 1 (session 13) the car had cut a junction turn and stood for good
     before a pole 5 m ahead, its plan turning 16-37 degrees past it. A nudge that stands with
     no offset on its side freeing the way ends, and the next tries both sides: on route 0 one
-    began to the left, moved 0.6 m, and stood there for good with the right side free.
+    began to the left, moved 0.6 m, and stood there for good with the right side free. Its
+    stand's count goes on unless the car moved on the nudge: on `long10` route 1 (repetition
+    1, session 49) the car stood on the grass 0.5 m behind a box after running wide in a left
+    turn, a 1.5 m shift was free for a frame every 22 s and shut the next, and as each such
+    nudge began the count afresh the pass came 190 s after the stand began, not 30 s.
 
     Before any of that, after `late_turn_after` s stood blocked, a turn is put off: if going
     straight on first (along the heading it had then, at most `late_turn_max` m) frees the
@@ -413,7 +417,7 @@ class Nudge:
         self.late_least = 0.0  # m: the least it goes straight on, the distance that freed the plan moved on
         self.side = 1.0
         self.offset = 0.0
-        self.blocked_for = 0.0  # s stood blocked
+        self.blocked_for = 0.0  # s stood blocked, nudging or not
         self.reach = cfg.nudge_max  # m: the most offset of this nudge
         self.start_yaw: float | None = None  # rad: the compass when it began
         self.turning = False  # whether this nudge shifts the learnt plan (in a turn) or drives straight on
@@ -479,7 +483,8 @@ class Nudge:
                 return self._straight_on(yaw)
             self.late = None  # the learnt plan is free from here, or it has gone late_turn_max: it turns
         if self.left is not None:
-            self.left -= speed * dt
+            self.left -= speed * dt  # the stand counts on while the car stands nudging, afresh once it moves
+            self.blocked_for = 0.0 if speed >= cfg.brake_speed else self.blocked_for + (0.0 if held else dt)
             if self.left <= 0 or (goes_on and learnt_clear()):
                 self.left = None  # driven its length, or the learnt plan is free again
         if self.left is None:
@@ -515,7 +520,7 @@ class Nudge:
                 if (self.clear(shifted(ahead, side * k * self.STEP, ramp), static)
                         and self.driven_clear(shifted(ahead, offset, ramp), static)):
                     if self.left is None:
-                        self.left, self.side, self.blocked_for = cfg.nudge_clear + cfg.collision_buffer[0], side, 0.0
+                        self.left, self.side = cfg.nudge_clear + cfg.collision_buffer[0], side
                     self.offset = offset
                     return shifted(ahead, self.offset, ramp)
         if self.left is not None and speed >= cfg.brake_speed:  # nothing frees it now: the widest, and

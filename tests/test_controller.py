@@ -727,10 +727,18 @@ def test_in_a_turn_the_nudge_shifts_the_learnt_plan_instead_of_driving_straight_
     later = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.1], 1)
     assert step(4, later).reason == "nudge" and ctrl.nudge.offset > 0
     # standing with its side shut (a pole now 1 m left of the plan, 4.5 m ahead: 1.5 m left
-    # does not clear it), the nudge ends, and the next, after nudge_after, takes the other side
+    # does not clear it), the nudge ends; the car never moved, so its stand still counts and
+    # the next nudge, at once, takes the other side
     shut = np.array([[4.5, 1.5]])
     ctrl.step(later, 0.0, np.zeros(3), None, 6 * 1_000_000_000, shut)
     assert ctrl.nudge.left is None
+    assert ctrl.step(later, 0.0, np.zeros(3), None, 7 * 1_000_000_000, shut).reason == "nudge"
+    assert ctrl.nudge.offset < 0
+    # had it moved on the nudge, the stand where its side shut counts afresh: nudge_after
+    ctrl = Controller(ControllerConfig(nudge_after=3.0, late_turn_max=0.0))
+    assert [step(k).reason for k in range(4)][-1] == "nudge"
+    ctrl.step(later, 1.0, np.zeros(3), None, int(5.9 * S), pole)
+    ctrl.step(later, 0.0, np.zeros(3), None, 6 * S, shut)
     again = [ctrl.step(later, 0.0, np.zeros(3), None, k * 1_000_000_000, shut) for k in range(7, 11)]
     assert [c.reason for c in again[:2]] == ["obstacle"] * 2 and again[-1].reason == "nudge"
     assert ctrl.nudge.offset < 0
@@ -907,6 +915,24 @@ def test_in_a_turn_the_nudge_may_pass_a_broken_down_car_after_pass_after():
     assert "nudge" not in waits and ctrl.nudge.left is None  # at nudge_after no 1.5 m shift frees it
     passing = step(int(CFG.pass_after))
     assert passing.reason == "nudge" and ctrl.nudge.turning and CFG.nudge_max < abs(ctrl.nudge.offset) <= CFG.pass_max
+
+
+def test_a_nudge_that_its_side_shuts_at_once_leaves_the_stands_count_to_go_on_to_a_pass():
+    """`long10` route 1 (repetition 1, session 49): standing on the grass 0.5 m behind a box
+    after a wide left turn, the car found a 1.5 m shift free for a frame every 22 s, and the
+    next frame nothing on that side; each such nudge restarted the count, so the pass after
+    30 s came only after 190 s. A car that never moved has stood blocked all along."""
+    turn = np.stack([np.arange(1, 11) * 2.0, np.arange(1, 11) ** 2 * 0.12], 1)
+    car = np.array([[x, y] for x in np.arange(6.0, 10.6, 0.25) for y in np.arange(-1.0, 2.0, 0.5)])
+    short = car[car[:, 0] > 9.0]  # for a frame the LiDAR sees less of it: 1.5 m left frees the way
+    ctrl = Controller(CFG)
+    step = lambda k, static: ctrl.step(turn, 0.0, np.zeros(3), None, k * S, static)  # noqa: E731
+    assert {step(k, car).reason for k in range(int(CFG.nudge_after))} == {"obstacle"}
+    assert step(int(CFG.nudge_after), short).reason == "nudge" and abs(ctrl.nudge.offset) <= CFG.nudge_max
+    reasons = [step(k, car).reason for k in range(int(CFG.nudge_after) + 1, int(CFG.pass_after) + 2)]
+    assert reasons[0] == "obstacle"  # the next frame its side is shut: that nudge ends
+    # pass_after s after the stand began, not after that nudge: a lane's shift passes it
+    assert reasons[-1] == "nudge" and CFG.nudge_max < abs(ctrl.nudge.offset) <= CFG.pass_max
 
 
 def test_a_standing_car_moves_off_only_once_its_free_distance_reaches_start_gap():
