@@ -230,7 +230,7 @@ def test_two_local_services_side_by_side_each_answer_only_their_own_vehicle(tiny
 
 def drive_killing_the_service_at_frame_5(checkpoint, routes, realtime=False, recording=None):
     """The routes driven through a `local_service` that is SIGKILLed before the 5th frame of
-    the first route: (results, wall seconds)."""
+    the first route: (results, wall seconds from the kill to the suite's end)."""
     from sim_client.local_service import local_service
     from sim_client.run import run_suite
     from sim_client.service_agent import ServiceAgent
@@ -238,16 +238,18 @@ def drive_killing_the_service_at_frame_5(checkpoint, routes, realtime=False, rec
     with local_service(str(checkpoint)) as (client, info):
         service_pid = int(info["service_id"].rsplit("-", 1)[1])
 
+        killed_at = []  # monotonic s
+
         class KillsItsServiceAtFrame5(ServiceAgent):
             def act(self, world, frame):
                 if self.frames == 5:
                     os.kill(service_pid, signal.SIGKILL)
+                    killed_at.append(time.monotonic())
                 return super().act(world, frame)
 
-        t0 = time.monotonic()
         out = run_suite(routes, lambda: KillsItsServiceAtFrame5(client, realtime=realtime), 1, time_limit_s=2.0,
                         recording=recording, progress=False)
-        return out, time.monotonic() - t0
+        return out, time.monotonic() - killed_at[0]
 
 
 def test_a_service_lost_mid_suite_fails_its_routes_by_name_and_keeps_what_was_driven(tiny_checkpoint, tmp_path):
@@ -268,7 +270,7 @@ def test_a_service_lost_mid_suite_fails_its_routes_by_name_and_keeps_what_was_dr
     assert lost["agent"]["frames"] == 6 and lost["meta"]["duration_game"] == pytest.approx(0.25)
     assert unserved["failure"] == "vehicle 'ego': no M2DA service is up at the start of the route (waited 5 s)"
     assert unserved["agent"]["frames"] == 0 and unserved["scores"]["score_composed"] == 0.0
-    assert waited < 30  # not the 60 s answer timeout
+    assert waited < 30  # s from the kill to the end: not the 60 s answer timeout
     exceptions = out["_checkpoint"]["global_record"]["meta"]["exceptions"]
     assert [e[:2] for e in exceptions] == [("smoke_0", 0), ("smoke_1", 1)]
     recorded = mcap_tool.info(mcap_tool.Drive(Path(lost["recording"]["path"])))["result"]
