@@ -483,15 +483,15 @@ class Nudge:
                 return self._straight_on(yaw)
             self.late = None  # the learnt plan is free from here, or it has gone late_turn_max: it turns
         if self.left is not None:
-            self.left -= speed * dt  # the stand counts on while the car stands nudging, afresh once it moves
-            self.blocked_for = 0.0 if speed >= cfg.brake_speed else self.blocked_for + (0.0 if held else dt)
+            self.left -= speed * dt
+            self._count_stand(speed < cfg.brake_speed, dt, held)  # on while it stands nudging, afresh once it moves
             if self.left <= 0 or (goes_on and learnt_clear()):
                 self.left = None  # driven its length, or the learnt plan is free again
         if self.left is None:
             blocked = (speed < cfg.brake_speed and goes_on
                        and (cfg.nudge_turns or self.straight(waypoints))
                        and not learnt_clear())  # noisy at a stand
-            self.blocked_for = 0.0 if not blocked else self.blocked_for + (0.0 if held else dt)
+            self._count_stand(blocked, dt, held)
             least = self.late_turn(waypoints, static) if blocked and self.blocked_for >= cfg.late_turn_after else None
             if least is not None:
                 self.late, self.late_least, self.start_yaw, self.blocked_for = 0.0, least, yaw, 0.0
@@ -526,8 +526,12 @@ class Nudge:
         if self.left is not None and speed >= cfg.brake_speed:  # nothing frees it now: the widest, and
             self.offset = self.side * steps * self.STEP  # the safety program brakes
             return shifted(ahead, self.offset, cfg.aim_distance)
-        self.left = None  # standing with its side shut: after nudge_after, a fresh nudge tries both
+        self.left = None  # standing with its side shut: a fresh nudge looks again, at once if it never moved
         return waypoints
+
+    def _count_stand(self, standing: bool, dt: float, held: bool) -> None:
+        """`blocked_for` on by dt s while `standing` (not while a red light holds the car), else 0."""
+        self.blocked_for = self.blocked_for + (0.0 if held else dt) if standing else 0.0
 
     def _straight_on(self, yaw: float | None) -> np.ndarray:
         """Straight on along the heading it had when it began (by the compass; without one,
