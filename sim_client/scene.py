@@ -200,7 +200,7 @@ def bodies(world, radius: float = 95.0) -> tuple[list[Prism], list[Panel]]:
     prisms, panels = [], []
     ego = world.ego.position
     near = lambda xy: np.hypot(*(xy - ego)) < radius  # noqa: E731
-    actors = [a for a in world.actors if (a.active or a.behaviour == "pedestrian_step_out") and near(a.state.position)]
+    actors = [a for a in world.actors if near(a.state.position)]
     boxes, parts = [], []  # one row per prism, their corners computed in one call
     for a in actors:
         box = a.box

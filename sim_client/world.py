@@ -7,13 +7,15 @@ ahead (the ego included). Beyond LOD_DISTANCE from the ego they re-plan their sp
 LOD_EVERY steps only, as CARLA's hybrid mode spares far actors. Pedestrians walk the
 sidewalks; at a sidewalk's end they turn back or cross at the crosswalk, once no
 vehicle is close, and step round a standing NPC in their way. Parked cars and props stand
-beside the roads. Scenario actors (`SCENARIOS`) are placed along the ego's route.
+beside the roads. Scenario actors (`SCENARIOS`) are placed along the ego's route; those
+that wait for the ego (`World._wait`) stand where they were placed, seen and in the way like
+any car, until it comes near, or until an NPC standing in a junction waits for one of them.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -43,6 +45,7 @@ WALKER_MARGIN = 0.3  # m a walker keeps clear of the ego's box and of a moving N
 NPC_STANDING = 0.1  # m/s: an NPC slower than this stands
 LOD_DISTANCE, LOD_EVERY = 70.0, 4  # NPCs this far from the ego re-plan their speed every 4th step
 CUT_IN_HEADING = math.radians(30)  # a cut_in NPC cuts in only driving within this of the ego's heading
+PULL_OUT_GAP = 20.0  # m: an NPC pulls out round the broken-down car only with the ego no nearer behind
 DETOUR = np.radians(np.arange(15, 180, 15))  # turns (rad) a walker tries to step round a standing NPC in its way
 
 
@@ -114,6 +117,7 @@ class Actor:
     trigger: float = 0.0  # scenario: ego distance (m) that starts it
     trigger_ahead: float = math.inf  # scenario: and at most this far ahead of the ego (m, its frame)
     active: bool = True
+    launch_speed: float = 0.0  # m/s a waiting scenario actor sets off at (`World._wait`)
     blocker: int | None = None  # id of what stopped this NPC last step (0: the ego)
     params: vehicle.VehicleParams = EGO
     accel_cmd: float | None = None  # the last IDM acceleration (m/s^2)
@@ -299,9 +303,11 @@ class World:
                                      vehicle.VehicleState(*car_xy, h), (120, 30, 30), "parked"))
             start = car_xy + heading_vector(h) * 3.0
             walk = np.array([start + right * 2.0, start, start - right * (2 * road.half_width + 3.0)])
-            self.actors.append(Actor(self._next_id(), "pedestrian", 0.5, 0.5, 1.7,
-                                     vehicle.VehicleState(*walk[0], math.atan2(-right[1], -right[0])), (200, 160, 40),
-                                     "pedestrian_step_out", walk, None, 0, 1.8, trigger=18.0, active=False))
+            walker = Actor(self._next_id(), "pedestrian", 0.5, 0.5, 1.7,
+                           vehicle.VehicleState(*walk[0], math.atan2(-right[1], -right[0])), (200, 160, 40),
+                           "pedestrian_step_out", walk, None, 0, 1.8)
+            self.actors.append(walker)
+            self._wait(walker, 18.0)
         elif name == "cut_in":
             self._spawn_cut_in(i)
         else:
@@ -318,7 +324,7 @@ class World:
                 other = self.town.lanes[lane.neighbors[0]]
                 a = self._spawn_npc(other.id, j - 12, "cut_in", cruise=7.5)
                 if a is not None:
-                    a.trigger, a.trigger_ahead, a.active = 25.0, 0.0, False
+                    self._wait(a, 25.0, 0.0)
                 return
 
     def _spawn_at_junction(self, name: str) -> None:
@@ -340,8 +346,21 @@ class World:
             src = candidates[int(np.argmin(diff))]
             a = self._spawn_npc(src.id, max(len(src.points) - 25, 0), name, cruise=7.0, prefer="straight")
             if a is not None:
-                a.trigger, a.active = 45.0, False
+                self._wait(a, 45.0)
             return
+
+    @staticmethod
+    def _wait(a: Actor, trigger: float, ahead: float = math.inf) -> None:
+        """Hold scenario actor `a` standing where it is until the ego comes within `trigger` m
+        and at most `ahead` m ahead of the ego (its frame); it then sets off at the speed it
+        has now (`_start`). Its reported speed while it waits is 0: it used to keep the speed
+        it was placed with, 3.5-3.75 m/s standing, and the expert braked for its forecast."""
+        a.trigger, a.trigger_ahead, a.active = trigger, ahead, False
+        a.launch_speed, a.state = a.state.speed, replace(a.state, speed=0.0)
+
+    @staticmethod
+    def _start(a: Actor) -> None:
+        a.active, a.state = True, replace(a.state, speed=a.launch_speed)
 
     # --- stepping --------------------------------------------------------------------
     def step(self, steer: float, throttle: float, brake: float) -> StepReport:
@@ -353,7 +372,8 @@ class World:
         for i, actor in enumerate(self.actors):
             if not actor.active:
                 near = np.hypot(*(actor.state.position - self.ego.position)) < actor.trigger
-                actor.active = near and self.to_ego(actor.state.position)[0, 0] <= actor.trigger_ahead
+                if near and self.to_ego(actor.state.position)[0, 0] <= actor.trigger_ahead:
+                    self._start(actor)
                 continue
             if actor.kind == "vehicle":
                 self._drive_npc(actor, i)
@@ -433,10 +453,51 @@ class World:
         far = math.hypot(pos[0] - self.ego.x, pos[1] - self.ego.y) > LOD_DISTANCE
         if not far or (self.step_count + a.id) % LOD_EVERY == 0 or a.accel_cmd is None:
             a.accel_cmd = self._idm(a, i)
+            self._unstick(a)
         accel = a.accel_cmd
         throttle = min(max(accel / params.max_accel, 0.0), 1.0)
         brake = min(max(-accel / params.max_brake, 0.0), 1.0)
         a.state = vehicle.step(a.state, steer, throttle, brake, params)
+
+    def _unstick(self, a: Actor) -> None:
+        """What NPC `a` does when it stands for what will not move. For a waiting scenario actor
+        (`_wait`), with `a` inside a junction's area: start it, else the junction stays shut. A
+        `cut_in` NPC placed in the lane beside the route just past a junction waited for the
+        ego, an NPC turning into that lane stood behind it in the junction, the cross traffic
+        waited for that NPC, and the ego waited behind the cross traffic until the route was
+        declared blocked (`longest36` routes 1 and 25, the expert, session 51). For the
+        `obstacle` (a broken-down car in a lane with another beside it): change into that lane
+        beside it, unless the ego comes by there within PULL_OUT_GAP m. NPCs used to queue
+        behind it for good, and on `longest36` route 6 the queue reached back into a junction
+        the route turns through."""
+        if a.blocker is None or a.blocker <= 0 or a.state.speed >= NPC_STANDING:
+            return
+        other = next(x for x in self.actors if x.id == a.blocker)
+        if not other.active and self.town.in_junction(a.state.position) is not None:
+            self._start(other)
+        elif other.behaviour == "obstacle":
+            hit = self.town.locate(other.state.position, other.state.yaw)
+            lane = None if hit is None else self.town.lanes[hit[0]]
+            if lane is None or not lane.neighbors:
+                return
+            beside = self.town.lanes[lane.neighbors[0]]
+            j = int(np.argmin(np.linalg.norm(beside.points - other.state.position, axis=1)))
+            join = max(j - int(other.length / 2), 0)  # level with its rear
+            ego = to_frame(self.ego.position[None], *beside.points[join], float(beside.heading[join]))[0]
+            if -PULL_OUT_GAP < ego[0] < other.length and abs(ego[1]) < LANE_WIDTH / 2:
+                return  # the ego comes by in that lane: let it pass
+            self._change_lane(a, beside.id, join)
+
+    def _change_lane(self, a: Actor, lane_id: int, join: int) -> None:
+        """Re-path NPC `a` straight from where it is to point `join` of lane `lane_id` (1 m
+        apart), and on along a random lane path from there."""
+        lane = self.town.lanes[lane_id]
+        rest, ids = self._lane_path(lane_id, join)
+        blend = np.linspace(a.state.position, lane.points[join],
+                            max(int(np.hypot(*(lane.points[join] - a.state.position))), 2), endpoint=False)
+        a.path = np.vstack([blend, rest])
+        a.path_lanes = np.concatenate([np.full(len(blend), lane_id), ids])
+        a.progress = 0
 
     def _maybe_cut_in(self, a: Actor) -> None:
         """Once 4-10 m ahead of the ego in the lane beside it (a lateral gap of 0.5-1.5 lane
@@ -453,12 +514,8 @@ class World:
             return
         lane = self.town.lanes[hit[0]]
         j = int(np.argmin(np.linalg.norm(lane.points - a.state.position, axis=1)))
-        join = min(j + 10, len(lane.points) - 1)
-        rest, ids = self._lane_path(lane.id, join)
-        blend = np.linspace(a.state.position, lane.points[join], 10, endpoint=False)
-        a.path = np.vstack([blend, rest])
-        a.path_lanes = np.concatenate([np.full(len(blend), lane.id), ids])
-        a.progress, a.crossing = 0, True
+        self._change_lane(a, lane.id, min(j + 10, len(lane.points) - 1))
+        a.crossing = True
 
     def _idm(self, a: Actor, i: int, headway: float = 1.2, s0: float = 2.5, a_max: float = 2.0,
              b: float = 3.0) -> float:

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from m2da.geometry import point_box_gap, wrap_angle
+from m2da.geometry import point_box_gap, to_frame, wrap_angle
 from sim_client import vehicle
 from sim_client.camera import CAMERAS, FAR, NEAR, camera_pose, project, to_camera
 from sim_client.collect import LIGHT_LABEL_M, traffic_label
@@ -507,6 +507,81 @@ def test_cut_in_npc_cuts_in_only_from_the_lane_beside_driving_the_ego_s_way():
             world.step(0.0, 0.0, 0.0)
             passed |= 4.0 < world.to_ego(npc.state.position)[0, 0] < 10.0
         assert passed and not npc.crossing, place
+
+
+def test_a_waiting_scenario_car_stands_in_sight_and_sets_off_at_its_speed_once_the_ego_draws_level():
+    """It used to be drawn by no camera or LiDAR while it waited, yet in the truth, the expert's
+    forecasts and NPCs' way, and at the 3.75 m/s it was placed with though it stood."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=80.0)
+    world = _bare_world(town, [lane.id])
+    world._spawn_cut_in(20)
+    npc = world.actors[-1]
+    assert not npc.active and npc.state.speed == 0.0 and npc.launch_speed == pytest.approx(3.75)
+    assert np.allclose(truth(world)["velocity"][-1], 0.0)
+    prisms = bodies(world)[0]
+    assert any(p.kind == "vehicle" and np.hypot(*(p.footprint.mean(0) - npc.state.position)) < 0.5 for p in prisms)
+    world.ego.speed = 4.0
+    while not npc.active:
+        world.step(0.0, 0.3, 0.0)
+    assert npc.state.speed == pytest.approx(3.75)
+
+
+def _junction_entry(town, min_length=40.0):
+    """A connector and the road lane it leads into, at least `min_length` m long."""
+    for conn in town.lanes:
+        if conn.is_connector and conn.turn == "straight":
+            out = town.lanes[conn.successors[0]]
+            if not out.is_connector and out.length > min_length:
+                return conn, out
+    raise AssertionError("no connector into a long lane")
+
+
+def test_an_npc_standing_in_a_junction_for_a_waiting_scenario_car_starts_it():
+    """`longest36` route 1 (session 51): an NPC came out of a junction behind a `cut_in` NPC
+    that waited for the ego just past it, stood in the junction, and the junction stayed shut
+    to the cross traffic and the ego behind it until the route was declared blocked."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    conn, out = _junction_entry(town)
+    far = max((ln for ln in town.lanes if not ln.is_connector and ln.length > 20),
+              key=lambda ln: np.hypot(*(ln.points[0] - out.points[0])))
+    world = _bare_world(town, [far.id])
+    waiting = world._spawn_npc(out.id, 4, "cut_in", cruise=7.5)
+    world._wait(waiting, 25.0, 0.0)
+    npc = world._spawn_npc(conn.id, 0, cruise=6.0)
+    for _ in range(int(20 / vehicle.DT)):
+        world.step(0.0, 0.0, 1.0)
+    assert waiting.active
+    assert town.in_junction(npc.state.position) is None and npc.state.speed > 1.0  # out and on its way
+
+
+def test_an_npc_behind_the_broken_down_car_changes_into_the_lane_beside_it():
+    """NPCs queued behind the `obstacle` for good, and on `longest36` route 6 (session 51) the
+    queue reached back into the junction the route turned through. It waits while the ego
+    comes by in that lane."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=80.0)
+    far = max((ln for ln in town.lanes if not ln.is_connector and ln.length > 20),
+              key=lambda ln: np.hypot(*(ln.points[0] - lane.points[0])))
+    world = _bare_world(town, [far.id])
+    p, h = lane.points[40], float(lane.heading[40])
+    obstacle = Actor(world._next_id(), "static", 4.5, 1.9, 1.5, vehicle.VehicleState(*p, h), (230, 120, 0), "obstacle")
+    world.actors.append(obstacle)
+    npc = world._spawn_npc(lane.id, 5, cruise=6.0)
+    beside = town.lanes[lane.neighbors[0]]
+    parked_ego = world.ego
+    world.ego = vehicle.VehicleState(*beside.points[30], float(beside.heading[30]))  # 8 m back in the lane beside
+    for _ in range(int(15 / vehicle.DT)):
+        world.step(0.0, 0.0, 1.0)
+    behind = to_frame(npc.state.position[None], *obstacle.state.position, h)[0]
+    assert behind[0] < -4.0 and abs(behind[1]) < 0.5  # it waits for the ego to come by
+    world.ego = parked_ego
+    for _ in range(int(25 / vehicle.DT)):
+        world.step(0.0, 0.0, 1.0)
+        ahead = to_frame(npc.state.position[None], *obstacle.state.position, h)[0]
+        if ahead[0] > 10.0:
+            break
+    assert ahead[0] > 10.0 and abs(ahead[1]) == pytest.approx(LANE_WIDTH, abs=0.5)  # past it, in the lane beside
 
 
 def test_npc_stops_for_the_corner_of_a_standing_car():
