@@ -29,7 +29,7 @@ spare: the simulator takes one core a route). --connect drives through a service
 already running, e.g. on a GPU host:
 
     m2da-service --checkpoint checkpoints/m2da_lite.safetensors --listen tcp/0.0.0.0:7447   # GPU host
-    python -m sim_client.evaluate checkpoints/m2da_lite.safetensors --suite longest36 --by-route \
+    python -m sim_client.evaluate checkpoints/m2da_lite.safetensors --suite longest36 --by-route \\
         --workers 12 --connect tcp/GPU-HOST:7447
 """
 

@@ -45,6 +45,8 @@ WALKER_MARGIN = 0.3  # m a walker keeps clear of the ego's box and of a moving N
 NPC_STANDING = 0.1  # m/s: an NPC slower than this stands
 LOD_DISTANCE, LOD_EVERY = 70.0, 4  # NPCs this far from the ego re-plan their speed every 4th step
 CUT_IN_HEADING = math.radians(30)  # a cut_in NPC cuts in only driving within this of the ego's heading
+OBSTACLE_CLEAR = (30.0, 25.0)  # m from its lane's start and end: the expert's lane change round it fits
+EGO_PATIENCE = 5.0  # s the ego stands within a waiting scenario actor's trigger distance before that starts it
 PULL_OUT_GAP = 20.0  # m: an NPC pulls out round the broken-down car only with the ego no nearer behind
 DETOUR = np.radians(np.arange(15, 180, 15))  # turns (rad) a walker tries to step round a standing NPC in its way
 
@@ -164,6 +166,7 @@ class World:
         self.rng = np.random.default_rng(cfg.seed)
         self.time = 0.0
         self.step_count = 0
+        self._ego_stood = 0.0  # s the ego has stood (< NPC_STANDING) up to now
         p0, p1 = route.points[0], route.points[min(3, len(route.points) - 1)]
         self.ego = vehicle.VehicleState(float(p0[0]), float(p0[1]), math.atan2(p1[1] - p0[1], p1[0] - p0[0]))
         self.actors: list[Actor] = []
@@ -278,14 +281,19 @@ class World:
 
     def _spawn_scenario(self, name: str, distance: float) -> None:
         """Place a scenario's actors `distance` m along the route (junction scenarios at the
-        first fitting junction). A route with no place for it goes without."""
+        first fitting junction), outside junctions; the broken-down car OBSTACLE_CLEAR m from
+        either end of its lane. A route with no place for it goes without. At a junction's
+        mouth the queue of NPCs behind that car reached back into the junction, and the
+        expert's lane change round it began inside the junction and met its corner's pole
+        (`longest36` routes 6 and 10, session 51)."""
+        after, before = OBSTACLE_CLEAR if name == "obstacle" else (0.0, 0.0)
         i = self._route_index_at(distance)
-        while i < len(self.route.points) - 1 and self.town.lanes[int(self.route.lanes[i])].is_connector:
-            i += 1  # not inside a junction
+        while i < len(self.route.points) - 1 and not self._lane_room(i, after, before):
+            i += 1
+        if not self._lane_room(i, after, before):
+            return
         lane_id = int(self.route.lanes[i])
         lane = self.town.lanes[lane_id]
-        if lane.is_connector:
-            return
         j = int(np.argmin(np.linalg.norm(lane.points - self.route.points[i], axis=1)))
         p, h = lane.points[j], float(lane.heading[j])
         right = np.array([math.sin(h), -math.cos(h)])
@@ -312,6 +320,13 @@ class World:
             self._spawn_cut_in(i)
         else:
             self._spawn_at_junction(name)
+
+    def _lane_room(self, i: int, after: float, before: float) -> bool:
+        """Whether route point `i` lies on a road lane (not a junction's connector), at least
+        `after` m from that lane's start and `before` m from its end."""
+        lane = self.town.lanes[int(self.route.lanes[i])]
+        j = int(np.argmin(np.linalg.norm(lane.points - self.route.points[i], axis=1)))
+        return not lane.is_connector and lane.s[j] >= after and lane.length - lane.s[j] >= before
 
     def _spawn_cut_in(self, i: int) -> None:
         """An NPC in the next lane, faster than the ego, that starts once the ego has drawn level
@@ -352,9 +367,12 @@ class World:
     @staticmethod
     def _wait(a: Actor, trigger: float, ahead: float = math.inf) -> None:
         """Hold scenario actor `a` standing where it is until the ego comes within `trigger` m
-        and at most `ahead` m ahead of the ego (its frame); it then sets off at the speed it
-        has now (`_start`). Its reported speed while it waits is 0: it used to keep the speed
-        it was placed with, 3.5-3.75 m/s standing, and the expert braked for its forecast."""
+        and at most `ahead` m ahead of the ego (its frame), or has stood within `trigger` m
+        for EGO_PATIENCE s; it then sets off at the speed it has now (`_start`). Its reported
+        speed while it waits is 0: it used to keep the speed it was placed with, 3.5-3.75 m/s
+        standing, and the expert braked for its forecast. Standing, it is in the way: a
+        `cut_in` NPC waiting at a junction's mouth stood by the path of the expert turning in,
+        which stood for it short of drawing level (`longest36` routes 22, 24 and 29, session 51)."""
         a.trigger, a.trigger_ahead, a.active = trigger, ahead, False
         a.launch_speed, a.state = a.state.speed, replace(a.state, speed=0.0)
 
@@ -369,10 +387,12 @@ class World:
         self.time += vehicle.DT
         self.step_count += 1
         self._snapshot()
+        self._ego_stood = self._ego_stood + vehicle.DT if self.ego.speed < NPC_STANDING else 0.0
         for i, actor in enumerate(self.actors):
             if not actor.active:
                 near = np.hypot(*(actor.state.position - self.ego.position)) < actor.trigger
-                if near and self.to_ego(actor.state.position)[0, 0] <= actor.trigger_ahead:
+                level = self.to_ego(actor.state.position)[0, 0] <= actor.trigger_ahead
+                if near and (level or self._ego_stood >= EGO_PATIENCE):
                     self._start(actor)
                 continue
             if actor.kind == "vehicle":

@@ -15,7 +15,16 @@ from sim_client.scene import LAMP, LAMP_OFF, POLE_CLEARANCE, SIGN_BACK, STOP_RED
 from sim_client.scoring import RouteScorer
 from sim_client.sensors import Sensors, truth
 from sim_client.town import LANE_WIDTH, STOP_LINE_SETBACK, Town, TownParams
-from sim_client.world import EGO, WALKER_MARGIN, Actor, World, WorldConfig, red_light_crossed
+from sim_client.world import (
+    EGO,
+    EGO_PATIENCE,
+    OBSTACLE_CLEAR,
+    WALKER_MARGIN,
+    Actor,
+    World,
+    WorldConfig,
+    red_light_crossed,
+)
 
 SMALL = TownParams(columns=4, rows=4)
 
@@ -525,6 +534,35 @@ def test_a_waiting_scenario_car_stands_in_sight_and_sets_off_at_its_speed_once_t
     while not npc.active:
         world.step(0.0, 0.3, 0.0)
     assert npc.state.speed == pytest.approx(3.75)
+
+
+def test_a_waiting_cut_in_car_the_standing_ego_never_draws_level_with_starts_after_ego_patience():
+    """`longest36` route 22 (session 51): the expert stood behind a `cut_in` NPC waiting by its
+    turn, short of drawing level, until the route was declared blocked."""
+    town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
+    lane = _straight_lane(town, min_length=80.0)
+    world = _bare_world(town, [lane.id])
+    npc = world._spawn_npc(lane.neighbors[0], 8, "cut_in", cruise=7.5)  # 8 m ahead, beside
+    world._wait(npc, 25.0, 0.0)
+    for _ in range(int((EGO_PATIENCE - 0.5) / vehicle.DT)):
+        world.step(0.0, 0.0, 1.0)
+    assert not npc.active
+    for _ in range(int(1.0 / vehicle.DT)):
+        world.step(0.0, 0.0, 1.0)
+    assert npc.active
+
+
+def test_the_broken_down_car_stands_clear_of_both_ends_of_its_lane():
+    """`longest36` route 10 (session 51): placed at a junction's mouth, the expert's lane change
+    round it began inside the junction, and the expert hit the corner's pole."""
+    for spec in load_suite("longest36"):
+        if "obstacle" not in spec["scenarios"]:
+            continue
+        world = make_episode({**spec, "scenarios": ["obstacle"], "density": "empty"}).world
+        car = next(a for a in world.actors if a.behaviour == "obstacle")
+        hit = world.town.locate(car.state.position, car.state.yaw)
+        lane = world.town.lanes[hit[0]]
+        assert OBSTACLE_CLEAR[0] - 1 <= lane.s[hit[1]] <= lane.length - OBSTACLE_CLEAR[1] + 1, spec["route_id"]
 
 
 def _junction_entry(town, min_length=40.0):
