@@ -9,7 +9,8 @@ sidewalks; at a sidewalk's end they turn back or cross at the crosswalk, once no
 vehicle is close, and step round a standing NPC in their way. Parked cars and props stand
 beside the roads. Scenario actors (`SCENARIOS`) are placed along the ego's route; those
 that wait for the ego (`World._wait`) stand where they were placed, seen and in the way like
-any car, until it comes near, or until an NPC standing in a junction waits for one of them.
+any car, until it comes near, until it has stood near them EGO_PATIENCE s, or until an NPC
+standing in a junction waits for one of them.
 """
 
 from __future__ import annotations

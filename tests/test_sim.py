@@ -575,15 +575,19 @@ def _junction_entry(town, min_length=40.0):
     raise AssertionError("no connector into a long lane")
 
 
+def _farthest_lane(town, xy):
+    """The road lane (over 20 m) whose start lies farthest from `xy`: an ego route out of the way."""
+    return max((ln for ln in town.lanes if not ln.is_connector and ln.length > 20),
+               key=lambda ln: np.hypot(*(ln.points[0] - xy)))
+
+
 def test_an_npc_standing_in_a_junction_for_a_waiting_scenario_car_starts_it():
     """`longest36` route 1 (session 51): an NPC came out of a junction behind a `cut_in` NPC
     that waited for the ego just past it, stood in the junction, and the junction stayed shut
     to the cross traffic and the ego behind it until the route was declared blocked."""
     town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
     conn, out = _junction_entry(town)
-    far = max((ln for ln in town.lanes if not ln.is_connector and ln.length > 20),
-              key=lambda ln: np.hypot(*(ln.points[0] - out.points[0])))
-    world = _bare_world(town, [far.id])
+    world = _bare_world(town, [_farthest_lane(town, out.points[0]).id])
     waiting = world._spawn_npc(out.id, 4, "cut_in", cruise=7.5)
     world._wait(waiting, 25.0, 0.0)
     npc = world._spawn_npc(conn.id, 0, cruise=6.0)
@@ -599,9 +603,7 @@ def test_an_npc_behind_the_broken_down_car_changes_into_the_lane_beside_it():
     comes by in that lane."""
     town = Town.generate(5, TownParams(columns=3, rows=3, two_lanes=1.0, curve_road=0.0, block_min=90, block_max=100))
     lane = _straight_lane(town, min_length=80.0)
-    far = max((ln for ln in town.lanes if not ln.is_connector and ln.length > 20),
-              key=lambda ln: np.hypot(*(ln.points[0] - lane.points[0])))
-    world = _bare_world(town, [far.id])
+    world = _bare_world(town, [_farthest_lane(town, lane.points[0]).id])
     p, h = lane.points[40], float(lane.heading[40])
     obstacle = Actor(world._next_id(), "static", 4.5, 1.9, 1.5, vehicle.VehicleState(*p, h), (230, 120, 0), "obstacle")
     world.actors.append(obstacle)
